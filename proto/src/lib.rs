@@ -1,0 +1,412 @@
+//! Wire types shared between the panoptes daemon and every subscriber.
+//!
+//! Everything here lives in iceoryx2 shared memory, so every type is `#[repr(C)]`, uses
+//! fixed-width integers only, stores codes as `u32` instead of Rust enums, and carries an
+//! explicit versioned `#[type_name]`: a subscriber built against another layout version fails
+//! to open the service instead of misreading bytes.
+//!
+//! This crate knows nothing of the daemon or of iceoryx2's runtime; it only depends on the two
+//! tiny iceoryx2 crates that define the `ZeroCopySend` marker and its derive.
+//!
+//! ```
+//! use panoptes_proto::{service_name, Stream, Event};
+//! assert_eq!(service_name("pano", Stream::Frames), "panoptes/pano/frames");
+//! assert_eq!(core::mem::size_of::<Event>(), 16);
+//! ```
+
+pub mod layout;
+pub mod pattern;
+
+use iceoryx2_bb_derive_macros::ZeroCopySend;
+use iceoryx2_bb_elementary_traits::zero_copy_send::ZeroCopySend;
+
+/// Prefix of every panoptes service name.
+pub const SERVICE_PREFIX: &str = "panoptes";
+
+/// The name reserved for the daemon's own services (`panoptes/daemon/status`).
+pub const DAEMON_NODE: &str = "daemon";
+
+/// The data streams a source or plugin can publish.
+///
+/// This enum is API sugar only; it never enters shared memory.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Stream {
+    /// Image frames: [`FrameHeader`] + `[u8]`.
+    Frames,
+    /// Decoded events: [`EventPacketHeader`] + `[Event]`.
+    Events,
+    /// The sensor's own words: [`RawPacketHeader`] + `[u8]`.
+    Raw,
+    /// Inertial samples: [`EventPacketHeader`] + `[ImuSample]`.
+    Imu,
+    /// External trigger edges: [`EventPacketHeader`] + `[Trigger]`.
+    Triggers,
+}
+
+impl Stream {
+    /// All streams, in contract order.
+    pub const ALL: [Stream; 5] = [
+        Stream::Frames,
+        Stream::Events,
+        Stream::Raw,
+        Stream::Imu,
+        Stream::Triggers,
+    ];
+
+    /// The stream's name as it appears in service names.
+    #[must_use]
+    pub const fn as_str(self) -> &'static str {
+        match self {
+            Stream::Frames => "frames",
+            Stream::Events => "events",
+            Stream::Raw => "raw",
+            Stream::Imu => "imu",
+            Stream::Triggers => "triggers",
+        }
+    }
+
+    /// Parses a stream name (`"frames"`, `"events"`, ...).
+    #[must_use]
+    pub fn parse(name: &str) -> Option<Stream> {
+        Stream::ALL.into_iter().find(|s| s.as_str() == name)
+    }
+}
+
+impl core::fmt::Display for Stream {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+/// `panoptes/<node>/<stream>`: the name of a data service (and of its wake-up event service).
+#[must_use]
+pub fn service_name(node: &str, stream: Stream) -> String {
+    format!("{SERVICE_PREFIX}/{node}/{stream}")
+}
+
+/// The daemon's status service, `panoptes/daemon/status`.
+#[must_use]
+pub fn status_service_name() -> String {
+    format!("{SERVICE_PREFIX}/{DAEMON_NODE}/status")
+}
+
+/// Splits `panoptes/<node>/<stream>` into node and stream; `None` for anything else
+/// (including the status service).
+#[must_use]
+pub fn parse_service_name(name: &str) -> Option<(&str, Stream)> {
+    let rest = name.strip_prefix(SERVICE_PREFIX)?.strip_prefix('/')?;
+    let (node, stream) = rest.rsplit_once('/')?;
+    if node.is_empty() || node.contains('/') {
+        return None;
+    }
+    Some((node, Stream::parse(stream)?))
+}
+
+/// Pixel-format codes stored in [`FrameHeader::pixel_format`].
+pub mod pixel_format {
+    /// Unknown / not set.
+    pub const UNKNOWN: u32 = 0;
+    /// 8-bit grey, 1 byte per pixel.
+    pub const GRAY8: u32 = 1;
+    /// 8-bit RGB, 3 bytes per pixel, R first.
+    pub const RGB8: u32 = 2;
+    /// 8-bit RGBA, 4 bytes per pixel.
+    pub const RGBA8: u32 = 3;
+    /// 8-bit BGR, 3 bytes per pixel, B first.
+    pub const BGR8: u32 = 4;
+    /// YUV 4:2:2 packed, Y0 U Y1 V, 2 bytes per pixel.
+    pub const YUYV: u32 = 5;
+    /// YUV 4:2:0, full-resolution Y plane then interleaved UV plane at half resolution.
+    pub const NV12: u32 = 6;
+    /// 16-bit little-endian grey.
+    pub const GRAY16: u32 = 7;
+    /// 32-bit little-endian float, one channel (plugin outputs such as accumulators).
+    pub const F32: u32 = 8;
+    /// A whole JPEG image (compressed; stride is 0).
+    pub const MJPEG: u32 = 16;
+    /// One H.264 access unit in Annex-B byte-stream form (compressed; stride is 0).
+    pub const H264: u32 = 17;
+
+    /// Human-readable name of a code (`"rgb8"`, ...), `"unknown"` for anything else.
+    #[must_use]
+    pub const fn name(code: u32) -> &'static str {
+        match code {
+            GRAY8 => "gray8",
+            RGB8 => "rgb8",
+            RGBA8 => "rgba8",
+            BGR8 => "bgr8",
+            YUYV => "yuyv",
+            NV12 => "nv12",
+            GRAY16 => "gray16",
+            F32 => "f32",
+            MJPEG => "mjpeg",
+            H264 => "h264",
+            _ => "unknown",
+        }
+    }
+
+    /// Bytes per pixel for packed uncompressed formats (`None` for planar or compressed ones).
+    #[must_use]
+    pub const fn bytes_per_pixel(code: u32) -> Option<u32> {
+        match code {
+            GRAY8 => Some(1),
+            RGB8 | BGR8 => Some(3),
+            RGBA8 | F32 => Some(4),
+            YUYV | GRAY16 => Some(2),
+            _ => None,
+        }
+    }
+
+    /// Payload bytes needed for an image of this format with `stride` bytes per row (`None`
+    /// for compressed formats).
+    #[must_use]
+    pub const fn image_len(code: u32, height: u32, stride: u32) -> Option<u64> {
+        match code {
+            NV12 => Some(stride as u64 * height as u64 + stride as u64 * height.div_ceil(2) as u64),
+            _ => match bytes_per_pixel(code) {
+                Some(_) => Some(stride as u64 * height as u64),
+                None => None,
+            },
+        }
+    }
+}
+
+/// Raw-format codes stored in [`RawPacketHeader::format`].
+pub mod raw_format {
+    /// Unknown / not set.
+    pub const UNKNOWN: u32 = 0;
+    /// Prophesee EVT 2.0 (32-bit little-endian words).
+    pub const EVT2: u32 = 1;
+    /// Prophesee EVT 2.1 (64-bit little-endian words).
+    pub const EVT21: u32 = 2;
+    /// Prophesee EVT 2.1 with the two 32-bit halves swapped (IMX636 `endianness=legacy`).
+    pub const EVT21_LEGACY: u32 = 3;
+    /// Prophesee EVT 3.0 (16-bit little-endian words).
+    pub const EVT3: u32 = 4;
+    /// iniVation DAVIS USB data words (libcaer's 16-bit little-endian protocol).
+    pub const DAVIS_USB: u32 = 5;
+    /// A panoptes test pattern (deterministic mode).
+    pub const TEST_PATTERN: u32 = 15;
+    /// Compressed MJPEG video frames as the camera sent them.
+    pub const MJPEG: u32 = 16;
+    /// Compressed H.264 video as the camera sent it (Annex B).
+    pub const H264: u32 = 17;
+
+    /// Human-readable name of a code (`"evt3"`, ...).
+    #[must_use]
+    pub const fn name(code: u32) -> &'static str {
+        match code {
+            EVT2 => "evt2",
+            EVT21 => "evt21",
+            EVT21_LEGACY => "evt21-legacy",
+            EVT3 => "evt3",
+            DAVIS_USB => "davis-usb",
+            TEST_PATTERN => "test-pattern",
+            MJPEG => "mjpeg",
+            H264 => "h264",
+            _ => "unknown",
+        }
+    }
+}
+
+/// Bits of [`FrameHeader::flags`], [`EventPacketHeader::flags`] and [`RawPacketHeader::flags`].
+pub mod flags {
+    /// The payload follows the deterministic test pattern of [`crate::pattern`].
+    pub const TEST_PATTERN: u32 = 1 << 0;
+    /// The first sample after the source lost data (a ring overflow, a dropped transfer).
+    pub const FIRST_AFTER_OVERFLOW: u32 = 1 << 1;
+}
+
+/// The user header of a `frames` service; the payload is `[u8]` of `payload_len` bytes.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
+#[type_name("panoptes::FrameHeader.v1")]
+pub struct FrameHeader {
+    /// Sequence number of this frame on this service, starting at 0, without gaps at the source.
+    pub seq: u64,
+    /// Sensor timestamp of the frame (start of exposure), microseconds.
+    pub t_us: i64,
+    /// Host `CLOCK_MONOTONIC` at publish, nanoseconds.
+    pub host_ns: u64,
+    /// Bytes of payload that belong to the image (the shared-memory slice may be larger).
+    pub payload_len: u64,
+    /// Frames the source lost immediately before this one.
+    pub dropped_before: u64,
+    /// Width in pixels.
+    pub width: u32,
+    /// Height in pixels.
+    pub height: u32,
+    /// Bytes per row (0 for compressed formats).
+    pub stride: u32,
+    /// A [`pixel_format`] code.
+    pub pixel_format: u32,
+    /// Exposure time, microseconds (0 when unknown).
+    pub exposure_us: u32,
+    /// [`flags`] bits.
+    pub flags: u32,
+}
+
+/// The user header of an `events`, `imu` or `triggers` service; the payload is a slice of
+/// `count` elements ([`Event`], [`ImuSample`] or [`Trigger`]).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
+#[type_name("panoptes::EventPacketHeader.v1")]
+pub struct EventPacketHeader {
+    /// Sequence number of this packet on this service, starting at 0.
+    pub seq: u64,
+    /// Number of elements in the payload.
+    pub count: u64,
+    /// Timestamp of the first element, microseconds (0 when `count` is 0).
+    pub t_first_us: i64,
+    /// Timestamp of the last element, microseconds (0 when `count` is 0).
+    pub t_last_us: i64,
+    /// Host `CLOCK_MONOTONIC` at publish, nanoseconds.
+    pub host_ns: u64,
+    /// Elements the source lost between the previous packet and this one.
+    pub dropped_before: u64,
+    /// Sensor width in pixels.
+    pub width: u32,
+    /// Sensor height in pixels.
+    pub height: u32,
+    /// [`flags`] bits.
+    pub flags: u32,
+    /// Reserved, zero.
+    pub reserved: u32,
+}
+
+/// The user header of a `raw` service; the payload is `[u8]` of `len` bytes of sensor words.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
+#[type_name("panoptes::RawPacketHeader.v1")]
+pub struct RawPacketHeader {
+    /// Sequence number of this packet on this service, starting at 0.
+    pub seq: u64,
+    /// Host `CLOCK_MONOTONIC` at publish, nanoseconds.
+    pub host_ns: u64,
+    /// Sensor time of the first word when known, microseconds, else -1.
+    pub t_first_us: i64,
+    /// Sensor time of the last word when known, microseconds, else -1.
+    pub t_last_us: i64,
+    /// Bytes of sensor words in the payload.
+    pub len: u64,
+    /// A [`raw_format`] code.
+    pub format: u32,
+    /// Sensor width in pixels.
+    pub width: u32,
+    /// Sensor height in pixels.
+    pub height: u32,
+    /// [`flags`] bits.
+    pub flags: u32,
+}
+
+/// One change-detection event: 16 bytes, naturally aligned for numpy structured views.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Hash, ZeroCopySend)]
+#[type_name("panoptes::Event.v1")]
+pub struct Event {
+    /// Timestamp, microseconds.
+    pub t: i64,
+    /// Column.
+    pub x: u16,
+    /// Row.
+    pub y: u16,
+    /// Polarity: 1 = ON (brighter), 0 = OFF.
+    pub p: u8,
+    /// Padding, zero.
+    pub pad: [u8; 3],
+}
+
+impl Event {
+    /// An event with zeroed padding.
+    #[must_use]
+    pub const fn new(t: i64, x: u16, y: u16, p: u8) -> Event {
+        Event {
+            t,
+            x,
+            y,
+            p,
+            pad: [0; 3],
+        }
+    }
+}
+
+/// One inertial sample (accelerometer, gyroscope, temperature).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("panoptes::ImuSample.v1")]
+pub struct ImuSample {
+    /// Timestamp, microseconds.
+    pub t_us: i64,
+    /// Acceleration x, y, z in g.
+    pub accel_g: [f32; 3],
+    /// Angular velocity x, y, z in degrees per second.
+    pub gyro_dps: [f32; 3],
+    /// Temperature in degrees Celsius.
+    pub temperature_c: f32,
+    /// Reserved, zero.
+    pub reserved: u32,
+}
+
+/// One external trigger edge.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
+#[type_name("panoptes::Trigger.v1")]
+pub struct Trigger {
+    /// Timestamp, microseconds.
+    pub t_us: i64,
+    /// Input channel.
+    pub channel: u32,
+    /// Level after the edge: 1 rising, 0 falling.
+    pub value: u32,
+}
+
+/// The user header of the daemon's status service (`panoptes/daemon/status`); the payload is
+/// `[u8]` holding `len` bytes of UTF-8 JSON (see the client library's `StatusReport`).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
+#[type_name("panoptes::StatusHeader.v1")]
+pub struct StatusHeader {
+    /// Sequence number of this report.
+    pub seq: u64,
+    /// Host `CLOCK_MONOTONIC` at publish, nanoseconds.
+    pub host_ns: u64,
+    /// Bytes of JSON in the payload.
+    pub len: u64,
+}
+
+// Compile-time proof that every wire type is ZeroCopySend.
+const _: () = {
+    const fn assert_zero_copy<T: ZeroCopySend>() {}
+    assert_zero_copy::<FrameHeader>();
+    assert_zero_copy::<EventPacketHeader>();
+    assert_zero_copy::<RawPacketHeader>();
+    assert_zero_copy::<Event>();
+    assert_zero_copy::<ImuSample>();
+    assert_zero_copy::<Trigger>();
+    assert_zero_copy::<StatusHeader>();
+};
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn service_names_round_trip() {
+        for s in Stream::ALL {
+            let name = service_name("cam0", s);
+            assert_eq!(parse_service_name(&name), Some(("cam0", s)));
+        }
+        assert_eq!(parse_service_name(&status_service_name()), None);
+        assert_eq!(parse_service_name("panoptes/a/b/frames"), None);
+        assert_eq!(parse_service_name("other/a/frames"), None);
+        assert_eq!(parse_service_name("panoptes//frames"), None);
+    }
+
+    #[test]
+    fn image_lengths() {
+        use pixel_format::*;
+        assert_eq!(image_len(RGB8, 2, 12), Some(24));
+        assert_eq!(image_len(NV12, 3, 4), Some(12 + 8));
+        assert_eq!(image_len(MJPEG, 3, 0), None);
+    }
+}
