@@ -1,1 +1,246 @@
-fn main() {}
+//! `panoptesd`: the panoptes daemon binary.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use anyhow::Context as _;
+use clap::Parser;
+use panoptes_config::Config;
+use panoptes_daemon::runtime::{Pipeline, StatusReporter, create_node, status_publisher};
+use sd_notify::NotifyState;
+use tracing::{error, info, warn};
+
+/// Exit code for a bad configuration (sysexits EX_CONFIG; systemd's unit does not restart on it).
+const EXIT_CONFIG: u8 = 78;
+
+/// panoptesd: publishes cameras and event cameras into iceoryx2 shared memory.
+#[derive(Debug, Parser)]
+#[command(version, about)]
+struct Args {
+    /// Configuration file (TOML). Without it the built-in default runs simulated sensors.
+    #[arg(long, short)]
+    config: Option<PathBuf>,
+    /// Validate FILE and exit: 0 when valid, 78 with FILE:LINE:COLUMN: key: reason otherwise.
+    #[arg(long, value_name = "FILE", conflicts_with_all = ["config", "print_config"])]
+    check_config: Option<PathBuf>,
+    /// Print the built-in default configuration (documented TOML) and exit.
+    #[arg(long)]
+    print_config: bool,
+}
+
+fn load(path: Option<&PathBuf>) -> Result<Config, panoptes_config::ConfigError> {
+    match path {
+        Some(p) => Config::from_file(p),
+        None => Ok(Config::builtin()),
+    }
+}
+
+fn notify(states: &[NotifyState<'_>]) {
+    // Outside systemd (no NOTIFY_SOCKET) this is a no-op.
+    if let Err(e) = sd_notify::notify(false, states) {
+        warn!("sd_notify failed: {e}");
+    }
+}
+
+fn main() -> ExitCode {
+    let args = Args::parse();
+    if args.print_config {
+        print!("{}", panoptes_config::DEFAULT_TOML);
+        return ExitCode::SUCCESS;
+    }
+    if let Some(path) = &args.check_config {
+        return match Config::from_file(path) {
+            Ok(_) => {
+                println!("{}: ok", path.display());
+                ExitCode::SUCCESS
+            }
+            Err(e) => {
+                eprintln!("{e}");
+                ExitCode::from(EXIT_CONFIG)
+            }
+        };
+    }
+    let config = match load(args.config.as_ref()) {
+        Ok(c) => c,
+        Err(e) => {
+            eprintln!("{e}");
+            return ExitCode::from(EXIT_CONFIG);
+        }
+    };
+    init_logging(&config.daemon.log);
+    match run(config, args.config) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            error!("{e:#}");
+            eprintln!("panoptesd: {e:#}");
+            notify(&[NotifyState::Stopping]);
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn init_logging(filter: &str) {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .or_else(|_| {
+            // iceoryx2 warns at every node creation that it found no config file: the normal case.
+            tracing_subscriber::EnvFilter::try_new(format!("{filter},iceoryx2_bb_loggers=error"))
+        })
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .with_thread_names(true)
+        .init();
+}
+
+struct Signals {
+    stop: Arc<AtomicBool>,
+    reload: Arc<AtomicBool>,
+}
+
+fn signals() -> anyhow::Result<Signals> {
+    let stop = Arc::new(AtomicBool::new(false));
+    let reload = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGTERM, signal_hook::consts::SIGINT] {
+        signal_hook::flag::register(sig, Arc::clone(&stop)).context("installing signal handler")?;
+    }
+    signal_hook::flag::register(signal_hook::consts::SIGHUP, Arc::clone(&reload))
+        .context("installing SIGHUP handler")?;
+    Ok(Signals { stop, reload })
+}
+
+fn run(mut config: Config, path: Option<PathBuf>) -> anyhow::Result<()> {
+    let sig = signals()?;
+    let started = Instant::now();
+    info!(
+        config = %config.origin,
+        domain = panoptes_client::ipc::domain().as_deref().unwrap_or("<default>"),
+        sources = config.sources.len(),
+        plugins = config.plugins.len(),
+        "panoptesd {} starting",
+        env!("CARGO_PKG_VERSION")
+    );
+    // The daemon's own node first: creating it cleans up resources of dead processes of this
+    // domain (a previous daemon killed with SIGKILL).
+    let node = create_node("panoptesd")?;
+    let mut status = status_publisher(&node)?;
+    let mut pipeline = Pipeline::start(&config)?;
+    let mut reporter = StatusReporter::default();
+
+    let mut watchdog_usec = 0u64;
+    let watchdog = sd_notify::watchdog_enabled(false, &mut watchdog_usec);
+    let watchdog_period = Duration::from_micros(watchdog_usec / 2);
+    let mut last_watchdog = Instant::now();
+    let mut ready_sent = false;
+    let mut last_status = Instant::now() - Duration::from_secs(3600);
+    let mut last_log = Instant::now();
+    let tick = Duration::from_millis(20);
+
+    while !sig.stop.load(Ordering::Relaxed) {
+        std::thread::sleep(tick);
+        let now = Instant::now();
+        if !ready_sent && pipeline.sources_ready() {
+            info!("all sources publishing; ready");
+            notify(&[NotifyState::Ready]);
+            ready_sent = true;
+        }
+        if watchdog
+            && now.duration_since(last_watchdog) >= watchdog_period
+            && pipeline.healthy(
+                panoptes_daemon::clock::monotonic_ns(),
+                Duration::from_secs(2),
+            )
+        {
+            notify(&[NotifyState::Watchdog]);
+            last_watchdog = now;
+        }
+        if now.duration_since(last_status)
+            >= Duration::from_millis(u64::from(config.daemon.status_interval_ms))
+        {
+            last_status = now;
+            let report = reporter.report(&pipeline, started);
+            let json = serde_json::to_vec(&report).context("serialising status")?;
+            if let Err(e) = status.send_copy(panoptes_proto::StatusHeader::default(), &json) {
+                warn!("status publish failed: {e}");
+            }
+            let summary = status_line(&report);
+            notify(&[NotifyState::Status(&summary)]);
+            let every = u64::from(config.daemon.stats_log_interval_s);
+            if every > 0 && now.duration_since(last_log) >= Duration::from_secs(every) {
+                last_log = now;
+                log_rates(&report);
+            }
+        }
+        if sig.reload.swap(false, Ordering::Relaxed) {
+            config = reload(config, path.as_ref(), &mut pipeline)?;
+        }
+    }
+    info!("stopping");
+    notify(&[NotifyState::Stopping]);
+    pipeline.stop();
+    info!("stopped");
+    Ok(())
+}
+
+/// SIGHUP: re-reads the config file. An invalid file is rejected and the running pipeline kept;
+/// a valid one replaces the pipeline.
+fn reload(
+    current: Config,
+    path: Option<&PathBuf>,
+    pipeline: &mut Pipeline,
+) -> anyhow::Result<Config> {
+    let Some(path) = path else {
+        info!("SIGHUP: running the built-in configuration, nothing to reload");
+        return Ok(current);
+    };
+    notify(&[
+        NotifyState::Reloading,
+        NotifyState::MonotonicUsec(i128::from(panoptes_daemon::clock::monotonic_ns() / 1000)),
+    ]);
+    let next = match Config::from_file(path) {
+        Ok(c) => c,
+        Err(e) => {
+            error!("SIGHUP: keeping the running configuration; new one is invalid: {e}");
+            notify(&[NotifyState::Ready]);
+            return Ok(current);
+        }
+    };
+    info!("SIGHUP: applying {}", path.display());
+    let old = std::mem::replace(pipeline, Pipeline::start_empty());
+    old.stop();
+    *pipeline = Pipeline::start(&next)?;
+    notify(&[NotifyState::Ready]);
+    Ok(next)
+}
+
+fn status_line(report: &panoptes_client::StatusReport) -> String {
+    let mut parts = Vec::new();
+    for n in report.sources.iter().chain(&report.plugins) {
+        for s in &n.streams {
+            parts.push(format!("{}/{} {:.1} Hz", n.name, s.stream, s.rate_hz));
+        }
+    }
+    parts.join(", ")
+}
+
+fn log_rates(report: &panoptes_client::StatusReport) {
+    for n in report.sources.iter().chain(&report.plugins) {
+        for s in &n.streams {
+            let drops = s.drops.map_or_else(|| "n/a".to_owned(), |d| d.to_string());
+            info!(
+                service = %s.service,
+                state = %n.state,
+                "{:.1} Hz, {:.2} MB/s, {:.0} elements/s, {} subscribers, drops {}, loan failures {}",
+                s.rate_hz,
+                s.bytes_per_s / 1e6,
+                s.elements_per_s,
+                s.subscribers,
+                drops,
+                s.loan_failures
+            );
+        }
+    }
+}

@@ -238,7 +238,11 @@ mod tests {
         for t in all() {
             let mut end = 0;
             for f in &t.fields {
-                assert_eq!(f.offset, end, "{}.{} has a gap before it", t.rust_name, f.name);
+                assert_eq!(
+                    f.offset, end,
+                    "{}.{} has a gap before it",
+                    t.rust_name, f.name
+                );
                 end = f.offset + f.size;
             }
             assert_eq!(end, t.size, "{} has tail padding", t.rust_name);

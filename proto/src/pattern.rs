@@ -52,11 +52,7 @@ pub fn packet_event_count(seq: u64, per_packet: u64) -> u64 {
 pub fn event(seq: u64, k: u64, period_us: u64, count: u64, width: u16, height: u16) -> Event {
     let t0 = (seq * period_us) as i64;
     // Spread the packet's events evenly over its period, monotonic within the packet.
-    let dt = if count > 0 {
-        (k * period_us / count) as i64
-    } else {
-        0
-    };
+    let dt = (k * period_us).checked_div(count).unwrap_or(0) as i64;
     let w = u64::from(width.max(1));
     let h = u64::from(height.max(1));
     Event::new(
@@ -106,7 +102,9 @@ mod tests {
             let ev: Vec<Event> = (0..n).map(|k| event(seq, k, 1000, n, 346, 260)).collect();
             assert!(ev.windows(2).all(|w| w[0].t <= w[1].t));
             assert!(ev.iter().all(|e| e.x < 346 && e.y < 260 && e.p <= 1));
-            assert!(ev[0].t >= (seq * 1000) as i64 && ev[n as usize - 1].t < ((seq + 1) * 1000) as i64);
+            assert!(
+                ev[0].t >= (seq * 1000) as i64 && ev[n as usize - 1].t < ((seq + 1) * 1000) as i64
+            );
             assert_eq!(check_events(seq, &ev, 1000, 346, 260), None);
             assert!(check_events(seq + 1, &ev, 1000, 346, 260).is_some());
         }

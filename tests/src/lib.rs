@@ -1,1 +1,303 @@
-//! integration test support
+//! Support for the multi-process integration tests: start the real `panoptesd` in its own
+//! `PANOPTES_DOMAIN`, run the real `panoptes` CLI and the `panoptes-probe` subscriber as
+//! separate processes, and read their JSON output.
+
+use std::io::Read as _;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+use std::sync::atomic::{AtomicU32, Ordering};
+use std::time::{Duration, Instant};
+
+/// The directory holding the workspace's binaries (`target/<profile>`), found from the running
+/// test executable (`target/<profile>/deps/<test>`).
+#[must_use]
+pub fn bin_dir() -> PathBuf {
+    let exe = std::env::current_exe().expect("current_exe");
+    let deps = exe.parent().expect("exe dir");
+    if deps.ends_with("deps") {
+        deps.parent().expect("profile dir").to_path_buf()
+    } else {
+        deps.to_path_buf()
+    }
+}
+
+/// Path of a workspace binary; panics with a clear message when it was not built.
+#[must_use]
+pub fn bin(name: &str) -> PathBuf {
+    let p = bin_dir().join(name);
+    assert!(
+        p.exists(),
+        "{} not found: build the workspace first (`cargo build --workspace`; `cargo test --workspace` does it)",
+        p.display()
+    );
+    p
+}
+
+/// A domain name unique to this test process and call.
+#[must_use]
+pub fn unique_domain(tag: &str) -> String {
+    static N: AtomicU32 = AtomicU32::new(0);
+    format!(
+        "t{}{}{}",
+        std::process::id(),
+        tag.chars()
+            .filter(char::is_ascii_alphanumeric)
+            .take(8)
+            .collect::<String>(),
+        N.fetch_add(1, Ordering::Relaxed)
+    )
+}
+
+/// A scratch directory removed on drop.
+#[derive(Debug)]
+pub struct Scratch(PathBuf);
+
+impl Scratch {
+    /// Creates a new scratch directory.
+    #[must_use]
+    pub fn new(tag: &str) -> Scratch {
+        let p = std::env::temp_dir().join(format!("panoptes-test-{}", unique_domain(tag)));
+        std::fs::create_dir_all(&p).expect("create scratch dir");
+        Scratch(p)
+    }
+
+    /// A path inside the directory.
+    #[must_use]
+    pub fn path(&self, name: &str) -> PathBuf {
+        self.0.join(name)
+    }
+
+    /// Writes a file and returns its path.
+    #[must_use]
+    pub fn write(&self, name: &str, text: &str) -> PathBuf {
+        let p = self.path(name);
+        std::fs::write(&p, text).expect("write scratch file");
+        p
+    }
+}
+
+impl Drop for Scratch {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+/// A running `panoptesd` (killed on drop).
+#[derive(Debug)]
+pub struct Daemon {
+    child: Option<Child>,
+    /// Its domain.
+    pub domain: String,
+    config: Option<PathBuf>,
+    log: PathBuf,
+    _scratch: Scratch,
+}
+
+impl Daemon {
+    /// Starts `panoptesd --config` with `toml` in a fresh domain and waits until its status
+    /// report shows every source running.
+    #[must_use]
+    pub fn start(toml: &str) -> Daemon {
+        let scratch = Scratch::new("daemon");
+        let config = scratch.write("panoptes.toml", toml);
+        Self::start_in(unique_domain("d"), Some(config), scratch)
+    }
+
+    /// Starts `panoptesd` with no arguments (the built-in default) in a fresh domain.
+    #[must_use]
+    pub fn start_default() -> Daemon {
+        Self::start_in(unique_domain("def"), None, Scratch::new("daemon"))
+    }
+
+    fn start_in(domain: String, config: Option<PathBuf>, scratch: Scratch) -> Daemon {
+        let log = scratch.path("panoptesd.log");
+        let mut d = Daemon {
+            child: None,
+            domain,
+            config,
+            log,
+            _scratch: scratch,
+        };
+        d.spawn();
+        d
+    }
+
+    fn spawn(&mut self) {
+        let log = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&self.log)
+            .expect("open daemon log");
+        let mut cmd = Command::new(bin("panoptesd"));
+        if let Some(c) = &self.config {
+            cmd.arg("--config").arg(c);
+        }
+        let child = cmd
+            .env("PANOPTES_DOMAIN", &self.domain)
+            .env("RUST_LOG", "info")
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(log)
+            .spawn()
+            .expect("spawn panoptesd");
+        self.child = Some(child);
+        self.wait_running(Duration::from_secs(60));
+    }
+
+    /// Waits until `panoptes status --json` reports every source running.
+    pub fn wait_running(&mut self, timeout: Duration) {
+        let deadline = Instant::now() + timeout;
+        loop {
+            if let Some(child) = self.child.as_mut()
+                && let Ok(Some(status)) = child.try_wait()
+            {
+                panic!("panoptesd exited early with {status}; log:\n{}", self.log());
+            }
+            let out = self.cli(&["status", "--json", "--timeout-s", "1"]);
+            if out.status.success() {
+                let text = String::from_utf8_lossy(&out.stdout);
+                let nodes: Vec<serde_json::Value> = text
+                    .lines()
+                    .filter_map(|l| serde_json::from_str(l).ok())
+                    .collect();
+                if !nodes.is_empty()
+                    && nodes.iter().all(|n| {
+                        n["state"] == "running"
+                            && n["streams"].as_array().is_some_and(|s| {
+                                s.iter().all(|s| {
+                                    s["published"].as_u64() > Some(0) || n["role"] == "plugin"
+                                })
+                            })
+                    })
+                {
+                    return;
+                }
+            }
+            assert!(
+                Instant::now() < deadline,
+                "panoptesd did not report running sources within {timeout:?}; log:\n{}",
+                self.log()
+            );
+            std::thread::sleep(Duration::from_millis(100));
+        }
+    }
+
+    /// The daemon's log so far.
+    #[must_use]
+    pub fn log(&self) -> String {
+        std::fs::read_to_string(&self.log).unwrap_or_default()
+    }
+
+    /// Its process id.
+    #[must_use]
+    pub fn pid(&self) -> u32 {
+        self.child.as_ref().map_or(0, Child::id)
+    }
+
+    /// Runs the `panoptes` CLI in this daemon's domain.
+    #[must_use]
+    pub fn cli(&self, args: &[&str]) -> Output {
+        Command::new(bin("panoptes"))
+            .args(args)
+            .env("PANOPTES_DOMAIN", &self.domain)
+            .stdin(Stdio::null())
+            .output()
+            .expect("run panoptes")
+    }
+
+    /// Starts a command (the probe, the CLI) in this daemon's domain, stdout piped.
+    #[must_use]
+    pub fn spawn_in_domain(&self, program: &Path, args: &[&str]) -> Child {
+        Command::new(program)
+            .args(args)
+            .env("PANOPTES_DOMAIN", &self.domain)
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("spawn process in domain")
+    }
+
+    /// Sends `signal` (e.g. `"TERM"`, `"KILL"`) and waits for the exit status.
+    pub fn signal_and_wait(&mut self, signal: &str) -> std::process::ExitStatus {
+        let child = self.child.as_mut().expect("daemon running");
+        let ok = Command::new("kill")
+            .arg(format!("-{signal}"))
+            .arg(child.id().to_string())
+            .status()
+            .expect("run kill")
+            .success();
+        assert!(ok, "kill -{signal} failed");
+        let deadline = Instant::now() + Duration::from_secs(20);
+        loop {
+            if let Some(status) = child.try_wait().expect("wait daemon") {
+                self.child = None;
+                return status;
+            }
+            assert!(
+                Instant::now() < deadline,
+                "panoptesd did not exit after SIG{signal}"
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+
+    /// Starts the same daemon again (same config and domain) after it stopped.
+    pub fn restart(&mut self) {
+        assert!(self.child.is_none(), "daemon still running");
+        self.spawn();
+    }
+}
+
+impl Drop for Daemon {
+    fn drop(&mut self) {
+        if let Some(mut c) = self.child.take() {
+            let _ = Command::new("kill")
+                .arg("-TERM")
+                .arg(c.id().to_string())
+                .status();
+            let deadline = Instant::now() + Duration::from_secs(10);
+            while Instant::now() < deadline {
+                if let Ok(Some(_)) = c.try_wait() {
+                    return;
+                }
+                std::thread::sleep(Duration::from_millis(20));
+            }
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+/// Waits for a child and returns (exit success, stdout, stderr), failing after `timeout`.
+#[must_use]
+pub fn finish(mut child: Child, timeout: Duration) -> (bool, String, String) {
+    let deadline = Instant::now() + timeout;
+    loop {
+        if let Some(status) = child.try_wait().expect("wait child") {
+            let mut out = String::new();
+            let mut err = String::new();
+            if let Some(mut s) = child.stdout.take() {
+                let _ = s.read_to_string(&mut out);
+            }
+            if let Some(mut s) = child.stderr.take() {
+                let _ = s.read_to_string(&mut err);
+            }
+            return (status.success(), out, err);
+        }
+        if Instant::now() >= deadline {
+            let _ = child.kill();
+            let _ = child.wait();
+            panic!("child did not finish within {timeout:?}");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// Parses every line of `text` that is a JSON object.
+#[must_use]
+pub fn json_lines(text: &str) -> Vec<serde_json::Value> {
+    text.lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .collect()
+}

@@ -1,1 +1,159 @@
-fn main() {}
+//! `panoptes-probe`: a Rust subscriber for the integration tests. Receives N samples of one
+//! service through the client library and prints one JSON summary line: how many arrived, how
+//! many sequence gaps, how many payloads failed the deterministic pattern, how many restarts
+//! of the publisher it rode through, and how long the first sample took.
+
+use std::time::{Duration, Instant};
+
+use anyhow::{Context as _, bail};
+use clap::Parser;
+use panoptes_client::{SubscribeOptions, subscribe_events, subscribe_frames};
+use panoptes_proto::{Stream, flags, parse_service_name, pattern};
+
+/// Subscribe to a panoptes service and check what arrives.
+#[derive(Debug, Parser)]
+struct Args {
+    /// Full service name, e.g. panoptes/pano/frames.
+    service: String,
+    /// Samples to receive.
+    #[arg(long, default_value_t = 10)]
+    count: u64,
+    /// Give up after this many seconds without completing.
+    #[arg(long, default_value_t = 20.0)]
+    timeout_s: f64,
+    /// Check payloads against the deterministic test pattern.
+    #[arg(long)]
+    verify_pattern: bool,
+    /// Event packet period of the test pattern, microseconds.
+    #[arg(long, default_value_t = 1000)]
+    period_us: u64,
+    /// Print a line `{"progress":n}` after each sample (for tests that act mid-stream).
+    #[arg(long)]
+    progress: bool,
+}
+
+#[derive(Debug, Default)]
+struct Tally {
+    received: u64,
+    gaps: u64,
+    lost: u64,
+    restarts: u64,
+    mismatches: u64,
+    last_seq: Option<u64>,
+    first_seq: Option<u64>,
+    first_after_ms: Option<f64>,
+    elements: u64,
+}
+
+impl Tally {
+    fn seq(&mut self, seq: u64) {
+        match self.last_seq {
+            Some(last) if seq == last + 1 => {}
+            Some(last) if seq <= last => self.restarts += 1,
+            Some(last) => {
+                self.gaps += 1;
+                self.lost += seq - last - 1;
+            }
+            None => self.first_seq = Some(seq),
+        }
+        self.last_seq = Some(seq);
+    }
+}
+
+fn main() -> anyhow::Result<()> {
+    let args = Args::parse();
+    let (_, stream) =
+        parse_service_name(&args.service).context("service must be panoptes/<node>/<stream>")?;
+    let node = panoptes_client::ipc::node("panoptes-probe").context("creating node")?;
+    let start = Instant::now();
+    let options = SubscribeOptions {
+        wait_for_service: Some(Duration::from_secs_f64(args.timeout_s)),
+        ..SubscribeOptions::default()
+    };
+    let deadline = start + Duration::from_secs_f64(args.timeout_s);
+    let mut t = Tally::default();
+    match stream {
+        Stream::Frames => {
+            let mut sub = subscribe_frames(&node, &args.service, &options)?;
+            while t.received < args.count && Instant::now() < deadline {
+                let Some(f) = sub.recv_timeout(Duration::from_millis(200))? else {
+                    continue;
+                };
+                let h = *f.header();
+                t.seq(h.seq);
+                if t.first_after_ms.is_none() {
+                    t.first_after_ms = Some(start.elapsed().as_secs_f64() * 1e3);
+                }
+                if args.verify_pattern
+                    && (h.flags & flags::TEST_PATTERN == 0
+                        || pattern::check_frame(h.seq, f.data()).is_some())
+                {
+                    t.mismatches += 1;
+                }
+                t.elements += 1;
+                t.received += 1;
+                if args.progress {
+                    println!("{{\"progress\":{}}}", t.received);
+                }
+            }
+        }
+        Stream::Events => {
+            let mut sub = subscribe_events(&node, &args.service, &options)?;
+            while t.received < args.count && Instant::now() < deadline {
+                let Some(p) = sub.recv_timeout(Duration::from_millis(200))? else {
+                    continue;
+                };
+                let h = *p.header();
+                t.seq(h.seq);
+                if t.first_after_ms.is_none() {
+                    t.first_after_ms = Some(start.elapsed().as_secs_f64() * 1e3);
+                }
+                let ev = p.events();
+                if args.verify_pattern
+                    && (h.flags & flags::TEST_PATTERN == 0
+                        || ev.len() as u64 != h.count
+                        || pattern::check_events(
+                            h.seq,
+                            ev,
+                            args.period_us,
+                            h.width as u16,
+                            h.height as u16,
+                        )
+                        .is_some())
+                {
+                    t.mismatches += 1;
+                }
+                t.elements += ev.len() as u64;
+                t.received += 1;
+                if args.progress {
+                    println!("{{\"progress\":{}}}", t.received);
+                }
+            }
+        }
+        other => bail!("the probe does not handle {other} streams"),
+    }
+    println!(
+        "{}",
+        serde_json::json!({
+            "service": args.service,
+            "received": t.received,
+            "gaps": t.gaps,
+            "lost": t.lost,
+            "restarts": t.restarts,
+            "mismatches": t.mismatches,
+            "first_seq": t.first_seq,
+            "last_seq": t.last_seq,
+            "first_after_ms": t.first_after_ms,
+            "elements": t.elements,
+        })
+    );
+    if t.received < args.count {
+        bail!(
+            "received {} of {} samples within {} s",
+            t.received,
+            args.count,
+            args.timeout_s
+        );
+    }
+    Ok(())
+}

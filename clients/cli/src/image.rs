@@ -1,0 +1,310 @@
+//! Pixel-format conversion for `panoptes snapshot`: frames to PNG-ready images, event packets
+//! rendered as grey images (grey background, ON white, OFF black).
+//!
+//! ```
+//! use panoptes_cli::image::{frame_to_image, Image};
+//! use panoptes_proto::{pixel_format, FrameHeader};
+//! let h = FrameHeader { width: 1, height: 1, stride: 3, pixel_format: pixel_format::BGR8,
+//!     payload_len: 3, ..Default::default() };
+//! let img = frame_to_image(&h, &[1, 2, 3]).unwrap();
+//! assert_eq!(img, Image::Rgb8 { width: 1, height: 1, data: vec![3, 2, 1] });
+//! ```
+
+use std::io::BufWriter;
+use std::path::Path;
+
+use anyhow::{Context, bail};
+use panoptes_proto::{Event, FrameHeader, pixel_format};
+
+/// A PNG-ready image.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Image {
+    /// 8-bit grey.
+    Gray8 {
+        /// Width in pixels.
+        width: u32,
+        /// Height in pixels.
+        height: u32,
+        /// `width * height` bytes.
+        data: Vec<u8>,
+    },
+    /// 16-bit grey (native values).
+    Gray16 {
+        /// Width in pixels.
+        width: u32,
+        /// Height in pixels.
+        height: u32,
+        /// `width * height` values.
+        data: Vec<u16>,
+    },
+    /// 8-bit RGB.
+    Rgb8 {
+        /// Width in pixels.
+        width: u32,
+        /// Height in pixels.
+        height: u32,
+        /// `3 * width * height` bytes.
+        data: Vec<u8>,
+    },
+    /// 8-bit RGBA.
+    Rgba8 {
+        /// Width in pixels.
+        width: u32,
+        /// Height in pixels.
+        height: u32,
+        /// `4 * width * height` bytes.
+        data: Vec<u8>,
+    },
+}
+
+impl Image {
+    /// `(width, height)`.
+    #[must_use]
+    pub fn size(&self) -> (u32, u32) {
+        match self {
+            Image::Gray8 { width, height, .. }
+            | Image::Gray16 { width, height, .. }
+            | Image::Rgb8 { width, height, .. }
+            | Image::Rgba8 { width, height, .. } => (*width, *height),
+        }
+    }
+}
+
+fn rows(
+    data: &[u8],
+    height: u32,
+    stride: usize,
+    row_len: usize,
+) -> anyhow::Result<impl Iterator<Item = &[u8]>> {
+    let h = height as usize;
+    if stride < row_len {
+        bail!("stride {stride} is smaller than a row of {row_len} bytes");
+    }
+    let needed = if h == 0 {
+        0
+    } else {
+        stride * (h - 1) + row_len
+    };
+    if data.len() < needed {
+        bail!(
+            "payload of {} bytes is too short for {h} rows of stride {stride}",
+            data.len()
+        );
+    }
+    Ok((0..h).map(move |y| &data[y * stride..y * stride + row_len]))
+}
+
+fn clamp_u8(v: i32) -> u8 {
+    v.clamp(0, 255) as u8
+}
+
+/// BT.601 limited-range YUV to RGB.
+#[must_use]
+pub fn yuv_to_rgb(y: u8, u: u8, v: u8) -> [u8; 3] {
+    let c = i32::from(y) - 16;
+    let d = i32::from(u) - 128;
+    let e = i32::from(v) - 128;
+    [
+        clamp_u8((298 * c + 409 * e + 128) >> 8),
+        clamp_u8((298 * c - 100 * d - 208 * e + 128) >> 8),
+        clamp_u8((298 * c + 516 * d + 128) >> 8),
+    ]
+}
+
+/// Converts one frame's payload to an image.
+///
+/// # Errors
+/// Compressed or unknown formats, and payloads too short for the header's geometry.
+pub fn frame_to_image(header: &FrameHeader, data: &[u8]) -> anyhow::Result<Image> {
+    let (width, height) = (header.width, header.height);
+    let w = width as usize;
+    let stride = header.stride as usize;
+    let n = w * height as usize;
+    let image = match header.pixel_format {
+        pixel_format::GRAY8 => Image::Gray8 {
+            width,
+            height,
+            data: rows(data, height, stride, w)?.flatten().copied().collect(),
+        },
+        pixel_format::GRAY16 => {
+            let mut out = Vec::with_capacity(n);
+            for row in rows(data, height, stride, 2 * w)? {
+                out.extend(
+                    row.chunks_exact(2)
+                        .map(|p| u16::from_le_bytes([p[0], p[1]])),
+                );
+            }
+            Image::Gray16 {
+                width,
+                height,
+                data: out,
+            }
+        }
+        pixel_format::RGB8 => Image::Rgb8 {
+            width,
+            height,
+            data: rows(data, height, stride, 3 * w)?
+                .flatten()
+                .copied()
+                .collect(),
+        },
+        pixel_format::BGR8 => {
+            let mut out = Vec::with_capacity(3 * n);
+            for row in rows(data, height, stride, 3 * w)? {
+                for p in row.chunks_exact(3) {
+                    out.extend_from_slice(&[p[2], p[1], p[0]]);
+                }
+            }
+            Image::Rgb8 {
+                width,
+                height,
+                data: out,
+            }
+        }
+        pixel_format::RGBA8 => Image::Rgba8 {
+            width,
+            height,
+            data: rows(data, height, stride, 4 * w)?
+                .flatten()
+                .copied()
+                .collect(),
+        },
+        pixel_format::F32 => {
+            let mut values = Vec::with_capacity(n);
+            for row in rows(data, height, stride, 4 * w)? {
+                values.extend(
+                    row.chunks_exact(4)
+                        .map(|p| f32::from_le_bytes([p[0], p[1], p[2], p[3]])),
+                );
+            }
+            let finite = values.iter().copied().filter(|v| v.is_finite());
+            let (lo, hi) = finite.fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), v| {
+                (lo.min(v), hi.max(v))
+            });
+            let scale = if hi > lo { 255.0 / (hi - lo) } else { 0.0 };
+            Image::Gray8 {
+                width,
+                height,
+                data: values
+                    .iter()
+                    .map(|&v| {
+                        if v.is_finite() {
+                            ((v - lo) * scale).round().clamp(0.0, 255.0) as u8
+                        } else {
+                            0
+                        }
+                    })
+                    .collect(),
+            }
+        }
+        pixel_format::YUYV => {
+            let mut out = Vec::with_capacity(3 * n);
+            for row in rows(data, height, stride, 2 * w)? {
+                for x in 0..w {
+                    let pair = &row[(x / 2) * 4..];
+                    // An odd last pixel has no pair: reuse the previous pixel's chroma.
+                    let (y, u, v) = if pair.len() >= 4 {
+                        (row[2 * x], pair[1], pair[3])
+                    } else {
+                        (row[2 * x], row[2 * x - 1], 128)
+                    };
+                    out.extend_from_slice(&yuv_to_rgb(y, u, v));
+                }
+            }
+            Image::Rgb8 {
+                width,
+                height,
+                data: out,
+            }
+        }
+        pixel_format::NV12 => {
+            let h = height as usize;
+            let luma_len = stride * h;
+            if data.len() < luma_len {
+                bail!("NV12 payload of {} bytes has no full Y plane", data.len());
+            }
+            let (luma, chroma) = data.split_at(luma_len);
+            let chroma_rows: Vec<&[u8]> =
+                rows(chroma, height.div_ceil(2), stride, w.div_ceil(2) * 2)?.collect();
+            let mut out = Vec::with_capacity(3 * n);
+            for (y_idx, row) in rows(luma, height, stride, w)?.enumerate() {
+                let c = chroma_rows[y_idx / 2];
+                for (x, &yv) in row.iter().enumerate() {
+                    out.extend_from_slice(&yuv_to_rgb(yv, c[(x / 2) * 2], c[(x / 2) * 2 + 1]));
+                }
+            }
+            Image::Rgb8 {
+                width,
+                height,
+                data: out,
+            }
+        }
+        other => bail!(
+            "cannot convert pixel format {} ({other}) to PNG",
+            pixel_format::name(other)
+        ),
+    };
+    Ok(image)
+}
+
+/// Renders events on a `width` x `height` grey image: background 128, ON 255, OFF 0 (later
+/// events overwrite earlier ones); events outside the sensor are ignored.
+#[must_use]
+pub fn render_events<'a>(
+    events: impl IntoIterator<Item = &'a Event>,
+    width: u32,
+    height: u32,
+) -> Image {
+    let (w, h) = (width as usize, height as usize);
+    let mut data = vec![128u8; w * h];
+    for e in events {
+        let (x, y) = (usize::from(e.x), usize::from(e.y));
+        if x < w && y < h {
+            data[y * w + x] = if e.p != 0 { 255 } else { 0 };
+        }
+    }
+    Image::Gray8 {
+        width,
+        height,
+        data,
+    }
+}
+
+/// Encodes `image` as PNG bytes.
+///
+/// # Errors
+/// PNG encoding failures.
+pub fn encode_png(image: &Image) -> anyhow::Result<Vec<u8>> {
+    let mut out = Vec::new();
+    {
+        let (width, height) = image.size();
+        let mut encoder = png::Encoder::new(BufWriter::new(&mut out), width, height);
+        let bytes: Vec<u8>;
+        let (color, depth, data): (png::ColorType, png::BitDepth, &[u8]) = match image {
+            Image::Gray8 { data, .. } => (png::ColorType::Grayscale, png::BitDepth::Eight, data),
+            Image::Gray16 { data, .. } => {
+                bytes = data.iter().flat_map(|v| v.to_be_bytes()).collect();
+                (png::ColorType::Grayscale, png::BitDepth::Sixteen, &bytes)
+            }
+            Image::Rgb8 { data, .. } => (png::ColorType::Rgb, png::BitDepth::Eight, data),
+            Image::Rgba8 { data, .. } => (png::ColorType::Rgba, png::BitDepth::Eight, data),
+        };
+        encoder.set_color(color);
+        encoder.set_depth(depth);
+        let mut writer = encoder.write_header().context("writing the PNG header")?;
+        writer
+            .write_image_data(data)
+            .context("writing the PNG data")?;
+        writer.finish().context("finishing the PNG")?;
+    }
+    Ok(out)
+}
+
+/// Writes `image` as a PNG file.
+///
+/// # Errors
+/// Encoding or I/O failures.
+pub fn write_png(path: &Path, image: &Image) -> anyhow::Result<()> {
+    let bytes = encode_png(image)?;
+    std::fs::write(path, bytes).with_context(|| format!("writing {}", path.display()))
+}

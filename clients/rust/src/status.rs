@@ -1,0 +1,133 @@
+//! The daemon's status report, published as JSON on `panoptes/daemon/status` (history 1).
+//!
+//! The daemon fills a [`StatusReport`] and publishes `serde_json::to_vec(&report)` as the
+//! `[u8]` payload with a [`panoptes_proto::StatusHeader`] (`len` = JSON bytes); clients read the
+//! latest one with [`fetch_status`].
+//!
+//! ```
+//! use panoptes_client::{StatusReport, NodeStatus, StreamStatus};
+//! let report = StatusReport {
+//!     version: "0.1.0".into(),
+//!     pid: 42,
+//!     sources: vec![NodeStatus {
+//!         name: "pano".into(),
+//!         kind: "sim-camera".into(),
+//!         state: "running".into(),
+//!         streams: vec![StreamStatus { service: "panoptes/pano/frames".into(),
+//!             stream: "frames".into(), rate_hz: 30.0, ..Default::default() }],
+//!         ..Default::default()
+//!     }],
+//!     ..Default::default()
+//! };
+//! let json = serde_json::to_string(&report)?;
+//! let back: StatusReport = serde_json::from_str(&json)?;
+//! assert_eq!(back, report);
+//! # Ok::<(), serde_json::Error>(())
+//! ```
+
+use std::time::{Duration, Instant};
+
+use iceoryx2::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::error::{ClientError, Result};
+use crate::ipc;
+use crate::subscriber::{Status, SubscribeOptions, Subscriber};
+
+/// The daemon's state, as published on the status service.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct StatusReport {
+    /// The daemon's version (`CARGO_PKG_VERSION`).
+    pub version: String,
+    /// The daemon's process id.
+    pub pid: u32,
+    /// The domain the daemon runs in (`None`: default).
+    pub domain: Option<String>,
+    /// Seconds since the daemon started.
+    pub uptime_s: f64,
+    /// Host `CLOCK_MONOTONIC` when the report was made, nanoseconds.
+    pub host_ns: u64,
+    /// The configured sources.
+    pub sources: Vec<NodeStatus>,
+    /// The configured plugins.
+    pub plugins: Vec<NodeStatus>,
+}
+
+/// One source or plugin.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct NodeStatus {
+    /// The configured name (the `<node>` of its service names).
+    pub name: String,
+    /// The source or plugin kind (`"sim-camera"`, ...).
+    pub kind: String,
+    /// `"starting"`, `"running"`, `"failed"`, `"stopped"` or `"restarting"`.
+    pub state: String,
+    /// The last error, when failed or restarting.
+    pub error: Option<String>,
+    /// How often it was restarted.
+    pub restarts: u64,
+    /// For plugins: the input service.
+    pub input: Option<String>,
+    /// Its output streams.
+    pub streams: Vec<StreamStatus>,
+}
+
+/// One published stream.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct StreamStatus {
+    /// The service name.
+    pub service: String,
+    /// The stream (`"frames"`, `"events"`, ...).
+    pub stream: String,
+    /// Samples published so far.
+    pub published: u64,
+    /// Samples per second (recent).
+    pub rate_hz: f64,
+    /// Payload bytes published so far.
+    pub bytes: u64,
+    /// Payload bytes per second (recent).
+    pub bytes_per_s: f64,
+    /// Elements per second: events per second for `events`, 0 for `frames`.
+    pub elements_per_s: f64,
+    /// Subscribers connected now.
+    pub subscribers: u64,
+    /// Samples dropped for slow subscribers; `None` when iceoryx2 cannot tell.
+    pub drops: Option<u64>,
+    /// Loans that failed (no free shared-memory chunk).
+    pub loan_failures: u64,
+}
+
+/// Reads the daemon's latest status report (the service keeps history 1).
+///
+/// # Errors
+/// [`ClientError::ServiceNotFound`] when no status service appears within `timeout`,
+/// [`ClientError::StatusTimeout`] when it exists but no report arrives,
+/// [`ClientError::StatusDecode`] for invalid JSON.
+pub fn fetch_status(node: &Node<ipc::Service>, timeout: Duration) -> Result<StatusReport> {
+    let start = Instant::now();
+    let options = SubscribeOptions {
+        buffer_size: None,
+        wait_for_service: Some(timeout),
+        retry_interval: Duration::from_millis(50),
+    };
+    let mut subscriber = Subscriber::<Status>::open_named(
+        node,
+        panoptes_proto::status_service_name(),
+        &options,
+        false,
+    )?;
+    let remaining = timeout.saturating_sub(start.elapsed());
+    let Some(mut latest) = subscriber.recv_timeout(remaining)? else {
+        return Err(ClientError::StatusTimeout {
+            domain: ipc::domain_of(node.config()),
+            timeout_s: timeout.as_secs_f64(),
+        });
+    };
+    while let Some(newer) = subscriber.try_recv()? {
+        latest = newer;
+    }
+    Ok(serde_json::from_slice(latest.json())?)
+}

@@ -1,0 +1,43 @@
+//! `[daemon]`: settings of the daemon process itself.
+
+use serde::Deserialize;
+
+use crate::parse::Check;
+
+/// The `[daemon]` table.
+#[derive(Debug, Clone, PartialEq, Eq, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DaemonConfig {
+    /// `status_interval_ms`: period of the status report on `panoptes/daemon/status` (and of
+    /// systemd `STATUS=` lines), milliseconds, 50..=60000. Default 1000.
+    pub status_interval_ms: u32,
+    /// `stats_log_interval_s`: period of the statistics log line, seconds, 0..=3600; 0 turns it
+    /// off. Default 10.
+    pub stats_log_interval_s: u32,
+    /// `log`: a `tracing` filter (`RUST_LOG` syntax, e.g. `"info,panoptes_sim=debug"`).
+    /// Default `"info"`; `RUST_LOG`, when set, wins.
+    pub log: String,
+}
+
+impl Default for DaemonConfig {
+    fn default() -> DaemonConfig {
+        DaemonConfig {
+            status_interval_ms: 1000,
+            stats_log_interval_s: 10,
+            log: "info".to_owned(),
+        }
+    }
+}
+
+impl DaemonConfig {
+    pub(crate) fn validate(&self, check: &mut Check<'_>) {
+        check.range("status_interval_ms", self.status_interval_ms, 50..=60_000);
+        check.range("stats_log_interval_s", self.stats_log_interval_s, 0..=3600);
+        if self.log.trim().is_empty() {
+            check.fail(
+                "log",
+                "must not be empty (use \"info\", \"warn\", \"debug\", ...)",
+            );
+        }
+    }
+}

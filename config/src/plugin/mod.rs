@@ -1,0 +1,98 @@
+//! `[[plugin]]`: nodes that read one stream of another node and publish their own.
+//!
+//! Adding a plugin kind takes the same three steps as a source kind: a module with the kind's
+//! struct (implementing `KindParams` with `CONSUMES = Some(stream)`, and `From<_> for
+//! PluginKind`), a variant of [`PluginKind`] with its arm in [`PluginKind::meta`], and one line
+//! in [`PLUGIN_KINDS`].
+
+mod downscale;
+mod event_frame;
+
+use panoptes_proto::Stream;
+
+pub use downscale::DownscaleConfig;
+pub use event_frame::EventFrameConfig;
+
+use crate::parse::{KindMeta, Registered, register};
+use crate::qos::{Qos, QosTable};
+
+/// Every plugin kind, in the order error messages list them.
+pub(crate) const PLUGIN_KINDS: &[Registered<PluginKind>] = &[
+    register::<DownscaleConfig, PluginKind>(),
+    register::<EventFrameConfig, PluginKind>(),
+];
+
+/// One `[[plugin]]` table.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PluginConfig {
+    /// `name`: unique across sources and plugins; the `<node>` of its service names.
+    pub name: String,
+    /// `enabled` (default true): a disabled plugin is validated but not started.
+    pub enabled: bool,
+    /// `input`: the name of the source or plugin whose [`PluginKind::input_stream`] this plugin
+    /// reads. Validated to exist, to produce that stream, and not to form a cycle.
+    pub input: String,
+    /// `[plugin.qos.<stream>]` tables.
+    pub qos: QosTable,
+    /// `kind` and the kind's own keys.
+    pub kind: PluginKind,
+}
+
+impl PluginConfig {
+    /// The streams this plugin publishes.
+    #[must_use]
+    pub fn streams(&self) -> &'static [Stream] {
+        self.kind.streams()
+    }
+
+    /// The QoS to publish `stream` with: the file's keys over [`Qos::default_for`].
+    #[must_use]
+    pub fn resolved_qos(&self, stream: Stream) -> Qos {
+        self.qos.resolved(stream)
+    }
+}
+
+/// The kind of a plugin and its kind-specific settings.
+///
+/// Deliberately exhaustive: a new kind is a compile error wherever kinds are matched, so the
+/// daemon cannot silently ignore it.
+#[derive(Debug, Clone, PartialEq)]
+pub enum PluginKind {
+    /// `downscale`: frames in, frames out, smaller by an integer factor.
+    Downscale(DownscaleConfig),
+    /// `event-frame`: events in, frames out (an image of the events of each period).
+    EventFrame(EventFrameConfig),
+}
+
+impl PluginKind {
+    /// The `kind = "..."` value (`"downscale"`).
+    #[must_use]
+    pub fn kind_name(&self) -> &'static str {
+        self.meta().kind
+    }
+
+    /// The streams a plugin of this kind publishes.
+    #[must_use]
+    pub fn streams(&self) -> &'static [Stream] {
+        self.meta().produces
+    }
+
+    /// The stream a plugin of this kind reads from its input.
+    #[must_use]
+    pub fn input_stream(&self) -> Stream {
+        // Every registered plugin kind consumes a stream (checked by a unit test).
+        self.meta().consumes.unwrap_or(Stream::Frames)
+    }
+
+    /// Every known plugin kind name.
+    pub fn known_kinds() -> impl Iterator<Item = &'static str> {
+        PLUGIN_KINDS.iter().map(|r| r.meta.kind)
+    }
+
+    fn meta(&self) -> KindMeta {
+        match self {
+            PluginKind::Downscale(_) => KindMeta::of::<DownscaleConfig>(),
+            PluginKind::EventFrame(_) => KindMeta::of::<EventFrameConfig>(),
+        }
+    }
+}

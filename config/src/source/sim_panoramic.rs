@@ -1,0 +1,82 @@
+//! `kind = "sim-panoramic"`: a simulated dual-fisheye panoramic camera.
+
+use panoptes_proto::Stream;
+use serde::Deserialize;
+
+use super::{Pattern, SourceKind};
+use crate::parse::{Check, KindParams};
+
+/// Settings of a `sim-panoramic` source: two fisheye images side by side in one frame.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SimPanoramicConfig {
+    /// `width`, pixels: even, 64..=8192, exactly `2 * height`. Default 3840.
+    pub width: u32,
+    /// `height`, pixels, 32..=4096. Default 1920.
+    pub height: u32,
+    /// `fps`, frames per second, 0.1..=240. Default 30.
+    pub fps: f64,
+    /// `fov_deg`: field of view of each fisheye lens, degrees, 90..=250. Default 195.
+    pub fov_deg: f64,
+    /// `seed` of the procedural scene. Default 1.
+    pub seed: u64,
+    /// `pattern`: `"scene"` (default) or `"test"`.
+    pub pattern: Pattern,
+}
+
+impl Default for SimPanoramicConfig {
+    fn default() -> SimPanoramicConfig {
+        SimPanoramicConfig {
+            width: 3840,
+            height: 1920,
+            fps: 30.0,
+            fov_deg: 195.0,
+            seed: 1,
+            pattern: Pattern::Scene,
+        }
+    }
+}
+
+impl From<SimPanoramicConfig> for SourceKind {
+    fn from(config: SimPanoramicConfig) -> SourceKind {
+        SourceKind::SimPanoramic(config)
+    }
+}
+
+impl KindParams for SimPanoramicConfig {
+    const KIND: &'static str = "sim-panoramic";
+    const PRODUCES: &'static [Stream] = &[Stream::Frames];
+    const CONSUMES: Option<Stream> = None;
+
+    fn validate(&self, check: &mut Check<'_>) {
+        let mut sizes_ok = check.range("width", self.width, 64..=8192);
+        if sizes_ok && !self.width.is_multiple_of(2) {
+            check.fail("width", format!("must be even (got {})", self.width));
+            sizes_ok = false;
+        }
+        sizes_ok &= check.range("height", self.height, 32..=4096);
+        if sizes_ok && u64::from(self.width) != 2 * u64::from(self.height) {
+            if check.has("width") {
+                check.fail(
+                    "width",
+                    format!(
+                        "must equal 2 * height = {} for two side-by-side fisheye images (got {})",
+                        2 * u64::from(self.height),
+                        self.width
+                    ),
+                );
+            } else {
+                check.fail(
+                    "height",
+                    format!(
+                        "must equal width / 2 = {} for two side-by-side fisheye images (got {})",
+                        self.width / 2,
+                        self.height
+                    ),
+                );
+            }
+        }
+        check.range("fps", self.fps, 0.1..=240.0);
+        check.range("fov_deg", self.fov_deg, 90.0..=250.0);
+    }
+}

@@ -1,0 +1,618 @@
+//! Crate-level tests: the shipped files parse; every invalid configuration gives its exact
+//! message.
+
+use std::path::Path;
+
+use panoptes_proto::Stream;
+
+use crate::*;
+
+fn examples_dir() -> std::path::PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("examples")
+}
+
+/// Invalid configurations and the exact first error each gives, as `test.toml`.
+/// Add a line here for every new rule.
+const INVALID: &[(&str, &str)] = &[
+    // Top level.
+    (
+        "bogus = 1\n",
+        "test.toml:1:1: bogus: unknown top-level key `bogus`; expected one of: daemon, source, plugin",
+    ),
+    (
+        "[sources]\nname = \"pano\"\n",
+        "test.toml:1:2: sources: unknown top-level key `sources`; expected one of: daemon, source, plugin",
+    ),
+    (
+        "daemon = 1\n",
+        "test.toml:1:10: daemon: expected a table ([daemon]), found integer",
+    ),
+    (
+        "[source]\nname = \"pano\"\n",
+        "test.toml:1:1: source: expected an array of tables: write [[source]], not [source]",
+    ),
+    (
+        "source = [1]\n",
+        "test.toml:1:11: source[0]: expected a table, found integer",
+    ),
+    // [daemon].
+    (
+        "[daemon]\nlevel = \"debug\"\n",
+        "test.toml:2:1: daemon.level: unknown key `level`; expected one of: status_interval_ms, stats_log_interval_s, log",
+    ),
+    (
+        "[daemon]\nstatus_interval_ms = 10\n",
+        "test.toml:2:22: daemon.status_interval_ms: must be between 50 and 60000 (got 10)",
+    ),
+    (
+        "[daemon]\nstats_log_interval_s = 3601\n",
+        "test.toml:2:24: daemon.stats_log_interval_s: must be between 0 and 3600 (got 3601)",
+    ),
+    (
+        "[daemon]\nlog = 5\n",
+        "test.toml:2:7: daemon.log: invalid type: integer `5`, expected a string",
+    ),
+    // Shared keys of sources and plugins.
+    (
+        "[[source]]\nkind = \"sim-panoramic\"\n",
+        "test.toml:1:1: source[0]: missing key `name`",
+    ),
+    (
+        "[[source]]\nname = \"pano\"\n",
+        "test.toml:1:1: source[0]: missing key `kind` (one of: sim-panoramic, sim-events)",
+    ),
+    (
+        "[[source]]\nname = \"pano\"\nkind = \"webcam\"\n",
+        "test.toml:3:8: source[0].kind: unknown source kind `webcam`; known source kinds: sim-panoramic, sim-events",
+    ),
+    (
+        "[[source]]\nname = \"pano\"\nkind = \"downscale\"\n",
+        "test.toml:3:8: source[0].kind: unknown source kind `downscale` (`downscale` is a plugin kind: declare it under [[plugin]]); known source kinds: sim-panoramic, sim-events",
+    ),
+    (
+        "[[source]]\nname = \"pano\"\nkind = 3\n",
+        "test.toml:3:8: source[0].kind: expected a string, found integer",
+    ),
+    (
+        "[[source]]\nname = 7\nkind = \"sim-panoramic\"\n",
+        "test.toml:2:8: source[0].name: invalid type: integer `7`, expected a string",
+    ),
+    (
+        "[[source]]\nname = \"pano\"\nkind = \"sim-panoramic\"\nenabled = \"yes\"\n",
+        "test.toml:4:11: source[0].enabled: invalid type: string \"yes\", expected a boolean",
+    ),
+    (
+        "[[source]]\nname = \"Pano\"\nkind = \"sim-panoramic\"\n",
+        "test.toml:2:8: source[0].name: invalid name \"Pano\": must match [a-z0-9][a-z0-9_-]{0,62} (lowercase letters, digits, `_`, `-`; at most 63 characters)",
+    ),
+    (
+        "[[source]]\nname = \"daemon\"\nkind = \"sim-panoramic\"\n",
+        "test.toml:2:8: source[0].name: the name `daemon` is reserved for the daemon's own services",
+    ),
+    (
+        "[[source]]\nname = \"pano\"\nkind = \"sim-panoramic\"\n[[source]]\nname = \"pano\"\nkind = \"sim-events\"\n",
+        "test.toml:5:8: source[1].name: duplicate name `pano`: already used by source[0] (names are unique across sources and plugins)",
+    ),
+    (
+        "[[source]]\nname = \"pano\"\nkind = \"sim-panoramic\"\n[[plugin]]\nname = \"pano\"\nkind = \"downscale\"\ninput = \"pano\"\n",
+        "test.toml:5:8: plugin[0].name: duplicate name `pano`: already used by source[0] (names are unique across sources and plugins)",
+    ),
+    // Kind-specific keys.
+    (
+        "[[source]]\nname = \"pano\"\nkind = \"sim-panoramic\"\nfsp = 30\n",
+        "test.toml:4:1: source[0].fsp: unknown key `fsp`; expected one of: name, kind, enabled, qos, width, height, fps, fov_deg, seed, pattern",
+    ),
+    (
+        "[[source]]\nname = \"pano\"\nkind = \"sim-panoramic\"\ninput = \"dvs\"\n",
+        "test.toml:4:1: source[0].input: unknown key `input`; expected one of: name, kind, enabled, qos, width, height, fps, fov_deg, seed, pattern",
+    ),
+    (
+        "[[source]]\nname = \"pano\"\nkind = \"sim-panoramic\"\nfps = \"fast\"\n",
+        "test.toml:4:7: source[0].fps: invalid type: string \"fast\", expected f64",
+    ),
+    (
+        "[[source]]\nname = \"pano\"\nkind = \"sim-panoramic\"\nfov_deg = 300\n",
+        "test.toml:4:11: source[0].fov_deg: must be between 90 and 250 (got 300)",
+    ),
+    (
+        "[[source]]\nname = \"pano\"\nkind = \"sim-panoramic\"\nwidth = 1000\nheight = 512\n",
+        "test.toml:4:9: source[0].width: must equal 2 * height = 1024 for two side-by-side fisheye images (got 1000)",
+    ),
+    (
+        "[[source]]\nname = \"pano\"\nkind = \"sim-panoramic\"\nwidth = 1025\nheight = 512\n",
+        "test.toml:4:9: source[0].width: must be even (got 1025)",
+    ),
+    (
+        "[[source]]\nname = \"pano\"\nkind = \"sim-panoramic\"\nheight = 1000\n",
+        "test.toml:4:10: source[0].height: must equal width / 2 = 1920 for two side-by-side fisheye images (got 1000)",
+    ),
+    (
+        "[[source]]\nname = \"pano\"\nkind = \"sim-panoramic\"\npattern = \"stripes\"\n",
+        "test.toml:4:11: source[0].pattern: unknown variant `stripes`, expected `scene` or `test`",
+    ),
+    (
+        "[[source]]\nname = \"pano\"\nkind = \"sim-panoramic\"\nseed = -1\n",
+        "test.toml:4:8: source[0].seed: invalid value: integer `-1`, expected u64",
+    ),
+    (
+        "[[source]]\nname = \"dvs\"\nkind = \"sim-events\"\nwidth = 0\n",
+        "test.toml:4:9: source[0].width: must be between 1 and 4096 (got 0)",
+    ),
+    (
+        "[[source]]\nname = \"dvs\"\nkind = \"sim-events\"\nwidth = 70000\n",
+        "test.toml:4:9: source[0].width: invalid value: integer `70000`, expected u16",
+    ),
+    (
+        "[[source]]\nname = \"dvs\"\nkind = \"sim-events\"\nrate_mev_s = 100\n",
+        "test.toml:4:14: source[0].rate_mev_s: must be between 0.1 and 50 (got 100)",
+    ),
+    (
+        "[[source]]\nname = \"dvs\"\nkind = \"sim-events\"\nmax_packet_events = 20000000\n",
+        "test.toml:4:21: source[0].max_packet_events: must be between 1 and 16777216 (got 20000000)",
+    ),
+    // Plugins.
+    (
+        "[[source]]\nname = \"pano\"\nkind = \"sim-panoramic\"\n[[plugin]]\nname = \"small\"\nkind = \"downscale\"\n",
+        "test.toml:4:1: plugin[0]: missing key `input` (the name of the source or plugin to read)",
+    ),
+    (
+        "[[source]]\nname = \"pano\"\nkind = \"sim-panoramic\"\n[[plugin]]\nname = \"small\"\nkind = \"downscale\"\ninput = \"panorama\"\n",
+        "test.toml:7:9: plugin[0].input: no source or plugin is named `panorama` (defined: pano)",
+    ),
+    (
+        "[[source]]\nname = \"dvs\"\nkind = \"sim-events\"\n[[plugin]]\nname = \"small\"\nkind = \"downscale\"\ninput = \"dvs\"\n",
+        "test.toml:7:9: plugin[0].input: input `dvs` (sim-events) produces events, but `downscale` needs frames",
+    ),
+    (
+        "[[source]]\nname = \"pano\"\nkind = \"sim-panoramic\"\n[[plugin]]\nname = \"image\"\nkind = \"event-frame\"\ninput = \"pano\"\n",
+        "test.toml:7:9: plugin[0].input: input `pano` (sim-panoramic) produces frames, but `event-frame` needs events",
+    ),
+    (
+        "[[plugin]]\nname = \"loop\"\nkind = \"downscale\"\ninput = \"loop\"\n",
+        "test.toml:4:9: plugin[0].input: plugin `loop` cannot read its own output",
+    ),
+    (
+        "[[plugin]]\nname = \"a\"\nkind = \"downscale\"\ninput = \"b\"\n[[plugin]]\nname = \"b\"\nkind = \"downscale\"\ninput = \"a\"\n",
+        "test.toml:4:9: plugin[0].input: input cycle: a -> b -> a",
+    ),
+    (
+        "[[source]]\nname = \"pano\"\nkind = \"sim-panoramic\"\n[[plugin]]\nname = \"small\"\nkind = \"downscale\"\ninput = \"pano\"\nfactor = 1\n",
+        "test.toml:8:10: plugin[0].factor: must be between 2 and 16 (got 1)",
+    ),
+    (
+        "[[source]]\nname = \"dvs\"\nkind = \"sim-events\"\n[[plugin]]\nname = \"image\"\nkind = \"event-frame\"\ninput = \"dvs\"\nperiod_us = 50\n",
+        "test.toml:8:13: plugin[0].period_us: must be between 100 and 10000000 (got 50)",
+    ),
+    (
+        "[[plugin]]\nname = \"x\"\nkind = \"sim-events\"\ninput = \"y\"\n",
+        "test.toml:3:8: plugin[0].kind: unknown plugin kind `sim-events` (`sim-events` is a source kind: declare it under [[source]]); known plugin kinds: downscale, event-frame",
+    ),
+    // QoS.
+    (
+        "[[source]]\nname = \"pano\"\nkind = \"sim-panoramic\"\n[source.qos.events]\nbuffer = 4\n",
+        "test.toml:4:13: source[0].qos.events: QoS for `events`, which kind `sim-panoramic` does not produce (it produces: frames)",
+    ),
+    (
+        "[[source]]\nname = \"pano\"\nkind = \"sim-panoramic\"\n[source.qos.frames]\nbuffer = 0\n",
+        "test.toml:5:10: source[0].qos.frames.buffer: must be between 1 and 1024 (got 0)",
+    ),
+    (
+        "[[source]]\nname = \"pano\"\nkind = \"sim-panoramic\"\n[source.qos.frames]\nmax_subscribers = 65\n",
+        "test.toml:5:19: source[0].qos.frames.max_subscribers: must be between 1 and 64 (got 65)",
+    ),
+    (
+        "[[source]]\nname = \"pano\"\nkind = \"sim-panoramic\"\n[source.qos.frames]\noverflow = \"drop\"\n",
+        "test.toml:5:12: source[0].qos.frames.overflow: unknown variant `drop`, expected `drop-oldest` or `drop-newest`",
+    ),
+    (
+        "[[source]]\nname = \"pano\"\nkind = \"sim-panoramic\"\n[source.qos.video]\nbuffer = 4\n",
+        "test.toml:4:13: source[0].qos.video: unknown stream `video`; expected one of: frames, events, raw, imu, triggers",
+    ),
+    (
+        "[[source]]\nname = \"pano\"\nkind = \"sim-panoramic\"\n[source.qos.frames]\nsize = 4\n",
+        "test.toml:5:1: source[0].qos.frames.size: unknown key `size`; expected one of: max_subscribers, buffer, history, max_loaned, overflow",
+    ),
+    (
+        "[[source]]\nname = \"pano\"\nkind = \"sim-panoramic\"\nqos = 5\n",
+        "test.toml:4:7: source[0].qos: expected a table of per-stream QoS ([source.qos.frames], ...), found integer",
+    ),
+    (
+        "[[source]]\nname = \"pano\"\nkind = \"sim-panoramic\"\n[[plugin]]\nname = \"small\"\nkind = \"downscale\"\ninput = \"pano\"\nqos = { events = { buffer = 2 } }\n",
+        "test.toml:8:9: plugin[0].qos.events: QoS for `events`, which kind `downscale` does not produce (it produces: frames)",
+    ),
+    // Syntax.
+    (
+        "[[source]]\nname = \"pano\"\nkind = \"sim-panoramic\"\nfps = 30 30\n",
+        "test.toml:4:7: source[0].fps: string values must be quoted, expected literal string",
+    ),
+    (
+        "[[source]]\nname = \"pano\"\nkind = \"sim-panoramic\"\nname = \"again\"\n",
+        "test.toml:4:1: source[0].name: duplicate key",
+    ),
+    (
+        "[[source]\nname = \"pano\"\n",
+        "test.toml:1:10: source[0]: unclosed array table, expected `]`",
+    ),
+    (
+        "fps = \n",
+        "test.toml:1:7: fps: string values must be quoted, expected literal string",
+    ),
+    (
+        "[daemon]\nlog = \"info\"\nlog = \"debug\"\n",
+        "test.toml:3:1: daemon.log: duplicate key",
+    ),
+    (
+        "[daemon]\n[daemon]\n",
+        "test.toml:2:2: daemon: duplicate key",
+    ),
+    (
+        "[[source]]\nname = \"pano\"\nkind = \"sim-panoramic\"\n[[source]\nname = \"dvs\"\n",
+        "test.toml:4:10: source[1]: unclosed array table, expected `]`",
+    ),
+    (
+        "[[source]]\nname = \"pano\"\nkind = \"sim-panoramic\"\nenabled = \"yes\"\n[[plugin]]\nname = \"small\"\nkind = \"downscale\"\ninput = \"pano\"\n",
+        "test.toml:4:11: source[0].enabled: invalid type: string \"yes\", expected a boolean",
+    ),
+    (
+        "[[plugin]]\nname = \"small\"\nkind = \"downscale\"\ninput = \"pano\"\n[[source]]\nname = \"pano\"\nkind = \"sim-panoramic\"\nwidth = \"big\"\n",
+        "test.toml:8:9: source[0].width: invalid type: string \"big\", expected u32",
+    ),
+    (
+        "key = \"unterminated\n",
+        "test.toml:1:20: key: invalid basic string, expected `\"`",
+    ),
+    (
+        "a = [1, 2\n",
+        "test.toml:1:10: a: unclosed array, expected `]`",
+    ),
+    (
+        "= 1\n",
+        "test.toml:1:1: <toml>: unquoted keys cannot be empty, expected letters, numbers, `-`, `_`",
+    ),
+    // Inline tables and ordering.
+    (
+        "source = [{ name = \"pano\", kind = \"sim-panoramic\", fps = 0 }]\n",
+        "test.toml:1:58: source[0].fps: must be between 0.1 and 240 (got 0)",
+    ),
+    (
+        "[[source]]\nname = \"pano\"\nkind = \"sim-panoramic\"\nfps = 0\n[daemon]\nstatus_interval_ms = 1\n",
+        "test.toml:4:7: source[0].fps: must be between 0.1 and 240 (got 0)",
+    ),
+];
+
+#[test]
+fn invalid_configurations_give_exact_messages() {
+    let mut failures = Vec::new();
+    for (i, (text, expected)) in INVALID.iter().enumerate() {
+        let got = match Config::from_str(text, "test.toml") {
+            Ok(_) => "<accepted>".to_owned(),
+            Err(e) => e.to_string(),
+        };
+        if got != *expected {
+            failures.push(format!(
+                "case {i}:\n{text}\n  expected: {expected}\n  got:      {got}"
+            ));
+        }
+    }
+    assert!(failures.is_empty(), "{}", failures.join("\n\n"));
+}
+
+fn parse(text: &str) -> Config {
+    match Config::from_str(text, "test.toml") {
+        Ok(config) => config,
+        Err(e) => panic!("{e}"),
+    }
+}
+
+#[test]
+fn builtin_default_is_the_documented_setup() {
+    let config = Config::builtin();
+    assert_eq!(config.origin, "<built-in>");
+    assert_eq!(config.daemon, DaemonConfig::default());
+    let names: Vec<&str> = config.sources.iter().map(|s| s.name.as_str()).collect();
+    assert_eq!(names, ["pano", "dvs"]);
+    let names: Vec<&str> = config.plugins.iter().map(|p| p.name.as_str()).collect();
+    assert_eq!(names, ["pano-preview", "dvs-frame"]);
+
+    // The values the file spells out are the code's defaults, so the comments are the truth.
+    let pano = config.source("pano").expect("pano");
+    assert_eq!(
+        pano.kind,
+        SourceKind::SimPanoramic(SimPanoramicConfig::default())
+    );
+    assert_eq!(pano.streams(), [Stream::Frames]);
+    let dvs = config.source("dvs").expect("dvs");
+    assert_eq!(dvs.kind, SourceKind::SimEvents(SimEventsConfig::default()));
+    assert_eq!(dvs.streams(), [Stream::Events]);
+    for source in &config.sources {
+        assert!(source.enabled);
+        for &stream in source.streams() {
+            assert_eq!(source.resolved_qos(stream), Qos::default_for(stream));
+        }
+    }
+
+    let preview = config.plugin("pano-preview").expect("pano-preview");
+    assert_eq!(preview.input, "pano");
+    assert_eq!(
+        preview.kind,
+        PluginKind::Downscale(DownscaleConfig { factor: 4 })
+    );
+    assert_eq!(preview.kind.input_stream(), Stream::Frames);
+    let frame = config.plugin("dvs-frame").expect("dvs-frame");
+    assert_eq!(frame.input, "dvs");
+    assert_eq!(
+        frame.kind,
+        PluginKind::EventFrame(EventFrameConfig::default())
+    );
+    assert_eq!(frame.kind.input_stream(), Stream::Events);
+    assert_eq!(frame.streams(), [Stream::Frames]);
+    assert_eq!(
+        frame.resolved_qos(Stream::Frames),
+        Qos::default_for(Stream::Frames)
+    );
+}
+
+#[test]
+fn every_example_parses() {
+    let mut count = 0;
+    for entry in std::fs::read_dir(examples_dir()).expect("examples/") {
+        let path = entry.expect("entry").path();
+        if path.extension().is_some_and(|e| e == "toml") {
+            if let Err(e) = Config::from_file(&path) {
+                panic!("{e}");
+            }
+            count += 1;
+        }
+    }
+    assert!(count >= 3, "only {count} examples");
+
+    let test = Config::from_file(examples_dir().join("test-pattern.toml")).expect("parses");
+    assert!(test.origin.ends_with("test-pattern.toml"));
+    let SourceKind::SimPanoramic(pano) = &test.sources[0].kind else {
+        panic!("pano is not sim-panoramic");
+    };
+    assert_eq!(
+        (pano.width, pano.height, pano.fps, pano.pattern),
+        (1024, 512, 30.0, Pattern::Test)
+    );
+    let SourceKind::SimEvents(dvs) = &test.sources[1].kind else {
+        panic!("dvs is not sim-events");
+    };
+    assert_eq!(
+        (dvs.width, dvs.height, dvs.pattern),
+        (346, 260, Pattern::Test)
+    );
+
+    let evk = Config::from_file(examples_dir().join("event-camera-1280.toml")).expect("parses");
+    let SourceKind::SimEvents(evk) = &evk.sources[0].kind else {
+        panic!("not sim-events");
+    };
+    assert_eq!(
+        (evk.width, evk.height, evk.rate_mev_s, evk.packet_us),
+        (1280, 720, 20.0, 1000)
+    );
+}
+
+#[test]
+fn default_toml_documents_every_key() {
+    let documented = |key: &str| {
+        DEFAULT_TOML.lines().any(|line| {
+            let line = line.trim_start_matches(['#', ' ']);
+            line.starts_with(&format!("{key} =")) || line.starts_with(&format!("{key} "))
+        })
+    };
+    let mut keys: Vec<&str> = vec!["name", "kind", "enabled", "input"];
+    keys.extend(crate::parse::fields_of::<DaemonConfig>());
+    keys.extend(crate::parse::fields_of::<QosConfig>());
+    for registered in crate::source::SOURCE_KINDS {
+        keys.extend((registered.fields)());
+        assert!(
+            DEFAULT_TOML.contains(registered.meta.kind),
+            "{}",
+            registered.meta.kind
+        );
+    }
+    for registered in crate::plugin::PLUGIN_KINDS {
+        keys.extend((registered.fields)());
+        assert!(
+            DEFAULT_TOML.contains(registered.meta.kind),
+            "{}",
+            registered.meta.kind
+        );
+    }
+    assert!(keys.len() > 25, "{keys:?}");
+    for key in keys {
+        assert!(
+            documented(key),
+            "`{key}` is not documented in examples/default.toml"
+        );
+    }
+}
+
+#[test]
+fn registries_are_consistent() {
+    let mut kinds = Vec::new();
+    for r in crate::source::SOURCE_KINDS {
+        assert_eq!(
+            r.meta.consumes, None,
+            "source kind {} consumes",
+            r.meta.kind
+        );
+        assert!(!r.meta.produces.is_empty());
+        kinds.push(r.meta.kind);
+    }
+    for r in crate::plugin::PLUGIN_KINDS {
+        assert!(
+            r.meta.consumes.is_some(),
+            "plugin kind {} consumes nothing",
+            r.meta.kind
+        );
+        assert!(!r.meta.produces.is_empty());
+        kinds.push(r.meta.kind);
+    }
+    let count = kinds.len();
+    kinds.sort_unstable();
+    kinds.dedup();
+    assert_eq!(
+        kinds.len(),
+        count,
+        "kind names must be unique across sources and plugins"
+    );
+    assert_eq!(
+        SourceKind::known_kinds().collect::<Vec<_>>(),
+        ["sim-panoramic", "sim-events"]
+    );
+    assert_eq!(
+        PluginKind::known_kinds().collect::<Vec<_>>(),
+        ["downscale", "event-frame"]
+    );
+}
+
+#[test]
+fn no_iceoryx2_toml_under_config() {
+    // iceoryx2 reads ./config/iceoryx2.toml relative to the working directory: a file of that
+    // name here would silently reconfigure every process started from the workspace root.
+    fn walk(dir: &Path, found: &mut Vec<std::path::PathBuf>) {
+        for entry in std::fs::read_dir(dir).expect("readable") {
+            let path = entry.expect("entry").path();
+            if path.is_dir() {
+                walk(&path, found);
+            } else if path.file_name().is_some_and(|n| n == "iceoryx2.toml") {
+                found.push(path);
+            }
+        }
+    }
+    let mut found = Vec::new();
+    walk(Path::new(env!("CARGO_MANIFEST_DIR")), &mut found);
+    assert!(found.is_empty(), "remove {found:?}");
+}
+
+#[test]
+fn all_errors_are_collected_in_file_order() {
+    let text = "\
+[[plugin]]
+name = \"small\"
+kind = \"downscale\"
+input = \"pano\"
+factor = 99
+
+[[source]]
+name = \"pano\"
+kind = \"sim-panoramic\"
+enabled = \"yes\"
+
+[daemon]
+status_interval_ms = 1
+";
+    let errors = Config::from_str_all(text, "many.toml").expect_err("invalid");
+    let lines: Vec<String> = errors.iter().map(ToString::to_string).collect();
+    assert_eq!(
+        lines,
+        [
+            "many.toml:5:10: plugin[0].factor: must be between 2 and 16 (got 99)",
+            "many.toml:10:11: source[0].enabled: invalid type: string \"yes\", expected a boolean",
+            "many.toml:13:22: daemon.status_interval_ms: must be between 50 and 60000 (got 1)",
+        ]
+    );
+    assert_eq!(errors[0].kind, ErrorKind::Invalid);
+    assert_eq!(errors[1].kind, ErrorKind::Schema);
+    let first = Config::from_str(text, "many.toml").expect_err("invalid");
+    assert_eq!(first, errors[0]);
+    assert_eq!(
+        (
+            first.file.as_str(),
+            first.line,
+            first.column,
+            first.key_path.as_str()
+        ),
+        ("many.toml", 5, 10, "plugin[0].factor")
+    );
+    assert_eq!(first.reason, "must be between 2 and 16 (got 99)");
+}
+
+#[test]
+fn syntax_errors_are_classified() {
+    let e = Config::from_str("a = [1, 2\n", "x.toml").expect_err("invalid");
+    assert_eq!(e.kind, ErrorKind::Syntax);
+}
+
+#[test]
+fn unreadable_file_names_the_file() {
+    let e = Config::from_file("/nonexistent/panoptes.toml").expect_err("missing");
+    assert_eq!(e.kind, ErrorKind::Read);
+    assert_eq!(e.file, "/nonexistent/panoptes.toml");
+    assert!(
+        e.to_string()
+            .starts_with("/nonexistent/panoptes.toml:1:1: <file>: cannot read the file: "),
+        "{e}"
+    );
+}
+
+#[test]
+fn minimal_and_empty_configs() {
+    let empty = parse("");
+    assert!(empty.sources.is_empty() && empty.plugins.is_empty());
+    assert_eq!(empty.daemon, DaemonConfig::default());
+
+    let config = parse("[[source]]\nname = \"s\"\nkind = \"sim-events\"\nenabled = false\n");
+    assert!(!config.sources[0].enabled);
+    assert_eq!(
+        config.sources[0].kind,
+        SourceKind::SimEvents(SimEventsConfig::default())
+    );
+    assert_eq!(config.sources[0].kind.kind_name(), "sim-events");
+}
+
+#[test]
+fn qos_overrides_resolve_per_key() {
+    let config = parse(
+        "[[source]]\nname = \"dvs\"\nkind = \"sim-events\"\n\
+         [source.qos.events]\nbuffer = 1024\noverflow = \"drop-oldest\"\n",
+    );
+    let dvs = &config.sources[0];
+    assert_eq!(dvs.qos.frames, None);
+    assert_eq!(
+        dvs.resolved_qos(Stream::Events),
+        Qos {
+            max_subscribers: 8,
+            buffer: 1024,
+            history: 0,
+            max_loaned: 4,
+            overflow: Overflow::DropOldest,
+        }
+    );
+}
+
+#[test]
+fn plugins_start_after_their_inputs() {
+    let config = parse(
+        "[[plugin]]\nname = \"c\"\nkind = \"downscale\"\ninput = \"b\"\n\
+         [[plugin]]\nname = \"b\"\nkind = \"downscale\"\ninput = \"a\"\n\
+         [[plugin]]\nname = \"d\"\nkind = \"event-frame\"\ninput = \"dvs\"\n\
+         [[plugin]]\nname = \"a\"\nkind = \"downscale\"\ninput = \"pano\"\n\
+         [[source]]\nname = \"pano\"\nkind = \"sim-panoramic\"\n\
+         [[source]]\nname = \"dvs\"\nkind = \"sim-events\"\n",
+    );
+    let order: Vec<&str> = config
+        .plugins_in_order()
+        .iter()
+        .map(|p| p.name.as_str())
+        .collect();
+    assert_eq!(order, ["a", "b", "c", "d"]);
+}
+
+#[test]
+fn columns_count_characters() {
+    // `é` is two bytes but one column: `fps`'s value is at character column 55.
+    let text = "source = [{ name = \"é\", kind = \"sim-panoramic\", fps = 0 }]\n";
+    let errors = Config::from_str_all(text, "u.toml").expect_err("invalid");
+    let lines: Vec<String> = errors.iter().map(ToString::to_string).collect();
+    assert_eq!(
+        lines,
+        [
+            "u.toml:1:20: source[0].name: invalid name \"é\": must match [a-z0-9][a-z0-9_-]{0,62} \
+             (lowercase letters, digits, `_`, `-`; at most 63 characters)",
+            "u.toml:1:55: source[0].fps: must be between 0.1 and 240 (got 0)",
+        ]
+    );
+}

@@ -1,0 +1,72 @@
+//! Plugins: in-process consumers of one stream that publish streams of their own.
+//!
+//! A plugin is built once from its config and the description of its input stream
+//! ([`build`]; all allocation happens here). The runtime then subscribes to the input on the
+//! plugin's own thread and calls [`Plugin::process`] with each borrowed input sample; the
+//! plugin writes its results straight into loaned output samples. Stopping a plugin is dropping
+//! it. A plugin that panics is contained and rebuilt by the runtime's supervisor.
+
+pub mod downscale;
+pub mod event_frame;
+
+use panoptes_config::{PluginConfig, PluginKind};
+use panoptes_proto::{Event, EventPacketHeader, FrameHeader, Stream};
+
+use crate::publish::{PublishError, StreamSpec};
+use crate::source::Outputs;
+
+/// A plugin failed.
+#[derive(Debug, thiserror::Error)]
+pub enum PluginError {
+    /// The plugin cannot work on this input.
+    #[error("unsupported input: {0}")]
+    Input(String),
+    /// Publishing failed.
+    #[error(transparent)]
+    Publish(#[from] PublishError),
+}
+
+/// One borrowed input sample (lives in shared memory for the duration of the call).
+#[derive(Debug, Clone, Copy)]
+pub enum Input<'a> {
+    /// A frame.
+    Frame {
+        /// Its header.
+        header: &'a FrameHeader,
+        /// Its bytes (`payload_len` of them).
+        data: &'a [u8],
+    },
+    /// An event packet.
+    Events {
+        /// Its header.
+        header: &'a EventPacketHeader,
+        /// Its events.
+        events: &'a [Event],
+    },
+}
+
+/// An in-process consumer of one stream.
+pub trait Plugin: Send {
+    /// The streams this plugin publishes.
+    fn outputs(&self) -> Vec<StreamSpec>;
+
+    /// Processes one input sample, publishing zero or more outputs. Must not allocate.
+    fn process(&mut self, input: Input<'_>, out: &mut Outputs) -> Result<(), PluginError>;
+}
+
+/// The stream a plugin kind consumes.
+#[must_use]
+pub fn input_stream(kind: &PluginKind) -> Stream {
+    match kind {
+        PluginKind::Downscale(_) => Stream::Frames,
+        PluginKind::EventFrame(_) => Stream::Events,
+    }
+}
+
+/// Builds the plugin a config entry describes, for an input described by `input`.
+pub fn build(config: &PluginConfig, input: &StreamSpec) -> Result<Box<dyn Plugin>, PluginError> {
+    Ok(match &config.kind {
+        PluginKind::Downscale(c) => Box::new(downscale::Downscale::new(c, input)?),
+        PluginKind::EventFrame(c) => Box::new(event_frame::EventFrame::new(c, input)?),
+    })
+}

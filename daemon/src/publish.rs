@@ -1,0 +1,388 @@
+//! Publishing: the only module of the daemon that creates iceoryx2 publishers.
+//!
+//! Every stream is a pub/sub service `panoptes/<node>/<stream>` with a `#[repr(C)]` user header
+//! and a slice payload, plus an event service of the same name for wake-ups. The hot path is
+//! loan -> write in place -> send -> notify, with no heap allocation: [`StreamPublisher::loan`]
+//! hands out a [`Loan`] that points straight into shared memory, and [`Loan::send`] stamps the
+//! header (sequence number, publish time, length), sends and notifies.
+
+use std::mem::MaybeUninit;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+
+use iceoryx2::node::Node;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::update_connections::UpdateConnections as _;
+use iceoryx2::port::{BackpressureAction, LoanError, SendError};
+use iceoryx2::prelude::*;
+use iceoryx2::sample_mut_uninit::SampleMutUninit;
+use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
+use panoptes_config::{Overflow, Qos};
+use panoptes_proto::{
+    Event, EventPacketHeader, FrameHeader, ImuSample, RawPacketHeader, StatusHeader, Stream,
+    Trigger,
+};
+
+use crate::clock::monotonic_ns;
+
+/// Plain-old-data payload elements: every bit pattern is a valid value.
+///
+/// This is what makes it sound to hand shared memory to writers as initialised `T`: the bytes
+/// of a POSIX shared-memory mapping always have defined values (the kernel zero-fills new pages
+/// and nothing ever de-initialises them), so a `T` for which every bit pattern is valid can be
+/// read from them at any time, written or not.
+pub trait Pod: Copy + core::fmt::Debug + ZeroCopySend + 'static {}
+impl Pod for u8 {}
+impl Pod for Event {}
+impl Pod for ImuSample {}
+impl Pod for Trigger {}
+
+/// A wire header the publisher stamps on send.
+pub trait WireHeader: Copy + Default + core::fmt::Debug + ZeroCopySend + 'static {
+    /// Writes the sequence number, publish time and payload length.
+    fn stamp(&mut self, seq: u64, host_ns: u64, len: u64);
+}
+
+impl WireHeader for FrameHeader {
+    fn stamp(&mut self, seq: u64, host_ns: u64, len: u64) {
+        self.seq = seq;
+        self.host_ns = host_ns;
+        self.payload_len = len;
+    }
+}
+impl WireHeader for EventPacketHeader {
+    fn stamp(&mut self, seq: u64, host_ns: u64, len: u64) {
+        self.seq = seq;
+        self.host_ns = host_ns;
+        self.count = len;
+    }
+}
+impl WireHeader for RawPacketHeader {
+    fn stamp(&mut self, seq: u64, host_ns: u64, len: u64) {
+        self.seq = seq;
+        self.host_ns = host_ns;
+        self.len = len;
+    }
+}
+impl WireHeader for StatusHeader {
+    fn stamp(&mut self, seq: u64, host_ns: u64, len: u64) {
+        self.seq = seq;
+        self.host_ns = host_ns;
+        self.len = len;
+    }
+}
+
+/// Counters of one stream, shared with the status reporter (lock-free).
+#[derive(Debug, Default)]
+pub struct StreamStats {
+    /// Samples sent.
+    pub published: AtomicU64,
+    /// Payload bytes sent.
+    pub bytes: AtomicU64,
+    /// Payload elements sent (events for event streams, frames for frame streams).
+    pub elements: AtomicU64,
+    /// Deliveries discarded because a subscriber's buffer was full (drop-newest streams only).
+    pub drops: AtomicU64,
+    /// Loans that failed (no free sample: subscribers hold too many).
+    pub loan_failures: AtomicU64,
+    /// Subscribers connected at the last send.
+    pub subscribers: AtomicU64,
+    /// Whether `drops` is exact for this stream (drop-newest overflow). With drop-oldest,
+    /// iceoryx2 overwrites a slow subscriber's oldest sample without telling the publisher;
+    /// subscribers then see the loss as a gap in sequence numbers.
+    pub drops_counted: bool,
+}
+
+/// Failure to create a stream's services or ports (startup path, carries context).
+#[derive(Debug, thiserror::Error)]
+pub enum CreateError {
+    /// The service name is not a valid iceoryx2 service name.
+    #[error("invalid service name {0:?}")]
+    Name(String),
+    /// The pub/sub or event service could not be created or opened.
+    #[error(
+        "cannot create or open service {service}: {reason} (another panoptesd in this domain, or \
+         subscribers still holding a service created with other settings?)"
+    )]
+    Service {
+        /// Service name.
+        service: String,
+        /// iceoryx2's error.
+        reason: String,
+    },
+    /// A publisher or notifier could not be created.
+    #[error(
+        "cannot create a publisher on {service}: {reason} (is another panoptesd running in this domain?)"
+    )]
+    Port {
+        /// Service name.
+        service: String,
+        /// iceoryx2's error.
+        reason: String,
+    },
+}
+
+/// Failure on the hot path (`Copy`, no allocation).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum PublishError {
+    /// No sample could be loaned.
+    #[error("loan failed: {0}")]
+    Loan(LoanError),
+    /// The sample could not be sent.
+    #[error("send failed: {0}")]
+    Send(SendError),
+}
+
+/// Everything needed to create a stream.
+#[derive(Debug, Clone)]
+pub struct StreamSpec {
+    /// Which stream.
+    pub stream: Stream,
+    /// Largest payload in elements (bytes for frames/raw, events for events), used to size the
+    /// shared memory up front.
+    pub max_len: u64,
+    /// Sensor or image width (informational, for plugins consuming this stream).
+    pub width: u32,
+    /// Sensor or image height.
+    pub height: u32,
+    /// Pixel format code for frame streams.
+    pub pixel_format: u32,
+}
+
+/// A publisher of one stream: `[T]` payload with header `H`.
+#[derive(Debug)]
+pub struct StreamPublisher<T: Pod, H: WireHeader> {
+    service_name: String,
+    factory: PubSubFactory<ipc::Service, [T], H>,
+    publisher: Publisher<ipc::Service, [T], H>,
+    notifier: Notifier<ipc::Service>,
+    stats: Arc<StreamStats>,
+    seq: u64,
+}
+
+/// Frames: `[u8]` + [`FrameHeader`].
+pub type FramePublisher = StreamPublisher<u8, FrameHeader>;
+/// Events: `[Event]` + [`EventPacketHeader`].
+pub type EventPublisher = StreamPublisher<Event, EventPacketHeader>;
+/// Raw sensor words: `[u8]` + [`RawPacketHeader`].
+pub type RawPublisher = StreamPublisher<u8, RawPacketHeader>;
+/// IMU samples.
+pub type ImuPublisher = StreamPublisher<ImuSample, EventPacketHeader>;
+/// Trigger edges.
+pub type TriggerPublisher = StreamPublisher<Trigger, EventPacketHeader>;
+/// The daemon status (JSON bytes).
+pub type StatusPublisher = StreamPublisher<u8, StatusHeader>;
+
+impl<T: Pod, H: WireHeader> StreamPublisher<T, H> {
+    /// Creates (or re-opens, after a restart under live subscribers) the service `name` with
+    /// `qos`, its event service, a publisher sized for `max_len` elements and a notifier.
+    pub fn create(
+        node: &Node<ipc::Service>,
+        name: &str,
+        qos: &Qos,
+        max_len: u64,
+    ) -> Result<Self, CreateError> {
+        let service_name: ServiceName = name
+            .try_into()
+            .map_err(|_| CreateError::Name(name.to_owned()))?;
+        let svc_err = |e: &dyn core::fmt::Debug| CreateError::Service {
+            service: name.to_owned(),
+            reason: format!("{e:?}"),
+        };
+        let port_err = |e: &dyn core::fmt::Debug| CreateError::Port {
+            service: name.to_owned(),
+            reason: format!("{e:?}"),
+        };
+        let factory = node
+            .service_builder(&service_name)
+            .publish_subscribe::<[T]>()
+            .user_header::<H>()
+            .max_publishers(1)
+            .max_subscribers(qos.max_subscribers)
+            .subscriber_max_buffer_size(qos.buffer)
+            .subscriber_max_borrowed_samples(qos.buffer.clamp(1, 4))
+            .history_size(qos.history)
+            .enable_safe_overflow(qos.overflow == Overflow::DropOldest)
+            .open_or_create()
+            .map_err(|e| svc_err(&e))?;
+        let stats = Arc::new(StreamStats {
+            drops_counted: qos.overflow == Overflow::DropNewest,
+            ..StreamStats::default()
+        });
+        let mut builder = factory
+            .publisher_builder()
+            .initial_max_slice_len(max_len.max(1) as usize)
+            .allocation_strategy(AllocationStrategy::PowerOfTwo)
+            .max_loaned_samples(qos.max_loaned);
+        if qos.overflow == Overflow::DropNewest {
+            // A full subscriber buffer: discard this delivery for that subscriber only and count
+            // it, so drops are exact and the publisher never blocks.
+            let drops = Arc::clone(&stats);
+            builder = builder
+                .backpressure_strategy(BackpressureStrategy::DiscardData)
+                .set_backpressure_handler(move |_info: &iceoryx2::port::BackpressureInfo| {
+                    drops.drops.fetch_add(1, Ordering::Relaxed);
+                    BackpressureAction::DiscardData
+                });
+        }
+        let publisher = builder.create().map_err(|e| port_err(&e))?;
+        let event = node
+            .service_builder(&service_name)
+            .event()
+            .open_or_create()
+            .map_err(|e| svc_err(&e))?;
+        let notifier = event
+            .notifier_builder()
+            .create()
+            .map_err(|e| port_err(&e))?;
+        Ok(StreamPublisher {
+            service_name: name.to_owned(),
+            factory,
+            publisher,
+            notifier,
+            stats,
+            seq: 0,
+        })
+    }
+
+    /// The service name.
+    #[must_use]
+    pub fn service_name(&self) -> &str {
+        &self.service_name
+    }
+
+    /// The counters shared with the status reporter.
+    #[must_use]
+    pub fn stats(&self) -> Arc<StreamStats> {
+        Arc::clone(&self.stats)
+    }
+
+    /// Sequence number the next sample will carry.
+    #[must_use]
+    pub fn next_seq(&self) -> u64 {
+        self.seq
+    }
+
+    /// Connects subscribers that arrived since the last send and delivers the history to them
+    /// (iceoryx2 does this only on `send` or here); called while a source waits for data.
+    pub fn update_connections(&self) {
+        let _ = self.publisher.update_connections();
+        self.stats.subscribers.store(
+            self.factory.dynamic_config().number_of_subscribers() as u64,
+            Ordering::Relaxed,
+        );
+    }
+
+    /// Loans a sample of exactly `len` elements in shared memory. Counts loan failures.
+    pub fn loan(&mut self, len: usize) -> Result<Loan<'_, T, H>, PublishError> {
+        match self.publisher.loan_slice_uninit(len) {
+            Ok(mut sample) => {
+                *sample.user_header_mut() = H::default();
+                Ok(Loan {
+                    sample,
+                    owner: self,
+                    len,
+                })
+            }
+            Err(e) => {
+                self.stats.loan_failures.fetch_add(1, Ordering::Relaxed);
+                Err(PublishError::Loan(e))
+            }
+        }
+    }
+
+    /// Copies `header` and `payload` into a new sample and sends it (for small, cold data such
+    /// as the status report; hot paths write into a [`Loan`]).
+    pub fn send_copy(&mut self, header: H, payload: &[T]) -> Result<u64, PublishError> {
+        let mut loan = self.loan(payload.len())?;
+        *loan.header_mut() = header;
+        loan.payload_mut().copy_from_slice(payload);
+        loan.send()
+    }
+}
+
+/// A sample loaned from shared memory: write the header fields and the payload in place, then
+/// [`Loan::send`]. Dropping it without sending returns the memory.
+pub struct Loan<'p, T: Pod, H: WireHeader> {
+    sample: SampleMutUninit<ipc::Service, [MaybeUninit<T>], H>,
+    owner: &'p mut StreamPublisher<T, H>,
+    len: usize,
+}
+
+impl<T: Pod, H: WireHeader> core::fmt::Debug for Loan<'_, T, H> {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("Loan")
+            .field("service", &self.owner.service_name)
+            .field("seq", &self.owner.seq)
+            .field("len", &self.len)
+            .finish()
+    }
+}
+
+impl<T: Pod, H: WireHeader> Loan<'_, T, H> {
+    /// The header; `seq`, `host_ns` and the length field are stamped by [`Loan::send`].
+    pub fn header_mut(&mut self) -> &mut H {
+        self.sample.user_header_mut()
+    }
+
+    /// The sequence number this sample will carry.
+    #[must_use]
+    pub fn seq(&self) -> u64 {
+        self.owner.seq
+    }
+
+    /// The payload as possibly-uninitialised elements (for writers such as
+    /// `MaybeUninit::write` loops and decoders that take `&mut [MaybeUninit<T>]`).
+    pub fn payload_uninit(&mut self) -> &mut [MaybeUninit<T>] {
+        self.sample.payload_mut()
+    }
+
+    /// The payload as `&mut [T]`, to be overwritten completely before [`Loan::send`].
+    #[expect(
+        unsafe_code,
+        reason = "viewing shared memory of a Pod type as initialised"
+    )]
+    pub fn payload_mut(&mut self) -> &mut [T] {
+        let uninit = self.sample.payload_mut();
+        // SAFETY: the slice lies in an iceoryx2 shared-memory mapping whose bytes always have
+        // defined values (see `Pod`), and every bit pattern is a valid `T`, so the memory is a
+        // valid `[T]`; length and alignment come from the `[MaybeUninit<T>]` it was made from,
+        // and the borrow of `self` keeps it exclusive.
+        unsafe { core::slice::from_raw_parts_mut(uninit.as_mut_ptr().cast::<T>(), uninit.len()) }
+    }
+
+    /// Stamps the header, sends the sample to every subscriber and wakes them.
+    /// Returns the sequence number sent.
+    #[expect(unsafe_code, reason = "assume_init of a loaned Pod slice")]
+    pub fn send(self) -> Result<u64, PublishError> {
+        let Loan {
+            mut sample,
+            owner,
+            len,
+        } = self;
+        let seq = owner.seq;
+        sample
+            .user_header_mut()
+            .stamp(seq, monotonic_ns(), len as u64);
+        // SAFETY: `T: Pod`: the shared memory behind the slice has defined bytes and every bit
+        // pattern is a valid `T` (see `Pod`), so the slice is initialised whether or not the
+        // writer touched every element; writers are required to, for meaningful content.
+        let sample = unsafe { sample.assume_init() };
+        sample.send().map_err(PublishError::Send)?;
+        owner.seq += 1;
+        // Wake-ups are best effort: a listener that went away must not fail the stream.
+        let _ = owner.notifier.notify();
+        let stats = &owner.stats;
+        stats.published.fetch_add(1, Ordering::Relaxed);
+        stats
+            .bytes
+            .fetch_add((len * size_of::<T>()) as u64, Ordering::Relaxed);
+        stats.elements.fetch_add(len as u64, Ordering::Relaxed);
+        stats.subscribers.store(
+            owner.factory.dynamic_config().number_of_subscribers() as u64,
+            Ordering::Relaxed,
+        );
+        Ok(seq)
+    }
+}

@@ -1,0 +1,567 @@
+//! The runtime: builds sources and plugins from the config, runs each on its own named thread,
+//! supervises them (a failing or panicking node is logged, counted and restarted), publishes
+//! the status report, talks to systemd, and shuts everything down on request.
+
+use std::collections::HashMap;
+use std::panic::{AssertUnwindSafe, catch_unwind};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::mpsc;
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use iceoryx2::node::Node;
+use iceoryx2::prelude::ipc;
+use panoptes_client::{NodeStatus, StatusReport, StreamStatus};
+use panoptes_config::{Config, PluginConfig, SourceConfig};
+use panoptes_proto::Stream;
+use tracing::{error, info, warn};
+
+use crate::plugin::{self, Input};
+use crate::publish::{StatusPublisher, StreamSpec, StreamStats};
+use crate::source::{self, Outputs, SourceContext};
+
+/// Failure to start the pipeline.
+#[derive(Debug, thiserror::Error)]
+pub enum StartError {
+    /// The iceoryx2 node could not be created.
+    #[error("cannot create the iceoryx2 node {name}: {reason}")]
+    Node {
+        /// Node name.
+        name: String,
+        /// Why.
+        reason: String,
+    },
+    /// A source could not be built or its streams could not be created.
+    #[error("source {name}: {reason}")]
+    Source {
+        /// Source name.
+        name: String,
+        /// Why.
+        reason: String,
+    },
+    /// A plugin could not be built or its streams could not be created.
+    #[error("plugin {name}: {reason}")]
+    Plugin {
+        /// Plugin name.
+        name: String,
+        /// Why.
+        reason: String,
+    },
+    /// The status service could not be created.
+    #[error("status service: {0}")]
+    Status(String),
+}
+
+/// Creates an iceoryx2 node in the process's domain (`PANOPTES_DOMAIN`).
+pub fn create_node(name: &str) -> Result<Node<ipc::Service>, StartError> {
+    panoptes_client::ipc::node_without_signal_handling(name).map_err(|e| StartError::Node {
+        name: name.to_owned(),
+        reason: e.to_string(),
+    })
+}
+
+/// What the status reporter and health check see of one node.
+#[derive(Debug)]
+struct NodeShared {
+    name: String,
+    kind: &'static str,
+    input: Option<String>,
+    state: Mutex<(&'static str, Option<String>)>,
+    restarts: AtomicU64,
+    streams: Mutex<Vec<(String, Stream, Arc<StreamStats>)>>,
+    ctx: SourceContext,
+    is_source: bool,
+}
+
+impl NodeShared {
+    fn set_state(&self, state: &'static str, error: Option<String>) {
+        if let Ok(mut s) = self.state.lock() {
+            *s = (state, error);
+        }
+    }
+}
+
+/// A running pipeline.
+#[derive(Debug)]
+pub struct Pipeline {
+    stop: Arc<AtomicBool>,
+    nodes: Vec<Arc<NodeShared>>,
+    threads: Vec<JoinHandle<()>>,
+}
+
+/// How long a failed node waits before it is restarted (doubling up to the maximum).
+const RESTART_BACKOFF_MIN: Duration = Duration::from_millis(100);
+const RESTART_BACKOFF_MAX: Duration = Duration::from_secs(5);
+
+fn panic_message(p: &(dyn std::any::Any + Send)) -> String {
+    p.downcast_ref::<&str>()
+        .map(|s| (*s).to_owned())
+        .or_else(|| p.downcast_ref::<String>().cloned())
+        .unwrap_or_else(|| "panic".to_owned())
+}
+
+impl Pipeline {
+    /// Starts every enabled source, then every enabled plugin in dependency order. Returns
+    /// once all streams exist (so a subscriber can open them right away).
+    pub fn start(config: &Config) -> Result<Pipeline, StartError> {
+        let stop = Arc::new(AtomicBool::new(false));
+        let mut pipeline = Pipeline {
+            stop: Arc::clone(&stop),
+            nodes: Vec::new(),
+            threads: Vec::new(),
+        };
+        let mut specs: HashMap<String, Vec<StreamSpec>> = HashMap::new();
+        for sc in config.sources.iter().filter(|s| s.enabled) {
+            let streams = pipeline.start_source(sc)?;
+            specs.insert(sc.name.clone(), streams);
+        }
+        // Plugins may consume plugins: start each once its input exists.
+        let mut pending: Vec<&PluginConfig> = config.plugins.iter().filter(|p| p.enabled).collect();
+        while !pending.is_empty() {
+            let before = pending.len();
+            let mut i = 0;
+            while i < pending.len() {
+                let pc = pending[i];
+                if let Some(input_specs) = specs.get(&pc.input) {
+                    let want = plugin::input_stream(&pc.kind);
+                    let spec = input_specs
+                        .iter()
+                        .find(|s| s.stream == want)
+                        .cloned()
+                        .ok_or_else(|| StartError::Plugin {
+                            name: pc.name.clone(),
+                            reason: format!("input {} publishes no {want} stream", pc.input),
+                        })?;
+                    let outs = pipeline.start_plugin(pc, spec)?;
+                    specs.insert(pc.name.clone(), outs);
+                    pending.remove(i);
+                } else {
+                    i += 1;
+                }
+            }
+            if pending.len() == before {
+                let p = pending[0];
+                return Err(StartError::Plugin {
+                    name: p.name.clone(),
+                    reason: format!("input {} is not running (disabled?)", p.input),
+                });
+            }
+        }
+        Ok(pipeline)
+    }
+
+    fn start_source(&mut self, sc: &SourceConfig) -> Result<Vec<StreamSpec>, StartError> {
+        let err = |reason: String| StartError::Source {
+            name: sc.name.clone(),
+            reason,
+        };
+        let src = source::build(sc).map_err(|e| err(e.to_string()))?;
+        let specs = src.streams();
+        let shared = Arc::new(NodeShared {
+            name: sc.name.clone(),
+            kind: sc.kind.kind_name(),
+            input: None,
+            state: Mutex::new(("starting", None)),
+            restarts: AtomicU64::new(0),
+            streams: Mutex::new(Vec::new()),
+            ctx: SourceContext::new(Arc::clone(&self.stop)),
+            is_source: true,
+        });
+        let (tx, rx) = mpsc::channel::<Result<(), String>>();
+        let thread_shared = Arc::clone(&shared);
+        let config = sc.clone();
+        let thread_specs = specs.clone();
+        let handle = std::thread::Builder::new()
+            .name(format!("src-{}", sc.name))
+            .spawn(move || run_source(&config, src, &thread_specs, &thread_shared, &tx))
+            .map_err(|e| err(format!("cannot spawn thread: {e}")))?;
+        self.threads.push(handle);
+        self.nodes.push(shared);
+        match rx.recv() {
+            Ok(Ok(())) => Ok(specs),
+            Ok(Err(reason)) => Err(err(reason)),
+            Err(_) => Err(err("source thread ended during start".into())),
+        }
+    }
+
+    fn start_plugin(
+        &mut self,
+        pc: &PluginConfig,
+        input: StreamSpec,
+    ) -> Result<Vec<StreamSpec>, StartError> {
+        let err = |reason: String| StartError::Plugin {
+            name: pc.name.clone(),
+            reason,
+        };
+        let plugin = plugin::build(pc, &input).map_err(|e| err(e.to_string()))?;
+        let specs = plugin.outputs();
+        let shared = Arc::new(NodeShared {
+            name: pc.name.clone(),
+            kind: pc.kind.kind_name(),
+            input: Some(pc.input.clone()),
+            state: Mutex::new(("starting", None)),
+            restarts: AtomicU64::new(0),
+            streams: Mutex::new(Vec::new()),
+            ctx: SourceContext::new(Arc::clone(&self.stop)),
+            is_source: false,
+        });
+        let (tx, rx) = mpsc::channel::<Result<(), String>>();
+        let thread_shared = Arc::clone(&shared);
+        let config = pc.clone();
+        let thread_specs = specs.clone();
+        let handle = std::thread::Builder::new()
+            .name(format!("plg-{}", pc.name))
+            .spawn(move || run_plugin(&config, &input, plugin, &thread_specs, &thread_shared, &tx))
+            .map_err(|e| err(format!("cannot spawn thread: {e}")))?;
+        self.threads.push(handle);
+        self.nodes.push(shared);
+        match rx.recv() {
+            Ok(Ok(())) => Ok(specs),
+            Ok(Err(reason)) => Err(err(reason)),
+            Err(_) => Err(err("plugin thread ended during start".into())),
+        }
+    }
+
+    /// A pipeline with no nodes (a placeholder while one is replaced).
+    #[must_use]
+    pub fn start_empty() -> Pipeline {
+        Pipeline {
+            stop: Arc::new(AtomicBool::new(false)),
+            nodes: Vec::new(),
+            threads: Vec::new(),
+        }
+    }
+
+    /// True once every source has published at least once.
+    #[must_use]
+    pub fn sources_ready(&self) -> bool {
+        self.nodes
+            .iter()
+            .filter(|n| n.is_source)
+            .all(|n| n.ctx.last_beat_ns() != 0)
+    }
+
+    /// Health: every source made progress within `max_silence`, and no node is failed.
+    #[must_use]
+    pub fn healthy(&self, now_ns: u64, max_silence: Duration) -> bool {
+        self.nodes.iter().all(|n| {
+            let state_ok = n.state.lock().map(|s| s.0 != "failed").unwrap_or(false);
+            let beat = n.ctx.last_beat_ns();
+            let fresh = !n.is_source
+                || (beat != 0 && now_ns.saturating_sub(beat) < max_silence.as_nanos() as u64);
+            state_ok && fresh
+        })
+    }
+
+    /// Stops every node and joins its thread.
+    pub fn stop(self) {
+        self.stop.store(true, Ordering::Relaxed);
+        for t in self.threads {
+            if t.join().is_err() {
+                warn!("a node thread ended by panic during shutdown");
+            }
+        }
+    }
+}
+
+fn run_source(
+    config: &SourceConfig,
+    mut src: Box<dyn source::Source>,
+    specs: &[StreamSpec],
+    shared: &NodeShared,
+    started: &mpsc::Sender<Result<(), String>>,
+) {
+    let node = match create_node(&format!("panoptesd/{}", config.name)) {
+        Ok(n) => n,
+        Err(e) => {
+            let _ = started.send(Err(e.to_string()));
+            return;
+        }
+    };
+    let mut outputs = match Outputs::create(&node, &config.name, specs, &config.qos) {
+        Ok(o) => o,
+        Err(e) => {
+            let _ = started.send(Err(e.to_string()));
+            return;
+        }
+    };
+    if let Ok(mut s) = shared.streams.lock() {
+        *s = outputs.stats();
+    }
+    shared.set_state("running", None);
+    let _ = started.send(Ok(()));
+    info!(source = %config.name, kind = config.kind.kind_name(), "source started");
+    let mut backoff = RESTART_BACKOFF_MIN;
+    while !shared.ctx.stopping() {
+        let result = catch_unwind(AssertUnwindSafe(|| -> Result<(), source::SourceError> {
+            while !shared.ctx.stopping() {
+                src.step(&shared.ctx, &mut outputs)?;
+            }
+            Ok(())
+        }));
+        let reason = match result {
+            Ok(Ok(())) => break,
+            Ok(Err(e)) => e.to_string(),
+            Err(p) => format!("panicked: {}", panic_message(p.as_ref())),
+        };
+        shared.restarts.fetch_add(1, Ordering::Relaxed);
+        error!(source = %config.name, %reason, "source failed; restarting in {backoff:?}");
+        shared.set_state("restarting", Some(reason));
+        if !shared.ctx.sleep_until(Instant::now() + backoff) {
+            break;
+        }
+        backoff = (backoff * 2).min(RESTART_BACKOFF_MAX);
+        match source::build(config) {
+            Ok(s) => {
+                src = s;
+                shared.set_state("running", None);
+            }
+            Err(e) => shared.set_state("failed", Some(e.to_string())),
+        }
+    }
+    shared.set_state("stopped", None);
+    info!(source = %config.name, "source stopped");
+}
+
+fn run_plugin(
+    config: &PluginConfig,
+    input_spec: &StreamSpec,
+    mut plugin: Box<dyn plugin::Plugin>,
+    specs: &[StreamSpec],
+    shared: &NodeShared,
+    started: &mpsc::Sender<Result<(), String>>,
+) {
+    let fail = |e: String| {
+        let _ = started.send(Err(e));
+    };
+    let node = match create_node(&format!("panoptesd/{}", config.name)) {
+        Ok(n) => n,
+        Err(e) => return fail(e.to_string()),
+    };
+    let mut outputs = match Outputs::create(&node, &config.name, specs, &config.qos) {
+        Ok(o) => o,
+        Err(e) => return fail(e.to_string()),
+    };
+    let input_service = panoptes_proto::service_name(&config.input, input_spec.stream);
+    let mut input = match InputPort::open(&node, &input_service, input_spec.stream) {
+        Ok(i) => i,
+        Err(e) => return fail(format!("cannot subscribe to {input_service}: {e}")),
+    };
+    if let Ok(mut s) = shared.streams.lock() {
+        *s = outputs.stats();
+    }
+    shared.set_state("running", None);
+    let _ = started.send(Ok(()));
+    info!(plugin = %config.name, kind = config.kind.kind_name(), input = %input_service, "plugin started");
+    let mut backoff = RESTART_BACKOFF_MIN;
+    while !shared.ctx.stopping() {
+        let result = catch_unwind(AssertUnwindSafe(|| -> Result<(), String> {
+            while !shared.ctx.stopping() {
+                input
+                    .process(source::IDLE_TICK, |inp| plugin.process(inp, &mut outputs))
+                    .map_err(|e| e.to_string())?;
+                outputs.update_connections();
+                shared.ctx.beat();
+            }
+            Ok(())
+        }));
+        let reason = match result {
+            Ok(Ok(())) => break,
+            Ok(Err(e)) => e,
+            Err(p) => format!("panicked: {}", panic_message(p.as_ref())),
+        };
+        shared.restarts.fetch_add(1, Ordering::Relaxed);
+        error!(plugin = %config.name, %reason, "plugin failed; restarting in {backoff:?}");
+        shared.set_state("restarting", Some(reason));
+        if !shared.ctx.sleep_until(Instant::now() + backoff) {
+            break;
+        }
+        backoff = (backoff * 2).min(RESTART_BACKOFF_MAX);
+        match plugin::build(config, input_spec) {
+            Ok(p) => {
+                plugin = p;
+                shared.set_state("running", None);
+            }
+            Err(e) => shared.set_state("failed", Some(e.to_string())),
+        }
+    }
+    shared.set_state("stopped", None);
+    info!(plugin = %config.name, "plugin stopped");
+}
+
+/// A plugin's subscription to its input stream.
+enum InputPort {
+    Frames(panoptes_client::FrameSubscriber),
+    Events(panoptes_client::EventSubscriber),
+}
+
+impl core::fmt::Debug for InputPort {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.write_str("InputPort")
+    }
+}
+
+/// A plugin's input failed.
+#[derive(Debug, thiserror::Error)]
+enum InputError {
+    #[error(transparent)]
+    Client(#[from] panoptes_client::ClientError),
+    #[error(transparent)]
+    Recv(#[from] panoptes_client::RecvError),
+    #[error(transparent)]
+    Plugin(#[from] plugin::PluginError),
+    #[error("plugins cannot consume {0} streams")]
+    Unsupported(Stream),
+}
+
+impl InputPort {
+    fn open(node: &Node<ipc::Service>, service: &str, stream: Stream) -> Result<Self, InputError> {
+        let options = panoptes_client::SubscribeOptions::default();
+        Ok(match stream {
+            Stream::Frames => {
+                InputPort::Frames(panoptes_client::subscribe_frames(node, service, &options)?)
+            }
+            Stream::Events => {
+                InputPort::Events(panoptes_client::subscribe_events(node, service, &options)?)
+            }
+            other => return Err(InputError::Unsupported(other)),
+        })
+    }
+
+    /// Waits up to `timeout` for input, then hands every available sample to `f`.
+    fn process(
+        &mut self,
+        timeout: Duration,
+        mut f: impl FnMut(Input<'_>) -> Result<(), plugin::PluginError>,
+    ) -> Result<(), InputError> {
+        match self {
+            InputPort::Frames(sub) => {
+                let mut next = sub.recv_timeout(timeout)?;
+                while let Some(frame) = next {
+                    f(Input::Frame {
+                        header: frame.header(),
+                        data: frame.data(),
+                    })?;
+                    drop(frame);
+                    next = sub.try_recv()?;
+                }
+            }
+            InputPort::Events(sub) => {
+                let mut next = sub.recv_timeout(timeout)?;
+                while let Some(packet) = next {
+                    f(Input::Events {
+                        header: packet.header(),
+                        events: packet.events(),
+                    })?;
+                    drop(packet);
+                    next = sub.try_recv()?;
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Turns the counters into rates between two reports.
+#[derive(Debug, Default)]
+pub struct StatusReporter {
+    previous: HashMap<String, (Instant, u64, u64, u64)>,
+    seq: u64,
+}
+
+impl StatusReporter {
+    /// Builds a report of every node of `pipeline`.
+    pub fn report(&mut self, pipeline: &Pipeline, started: Instant) -> StatusReport {
+        let now = Instant::now();
+        let mut sources = Vec::new();
+        let mut plugins = Vec::new();
+        for n in &pipeline.nodes {
+            let (state, error) = n
+                .state
+                .lock()
+                .map(|s| (s.0.to_owned(), s.1.clone()))
+                .unwrap_or_else(|_| ("unknown".to_owned(), None));
+            let mut streams = Vec::new();
+            if let Ok(list) = n.streams.lock() {
+                for (service, stream, st) in list.iter() {
+                    let published = st.published.load(Ordering::Relaxed);
+                    let bytes = st.bytes.load(Ordering::Relaxed);
+                    let elements = st.elements.load(Ordering::Relaxed);
+                    let (rate_hz, bytes_per_s, elements_per_s) = match self.previous.get(service) {
+                        Some(&(t, p, b, e)) => {
+                            let dt = now.duration_since(t).as_secs_f64().max(1e-9);
+                            (
+                                (published - p) as f64 / dt,
+                                (bytes - b) as f64 / dt,
+                                (elements - e) as f64 / dt,
+                            )
+                        }
+                        None => (0.0, 0.0, 0.0),
+                    };
+                    self.previous
+                        .insert(service.clone(), (now, published, bytes, elements));
+                    streams.push(StreamStatus {
+                        service: service.clone(),
+                        stream: stream.as_str().to_owned(),
+                        published,
+                        rate_hz,
+                        bytes,
+                        bytes_per_s,
+                        elements_per_s: if *stream == Stream::Frames {
+                            0.0
+                        } else {
+                            elements_per_s
+                        },
+                        subscribers: st.subscribers.load(Ordering::Relaxed),
+                        drops: st.drops_counted.then(|| st.drops.load(Ordering::Relaxed)),
+                        loan_failures: st.loan_failures.load(Ordering::Relaxed),
+                    });
+                }
+            }
+            let status = NodeStatus {
+                name: n.name.clone(),
+                kind: n.kind.to_owned(),
+                state,
+                error,
+                restarts: n.restarts.load(Ordering::Relaxed),
+                input: n.input.clone(),
+                streams,
+            };
+            if n.is_source {
+                sources.push(status);
+            } else {
+                plugins.push(status);
+            }
+        }
+        self.seq += 1;
+        StatusReport {
+            version: env!("CARGO_PKG_VERSION").to_owned(),
+            pid: std::process::id(),
+            domain: panoptes_client::ipc::domain(),
+            uptime_s: now.duration_since(started).as_secs_f64(),
+            host_ns: crate::clock::monotonic_ns(),
+            sources,
+            plugins,
+        }
+    }
+}
+
+/// Creates the daemon's status service (`panoptes/daemon/status`, history 1 so that
+/// `panoptes status` gets the latest report at once).
+pub fn status_publisher(node: &Node<ipc::Service>) -> Result<StatusPublisher, StartError> {
+    let qos = panoptes_config::Qos {
+        max_subscribers: 16,
+        buffer: 2,
+        history: 1,
+        max_loaned: 2,
+        overflow: panoptes_config::Overflow::DropOldest,
+    };
+    StatusPublisher::create(
+        node,
+        &panoptes_proto::status_service_name(),
+        &qos,
+        64 * 1024,
+    )
+    .map_err(|e| StartError::Status(e.to_string()))
+}

@@ -1,0 +1,230 @@
+//! Sources: where data enters the daemon.
+//!
+//! A source first describes its streams ([`Source::streams`]); the runtime creates one
+//! publisher per stream ([`Outputs`]) and then calls [`Source::step`] in a loop on the source's
+//! own named thread. A step waits until data is due (a simulated sensor paces itself by the
+//! wall clock; a USB driver waits for transfers), then writes it straight into loaned samples.
+
+pub mod sim_events;
+pub mod sim_panoramic;
+pub mod test_frames;
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::time::{Duration, Instant};
+
+use iceoryx2::node::Node;
+use iceoryx2::prelude::ipc;
+use panoptes_config::{QosTable, SourceConfig, SourceKind};
+use panoptes_proto::Stream;
+
+use crate::publish::{
+    CreateError, EventPublisher, FramePublisher, ImuPublisher, PublishError, RawPublisher,
+    StreamSpec, StreamStats, TriggerPublisher,
+};
+
+/// How often an idle node refreshes its publishers' connections.
+pub const IDLE_TICK: Duration = Duration::from_millis(10);
+
+/// A source failed.
+#[derive(Debug, thiserror::Error)]
+pub enum SourceError {
+    /// The source's parameters were rejected when building it.
+    #[error("invalid parameters: {0}")]
+    Params(String),
+    /// Publishing failed.
+    #[error(transparent)]
+    Publish(#[from] PublishError),
+    /// The device or input failed.
+    #[error("device error: {0}")]
+    Device(String),
+}
+
+/// A producer of streams. Built on the main thread from its config, then moved to its thread.
+pub trait Source: Send {
+    /// The streams this source publishes, with their largest payloads (sizes the shared memory).
+    fn streams(&self) -> Vec<StreamSpec>;
+
+    /// Waits until the next data is due and publishes it. Returns when there is nothing more
+    /// to do for now; the runtime calls it again until shutdown ([`SourceContext::stopping`]).
+    fn step(&mut self, ctx: &SourceContext, out: &mut Outputs) -> Result<(), SourceError>;
+}
+
+/// Builds the source a config entry describes.
+pub fn build(config: &SourceConfig) -> Result<Box<dyn Source>, SourceError> {
+    Ok(match &config.kind {
+        SourceKind::SimPanoramic(c) => Box::new(sim_panoramic::SimPanoramic::new(c)?),
+        SourceKind::SimEvents(c) => Box::new(sim_events::SimEvents::new(c)?),
+        SourceKind::TestFrames(c) => Box::new(test_frames::TestFrames::new(c)),
+    })
+}
+
+/// What a running source (or plugin) sees of the runtime: shutdown and liveness.
+#[derive(Debug, Clone)]
+pub struct SourceContext {
+    stop: Arc<AtomicBool>,
+    heartbeat_ns: Arc<AtomicU64>,
+}
+
+impl SourceContext {
+    /// A context observing `stop`.
+    #[must_use]
+    pub fn new(stop: Arc<AtomicBool>) -> Self {
+        SourceContext {
+            stop,
+            heartbeat_ns: Arc::new(AtomicU64::new(0)),
+        }
+    }
+
+    /// True once the daemon is shutting down (or this node is being stopped).
+    #[must_use]
+    pub fn stopping(&self) -> bool {
+        self.stop.load(Ordering::Relaxed)
+    }
+
+    /// Sleeps until `deadline`, waking early on shutdown. Returns false when stopping.
+    pub fn sleep_until(&self, deadline: Instant) -> bool {
+        loop {
+            if self.stopping() {
+                return false;
+            }
+            let now = Instant::now();
+            if now >= deadline {
+                return true;
+            }
+            std::thread::sleep((deadline - now).min(Duration::from_millis(50)));
+        }
+    }
+
+    /// Records that the node made progress (read by the health check).
+    pub fn beat(&self) {
+        self.heartbeat_ns
+            .store(crate::clock::monotonic_ns(), Ordering::Relaxed);
+    }
+
+    /// When the node last made progress (`CLOCK_MONOTONIC` ns; 0 = never).
+    #[must_use]
+    pub fn last_beat_ns(&self) -> u64 {
+        self.heartbeat_ns.load(Ordering::Relaxed)
+    }
+}
+
+/// The publishers of one node, one per declared stream.
+#[derive(Debug, Default)]
+pub struct Outputs {
+    frames: Option<FramePublisher>,
+    events: Option<EventPublisher>,
+    raw: Option<RawPublisher>,
+    imu: Option<ImuPublisher>,
+    triggers: Option<TriggerPublisher>,
+}
+
+impl Outputs {
+    /// Creates the services and publishers of `node_name`'s streams.
+    pub fn create(
+        node: &Node<ipc::Service>,
+        node_name: &str,
+        specs: &[StreamSpec],
+        qos: &QosTable,
+    ) -> Result<Outputs, CreateError> {
+        let mut out = Outputs::default();
+        for spec in specs {
+            let name = panoptes_proto::service_name(node_name, spec.stream);
+            let q = qos.resolved(spec.stream);
+            match spec.stream {
+                Stream::Frames => {
+                    out.frames = Some(FramePublisher::create(node, &name, &q, spec.max_len)?);
+                }
+                Stream::Events => {
+                    out.events = Some(EventPublisher::create(node, &name, &q, spec.max_len)?);
+                }
+                Stream::Raw => out.raw = Some(RawPublisher::create(node, &name, &q, spec.max_len)?),
+                Stream::Imu => out.imu = Some(ImuPublisher::create(node, &name, &q, spec.max_len)?),
+                Stream::Triggers => {
+                    out.triggers = Some(TriggerPublisher::create(node, &name, &q, spec.max_len)?);
+                }
+            }
+        }
+        Ok(out)
+    }
+
+    /// Counters of every stream, with their service names.
+    #[must_use]
+    pub fn stats(&self) -> Vec<(String, Stream, Arc<StreamStats>)> {
+        let mut v = Vec::new();
+        if let Some(p) = &self.frames {
+            v.push((p.service_name().to_owned(), Stream::Frames, p.stats()));
+        }
+        if let Some(p) = &self.events {
+            v.push((p.service_name().to_owned(), Stream::Events, p.stats()));
+        }
+        if let Some(p) = &self.raw {
+            v.push((p.service_name().to_owned(), Stream::Raw, p.stats()));
+        }
+        if let Some(p) = &self.imu {
+            v.push((p.service_name().to_owned(), Stream::Imu, p.stats()));
+        }
+        if let Some(p) = &self.triggers {
+            v.push((p.service_name().to_owned(), Stream::Triggers, p.stats()));
+        }
+        v
+    }
+
+    /// Connects new subscribers of every stream (and hands them the history).
+    pub fn update_connections(&self) {
+        if let Some(p) = &self.frames {
+            p.update_connections();
+        }
+        if let Some(p) = &self.events {
+            p.update_connections();
+        }
+        if let Some(p) = &self.raw {
+            p.update_connections();
+        }
+        if let Some(p) = &self.imu {
+            p.update_connections();
+        }
+        if let Some(p) = &self.triggers {
+            p.update_connections();
+        }
+    }
+
+    /// Sleeps until `deadline` while keeping connections fresh: a subscriber that joins while
+    /// the source waits (a slow camera, a 0.2 fps stream) gets the latest sample within
+    /// [`IDLE_TICK`], not at the next frame. Returns false when the daemon is stopping.
+    pub fn sleep_until(&self, ctx: &SourceContext, deadline: Instant) -> bool {
+        loop {
+            if ctx.stopping() {
+                return false;
+            }
+            let now = Instant::now();
+            if now >= deadline {
+                return true;
+            }
+            std::thread::sleep((deadline - now).min(IDLE_TICK));
+            self.update_connections();
+        }
+    }
+
+    /// The frames publisher. Panics if the node did not declare a frames stream (a bug in the
+    /// node, contained by the runtime's supervisor).
+    pub fn frames(&mut self) -> &mut FramePublisher {
+        self.frames
+            .as_mut()
+            .expect("node publishes frames without declaring the stream")
+    }
+
+    /// The events publisher (see [`Outputs::frames`]).
+    pub fn events(&mut self) -> &mut EventPublisher {
+        self.events
+            .as_mut()
+            .expect("node publishes events without declaring the stream")
+    }
+
+    /// The raw publisher (see [`Outputs::frames`]).
+    pub fn raw(&mut self) -> &mut RawPublisher {
+        self.raw
+            .as_mut()
+            .expect("node publishes raw without declaring the stream")
+    }
+}

@@ -1,0 +1,144 @@
+//! `sim-events`: an event camera with the log-intensity model of `panoptes-sim`, paced in real
+//! time and cut into packets by time (`packet_us`) and size (`max_packet_events`). Events are
+//! counted first, then written sorted straight into the loaned packet.
+
+use std::time::{Duration, Instant};
+
+use panoptes_config::{Pattern, SimEventsConfig};
+use panoptes_proto::{Event, Stream, flags, pattern};
+use panoptes_sim::events::{EventSim, EventSimParams};
+
+use super::{Outputs, Source, SourceContext, SourceError};
+use crate::publish::StreamSpec;
+
+/// The simulated event camera.
+#[derive(Debug)]
+pub struct SimEvents {
+    width: u16,
+    height: u16,
+    packet_us: u64,
+    max_packet_events: usize,
+    /// Nominal events per packet in test-pattern mode.
+    pattern_per_packet: u64,
+    sim: Option<EventSim>,
+    start: Option<Instant>,
+    window: u64,
+}
+
+impl SimEvents {
+    /// Builds the simulator (allocates its per-pixel state once).
+    pub fn new(c: &SimEventsConfig) -> Result<Self, SourceError> {
+        let sim = match c.pattern {
+            Pattern::Test => None,
+            Pattern::Scene => Some(
+                EventSim::new(EventSimParams {
+                    width: c.width,
+                    height: c.height,
+                    contrast_threshold: c.contrast as f32,
+                    threshold_sigma: c.contrast_sigma as f32,
+                    refractory_us: c.refractory_us,
+                    noise_rate_hz: c.noise_hz as f32,
+                    target_rate_ev_s: c.rate_mev_s * 1e6,
+                    render_hz: c.render_hz,
+                    seed: c.seed,
+                })
+                .map_err(|e| SourceError::Params(e.to_string()))?,
+            ),
+        };
+        Ok(SimEvents {
+            width: c.width,
+            height: c.height,
+            packet_us: u64::from(c.packet_us),
+            max_packet_events: c.max_packet_events as usize,
+            pattern_per_packet: ((c.rate_mev_s * f64::from(c.packet_us)).round() as u64).max(1),
+            sim,
+            start: None,
+            window: 0,
+        })
+    }
+
+    fn publish_pattern(&mut self, out: &mut Outputs) -> Result<(), SourceError> {
+        let publisher = out.events();
+        let seq = publisher.next_seq();
+        let n = pattern::packet_event_count(seq, self.pattern_per_packet)
+            .min(self.max_packet_events as u64);
+        let mut loan = publisher.loan(n as usize)?;
+        for (k, slot) in loan.payload_uninit().iter_mut().enumerate() {
+            slot.write(pattern::event(
+                seq,
+                k as u64,
+                self.packet_us,
+                n,
+                self.width,
+                self.height,
+            ));
+        }
+        let first = pattern::event(seq, 0, self.packet_us, n, self.width, self.height);
+        let last = pattern::event(seq, n - 1, self.packet_us, n, self.width, self.height);
+        let hdr = loan.header_mut();
+        hdr.t_first_us = first.t;
+        hdr.t_last_us = last.t;
+        hdr.width = u32::from(self.width);
+        hdr.height = u32::from(self.height);
+        hdr.flags = flags::TEST_PATTERN;
+        loan.send()?;
+        Ok(())
+    }
+}
+
+impl Source for SimEvents {
+    fn streams(&self) -> Vec<StreamSpec> {
+        vec![StreamSpec {
+            stream: Stream::Events,
+            max_len: self.max_packet_events as u64,
+            width: u32::from(self.width),
+            height: u32::from(self.height),
+            pixel_format: 0,
+        }]
+    }
+
+    fn step(&mut self, ctx: &SourceContext, out: &mut Outputs) -> Result<(), SourceError> {
+        let start = *self.start.get_or_insert_with(Instant::now);
+        let t_end_us = (self.window + 1) * self.packet_us;
+        if !out.sleep_until(ctx, start + Duration::from_micros(t_end_us)) {
+            return Ok(());
+        }
+        self.window += 1;
+        let Some(sim) = &mut self.sim else {
+            self.publish_pattern(out)?;
+            ctx.beat();
+            return Ok(());
+        };
+        let total = sim.advance(t_end_us as i64);
+        let publisher = out.events();
+        let mut written = 0;
+        // One packet per window, split when it holds more than max_packet_events; an empty
+        // window still publishes an empty packet so subscribers see sensor time advance.
+        loop {
+            let n = (total - written).min(self.max_packet_events);
+            let mut loan = publisher.loan(n)?;
+            let got = sim.write_sorted(written, loan.payload_uninit());
+            debug_assert_eq!(got, n);
+            let (t_first, t_last) = match loan.payload_mut() {
+                [] => (0, 0),
+                [first, .., last] => (first.t, last.t),
+                [only] => (only.t, only.t),
+            };
+            let hdr = loan.header_mut();
+            hdr.t_first_us = t_first;
+            hdr.t_last_us = t_last;
+            hdr.width = u32::from(self.width);
+            hdr.height = u32::from(self.height);
+            loan.send()?;
+            written += n;
+            if written >= total {
+                break;
+            }
+        }
+        ctx.beat();
+        Ok(())
+    }
+}
+
+// `Event` must stay the 16-byte wire type the packets carry.
+const _: () = assert!(size_of::<Event>() == 16);
