@@ -1,0 +1,330 @@
+//! No heap allocation of ours per published frame and packet in steady state.
+//!
+//! A counting global allocator counts the allocations made on this test's thread while it runs
+//! the real sources (`Source::step`: pace, loan, render or generate in place, send, notify) and
+//! plugins (`Plugin::process` into loaned outputs), publishing into real iceoryx2 shared memory
+//! with real subscribers attached.
+//!
+//! iceoryx2 0.10 itself allocates on every loan: `Publisher::loan_slice_uninit` wraps the
+//! sample's bookkeeping in a new `Arc` (`ChunkMutSharedState::new`), whichever loan API is
+//! used. The test measures that per-loan figure on a bare iceoryx2 publisher in the same run
+//! and then requires every step and process call to allocate exactly that many times per sample
+//! it sent: any allocation of panoptes's own on the hot path fails it. The subscribers' receive
+//! path (the client library) must allocate nothing at all.
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+use std::collections::HashMap;
+use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
+use std::time::Duration;
+
+use panoptes_client::iceoryx2::prelude::SignalHandlingMode;
+use panoptes_client::{EventSubscriber, FrameSubscriber, SubscribeOptions, ipc};
+use panoptes_config::Config;
+use panoptes_daemon::plugin::{self, Input, Plugin};
+use panoptes_daemon::source::{self, Outputs, Source, SourceContext};
+use panoptes_proto::Stream;
+
+thread_local! {
+    static COUNTING: Cell<bool> = const { Cell::new(false) };
+    static ALLOCATIONS: Cell<u64> = const { Cell::new(0) };
+}
+
+struct Counting;
+
+fn note_allocation() {
+    let _ = COUNTING.try_with(|on| {
+        if on.get() {
+            let _ = ALLOCATIONS.try_with(|n| n.set(n.get() + 1));
+        }
+    });
+}
+
+// SAFETY: every method forwards to the system allocator with the caller's arguments unchanged;
+// counting touches only const-initialised thread-locals, which never allocate.
+#[expect(
+    unsafe_code,
+    reason = "a counting GlobalAlloc must implement an unsafe trait"
+)]
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        note_allocation();
+        // SAFETY: forwarded verbatim; the caller upholds alloc's contract.
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
+        note_allocation();
+        // SAFETY: forwarded verbatim.
+        unsafe { System.alloc_zeroed(layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        note_allocation();
+        // SAFETY: forwarded verbatim.
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        // SAFETY: forwarded verbatim.
+        unsafe { System.dealloc(ptr, layout) }
+    }
+}
+
+#[global_allocator]
+static ALLOCATOR: Counting = Counting;
+
+/// Runs `f` and returns what it returned and how many allocations it made on this thread.
+fn counted<R>(f: impl FnOnce() -> R) -> (R, u64) {
+    ALLOCATIONS.with(|n| n.set(0));
+    COUNTING.with(|on| on.set(true));
+    let r = f();
+    COUNTING.with(|on| on.set(false));
+    (r, ALLOCATIONS.with(Cell::get))
+}
+
+const CONFIG: &str = r#"
+[[source]]
+name = "pano"
+kind = "sim-panoramic"
+width = 512
+height = 256
+fps = 240.0
+
+[[source]]
+name = "pano-test"
+kind = "sim-panoramic"
+width = 256
+height = 128
+fps = 240.0
+pattern = "test"
+
+[[source]]
+name = "dvs"
+kind = "sim-events"
+rate_mev_s = 5.0
+packet_us = 1000
+max_packet_events = 2000
+
+[[source]]
+name = "dvs-test"
+kind = "sim-events"
+rate_mev_s = 1.0
+pattern = "test"
+
+[[source]]
+name = "frames"
+kind = "test-frames"
+width = 64
+height = 64
+fps = 1000.0
+
+[[plugin]]
+name = "pano-small"
+kind = "downscale"
+input = "pano"
+factor = 4
+
+[[plugin]]
+name = "dvs-frame"
+kind = "event-frame"
+input = "dvs"
+period_us = 2000
+"#;
+
+enum Sub {
+    Frames(FrameSubscriber),
+    Events(EventSubscriber),
+}
+
+struct Node {
+    name: String,
+    source: Box<dyn Source>,
+    outputs: Outputs,
+    subscriber: Sub,
+    /// The plugin fed by this source, with its outputs.
+    plugin: Option<(Box<dyn Plugin>, Outputs)>,
+}
+
+/// Allocations of one bare iceoryx2 loan (+ send + notify), measured here rather than assumed.
+fn bare_iceoryx2_allocations_per_sample(domain: &str) -> u64 {
+    use panoptes_client::iceoryx2::prelude::ServiceName;
+    let iox = ipc::iceoryx_config_for(Some(domain)).expect("domain config");
+    let node = ipc::node_with_signals("bare", &iox, SignalHandlingMode::Disabled).expect("node");
+    let name: ServiceName = "bare/alloc/frames".try_into().expect("name");
+    let service = node
+        .service_builder(&name)
+        .publish_subscribe::<[u8]>()
+        .open_or_create()
+        .expect("service");
+    let publisher = service
+        .publisher_builder()
+        .initial_max_slice_len(64)
+        .create()
+        .expect("publisher");
+    let subscriber = service.subscriber_builder().create().expect("subscriber");
+    let mut per_sample = Vec::new();
+    for _ in 0..50 {
+        let (r, n) = counted(|| -> Result<(), Box<dyn std::error::Error>> {
+            let sample = publisher.loan_slice_uninit(64)?;
+            sample.write_from_fn(|i| i as u8).send()?;
+            Ok(())
+        });
+        r.expect("bare send");
+        per_sample.push(n);
+        while let Ok(Some(_)) = subscriber.receive() {}
+    }
+    let steady = per_sample[per_sample.len() - 1];
+    assert!(
+        per_sample[10..].iter().all(|&n| n == steady),
+        "bare iceoryx2 is not steady: {per_sample:?}"
+    );
+    steady
+}
+
+fn published(outputs: &Outputs) -> u64 {
+    outputs
+        .stats()
+        .iter()
+        .map(|(_, _, s)| s.published.load(std::sync::atomic::Ordering::Relaxed))
+        .sum()
+}
+
+#[test]
+fn steady_state_publishing_allocates_nothing_of_its_own() {
+    let domain = format!("noalloc{}", std::process::id());
+    let config = Config::from_str(CONFIG, "<no-alloc test>").expect("valid config");
+    let iox = ipc::iceoryx_config_for(Some(&domain)).expect("domain config");
+    let node =
+        ipc::node_with_signals("no-alloc", &iox, SignalHandlingMode::Disabled).expect("node");
+    let ctx = SourceContext::new(Arc::new(AtomicBool::new(false)));
+    let options = SubscribeOptions::default();
+
+    let mut nodes: Vec<Node> = Vec::new();
+    for sc in &config.sources {
+        let src = source::build(sc).expect("source");
+        let specs = src.streams();
+        let outputs = Outputs::create(&node, &sc.name, &specs, &sc.qos).expect("outputs");
+        let spec = specs[0].clone();
+        let service = panoptes_proto::service_name(&sc.name, spec.stream);
+        let subscriber = match spec.stream {
+            Stream::Frames => Sub::Frames(
+                panoptes_client::subscribe_frames(&node, &service, &options).expect("sub"),
+            ),
+            _ => Sub::Events(
+                panoptes_client::subscribe_events(&node, &service, &options).expect("sub"),
+            ),
+        };
+        let plugin = config
+            .plugins
+            .iter()
+            .find(|p| p.input == sc.name)
+            .map(|pc| {
+                let p = plugin::build(pc, &spec).expect("plugin");
+                let outs = Outputs::create(&node, &pc.name, &p.outputs(), &pc.qos)
+                    .expect("plugin outputs");
+                (p, outs)
+            });
+        nodes.push(Node {
+            name: sc.name.clone(),
+            source: src,
+            outputs,
+            subscriber,
+            plugin,
+        });
+    }
+
+    let per_loan = bare_iceoryx2_allocations_per_sample(&format!("{domain}b"));
+    println!("bare iceoryx2 0.10: {per_loan} allocation(s) per loaned sample");
+    let mut allocations: HashMap<String, u64> = HashMap::new();
+    let mut received = 0u64;
+    let mut sent = 0u64;
+    let rounds = 150;
+    let warm_up = 40;
+    for round in 0..rounds {
+        for n in &mut nodes {
+            let before = published(&n.outputs);
+            let (result, steps) = counted(|| n.source.step(&ctx, &mut n.outputs));
+            result.expect("step");
+            let step_samples = published(&n.outputs) - before;
+            let plugin_before = n.plugin.as_ref().map_or(0, |(_, o)| published(o));
+            // Receive and feed the plugin: the consumer side must not allocate either.
+            let (result, receives) = counted(|| -> Result<u64, String> {
+                let mut got = 0;
+                match &mut n.subscriber {
+                    Sub::Frames(sub) => {
+                        while let Some(f) = sub
+                            .recv_timeout(Duration::from_millis(200))
+                            .map_err(|e| e.to_string())?
+                        {
+                            got += 1;
+                            if let Some((p, outs)) = &mut n.plugin {
+                                p.process(
+                                    Input::Frame {
+                                        header: f.header(),
+                                        data: f.data(),
+                                    },
+                                    outs,
+                                )
+                                .map_err(|e| e.to_string())?;
+                            }
+                            if sub.stats().received > 0 && got > 0 {
+                                break;
+                            }
+                        }
+                    }
+                    Sub::Events(sub) => {
+                        while let Some(p) = sub.try_recv().map_err(|e| e.to_string())? {
+                            got += 1;
+                            if let Some((pl, outs)) = &mut n.plugin {
+                                pl.process(
+                                    Input::Events {
+                                        header: p.header(),
+                                        events: p.events(),
+                                    },
+                                    outs,
+                                )
+                                .map_err(|e| e.to_string())?;
+                            }
+                        }
+                    }
+                }
+                Ok(got)
+            });
+            let got = result.expect("receive");
+            let plugin_samples = n.plugin.as_ref().map_or(0, |(_, o)| published(o)) - plugin_before;
+            if round >= warm_up {
+                received += got;
+                sent += step_samples + plugin_samples;
+                // What is left after iceoryx2's own per-loan allocation is ours.
+                let ours_step = steps.saturating_sub(step_samples * per_loan);
+                let ours_recv = receives.saturating_sub(plugin_samples * per_loan);
+                assert!(
+                    steps >= step_samples * per_loan && receives >= plugin_samples * per_loan,
+                    "fewer allocations than iceoryx2's own: recount the baseline"
+                );
+                *allocations.entry(format!("{} step", n.name)).or_default() += ours_step;
+                *allocations
+                    .entry(format!("{} receive + plugin", n.name))
+                    .or_default() += ours_recv;
+            }
+        }
+    }
+    println!(
+        "after warm-up: {sent} samples sent, {received} received; allocations of our own: {allocations:?}"
+    );
+    assert!(
+        received > 500 && sent > 500,
+        "too little traffic to judge: {sent} sent, {received} received"
+    );
+    assert!(
+        allocations.values().all(|&n| n == 0),
+        "heap allocations on the hot path after warm-up: {allocations:?}"
+    );
+    // The plugins really published.
+    for n in &nodes {
+        if let Some((_, outs)) = &n.plugin {
+            let st = outs.stats();
+            let sent = st[0].2.published.load(std::sync::atomic::Ordering::Relaxed);
+            assert!(sent > 0, "plugin on {} published nothing", n.name);
+        }
+    }
+}
