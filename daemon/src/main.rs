@@ -105,6 +105,9 @@ fn signals() -> anyhow::Result<Signals> {
     let stop = Arc::new(AtomicBool::new(false));
     let reload = Arc::new(AtomicBool::new(false));
     for sig in [signal_hook::consts::SIGTERM, signal_hook::consts::SIGINT] {
+        // A second signal while a clean stop is under way exits at once (code 1).
+        signal_hook::flag::register_conditional_shutdown(sig, 1, Arc::clone(&stop))
+            .context("installing signal handler")?;
         signal_hook::flag::register(sig, Arc::clone(&stop)).context("installing signal handler")?;
     }
     signal_hook::flag::register(signal_hook::consts::SIGHUP, Arc::clone(&reload))
@@ -175,7 +178,13 @@ fn run(mut config: Config, path: Option<PathBuf>) -> anyhow::Result<()> {
             }
         }
         if sig.reload.swap(false, Ordering::Relaxed) {
-            config = reload(config, path.as_ref(), &mut pipeline)?;
+            let (next, replaced) = reload(config, path.as_ref(), &mut pipeline);
+            config = next;
+            if replaced {
+                // New nodes, new counters; READY=1 again once every new source publishes.
+                reporter = StatusReporter::default();
+                ready_sent = false;
+            }
         }
     }
     info!("stopping");
@@ -185,16 +194,14 @@ fn run(mut config: Config, path: Option<PathBuf>) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// SIGHUP: re-reads the config file. An invalid file is rejected and the running pipeline kept;
-/// a valid one replaces the pipeline.
-fn reload(
-    current: Config,
-    path: Option<&PathBuf>,
-    pipeline: &mut Pipeline,
-) -> anyhow::Result<Config> {
+/// SIGHUP: re-reads the config file. An invalid file is rejected and the running pipeline
+/// kept. A valid one replaces the pipeline; if the new pipeline cannot start (for example a
+/// QoS change that live subscribers' services cannot take), the previous configuration is
+/// started again. Returns the configuration now running and whether the pipeline was replaced.
+fn reload(current: Config, path: Option<&PathBuf>, pipeline: &mut Pipeline) -> (Config, bool) {
     let Some(path) = path else {
         info!("SIGHUP: running the built-in configuration, nothing to reload");
-        return Ok(current);
+        return (current, false);
     };
     notify(&[
         NotifyState::Reloading,
@@ -203,17 +210,28 @@ fn reload(
     let next = match Config::from_file(path) {
         Ok(c) => c,
         Err(e) => {
-            error!("SIGHUP: keeping the running configuration; new one is invalid: {e}");
+            error!("SIGHUP: keeping the running configuration; the new one is invalid: {e}");
             notify(&[NotifyState::Ready]);
-            return Ok(current);
+            return (current, false);
         }
     };
     info!("SIGHUP: applying {}", path.display());
-    let old = std::mem::replace(pipeline, Pipeline::start_empty());
-    old.stop();
-    *pipeline = Pipeline::start(&next)?;
-    notify(&[NotifyState::Ready]);
-    Ok(next)
+    // Stop the old nodes first: the new ones take over the same services.
+    drop(std::mem::replace(pipeline, Pipeline::start_empty()));
+    match Pipeline::start(&next) {
+        Ok(p) => {
+            *pipeline = p;
+            (next, true)
+        }
+        Err(e) => {
+            error!("SIGHUP: the new configuration did not start ({e}); restoring the previous one");
+            match Pipeline::start(&current) {
+                Ok(p) => *pipeline = p,
+                Err(e) => error!("restoring the previous configuration failed too: {e}"),
+            }
+            (current, true)
+        }
+    }
 }
 
 fn status_line(report: &panoptes_client::StatusReport) -> String {

@@ -29,44 +29,81 @@ use crate::clock::monotonic_ns;
 /// Plain-old-data payload elements: every bit pattern is a valid value.
 ///
 /// This is what makes it sound to hand shared memory to writers as initialised `T`: the bytes
-/// of a POSIX shared-memory mapping always have defined values (the kernel zero-fills new pages
-/// and nothing ever de-initialises them), so a `T` for which every bit pattern is valid can be
-/// read from them at any time, written or not.
-pub trait Pod: Copy + core::fmt::Debug + ZeroCopySend + 'static {}
-impl Pod for u8 {}
-impl Pod for Event {}
-impl Pod for ImuSample {}
-impl Pod for Trigger {}
+/// of a POSIX shared-memory mapping always have defined values (the kernel zero-fills new pages,
+/// and this module never exposes the payload as `MaybeUninit`, so safe code cannot
+/// de-initialise it), so a `T` for which every bit pattern is valid can be read from them at
+/// any time, written or not.
+///
+/// # Safety
+/// Implement only for `Copy` types without padding whose every bit pattern is a valid value
+/// (integers, floats, arrays and `#[repr(C)]` structs of them).
+#[expect(
+    unsafe_code,
+    reason = "an unsafe marker trait: implementors vouch for their layout"
+)]
+pub unsafe trait Pod: Copy + core::fmt::Debug + ZeroCopySend + 'static {}
+// SAFETY: u8 has no invalid bit patterns.
+#[expect(unsafe_code, reason = "Pod impl")]
+unsafe impl Pod for u8 {}
+// SAFETY: `#[repr(C)]` of i64, u16, u16, u8, [u8; 3]: no padding (layout test), no invalid bits.
+#[expect(unsafe_code, reason = "Pod impl")]
+unsafe impl Pod for Event {}
+// SAFETY: `#[repr(C)]` of i64, f32 arrays, f32, u32: no padding (layout test), no invalid bits.
+#[expect(unsafe_code, reason = "Pod impl")]
+unsafe impl Pod for ImuSample {}
+// SAFETY: `#[repr(C)]` of i64, u32, u32: no padding, no invalid bits.
+#[expect(unsafe_code, reason = "Pod impl")]
+unsafe impl Pod for Trigger {}
 
 /// A wire header the publisher stamps on send.
 pub trait WireHeader: Copy + Default + core::fmt::Debug + ZeroCopySend + 'static {
-    /// Writes the sequence number, publish time and payload length.
-    fn stamp(&mut self, seq: u64, host_ns: u64, len: u64);
+    /// Writes the sequence number, publish time and payload length, and adds `dropped` (what
+    /// the stream lost since the previous sample) to the header's drop field where it has one.
+    fn stamp(&mut self, seq: u64, host_ns: u64, len: u64, dropped: u64);
+
+    /// Whether losses are counted in payload elements (events, IMU samples) rather than in
+    /// whole samples (frames).
+    const DROPS_COUNT_ELEMENTS: bool;
 }
 
 impl WireHeader for FrameHeader {
-    fn stamp(&mut self, seq: u64, host_ns: u64, len: u64) {
+    const DROPS_COUNT_ELEMENTS: bool = false;
+    fn stamp(&mut self, seq: u64, host_ns: u64, len: u64, dropped: u64) {
         self.seq = seq;
         self.host_ns = host_ns;
         self.payload_len = len;
+        self.dropped_before += dropped;
+        if self.dropped_before > 0 {
+            self.flags |= panoptes_proto::flags::FIRST_AFTER_OVERFLOW;
+        }
     }
 }
 impl WireHeader for EventPacketHeader {
-    fn stamp(&mut self, seq: u64, host_ns: u64, len: u64) {
+    const DROPS_COUNT_ELEMENTS: bool = true;
+    fn stamp(&mut self, seq: u64, host_ns: u64, len: u64, dropped: u64) {
         self.seq = seq;
         self.host_ns = host_ns;
         self.count = len;
+        self.dropped_before += dropped;
+        if self.dropped_before > 0 {
+            self.flags |= panoptes_proto::flags::FIRST_AFTER_OVERFLOW;
+        }
     }
 }
 impl WireHeader for RawPacketHeader {
-    fn stamp(&mut self, seq: u64, host_ns: u64, len: u64) {
+    const DROPS_COUNT_ELEMENTS: bool = false;
+    fn stamp(&mut self, seq: u64, host_ns: u64, len: u64, dropped: u64) {
         self.seq = seq;
         self.host_ns = host_ns;
         self.len = len;
+        if dropped > 0 {
+            self.flags |= panoptes_proto::flags::FIRST_AFTER_OVERFLOW;
+        }
     }
 }
 impl WireHeader for StatusHeader {
-    fn stamp(&mut self, seq: u64, host_ns: u64, len: u64) {
+    const DROPS_COUNT_ELEMENTS: bool = false;
+    fn stamp(&mut self, seq: u64, host_ns: u64, len: u64, _dropped: u64) {
         self.seq = seq;
         self.host_ns = host_ns;
         self.len = len;
@@ -88,6 +125,9 @@ pub struct StreamStats {
     pub loan_failures: AtomicU64,
     /// Subscribers connected at the last send.
     pub subscribers: AtomicU64,
+    /// Elements the source lost before publishing (skipped frames, truncated packets, failed
+    /// sends), also reported to subscribers in the next header's `dropped_before`.
+    pub source_drops: AtomicU64,
     /// Whether `drops` is exact for this stream (drop-newest overflow). With drop-oldest,
     /// iceoryx2 overwrites a slow subscriber's oldest sample without telling the publisher;
     /// subscribers then see the loss as a gap in sequence numbers.
@@ -159,6 +199,8 @@ pub struct StreamPublisher<T: Pod, H: WireHeader> {
     notifier: Notifier<ipc::Service>,
     stats: Arc<StreamStats>,
     seq: u64,
+    /// Lost elements not yet reported in a header.
+    pending_dropped: u64,
 }
 
 /// Frames: `[u8]` + [`FrameHeader`].
@@ -200,6 +242,8 @@ impl<T: Pod, H: WireHeader> StreamPublisher<T, H> {
             .user_header::<H>()
             .max_publishers(1)
             .max_subscribers(qos.max_subscribers)
+            // Every client subscriber brings its own node; leave room for the daemon's nodes.
+            .max_nodes(qos.max_subscribers + 4)
             .subscriber_max_buffer_size(qos.buffer)
             .subscriber_max_borrowed_samples(qos.buffer.clamp(1, 4))
             .history_size(qos.history)
@@ -230,6 +274,8 @@ impl<T: Pod, H: WireHeader> StreamPublisher<T, H> {
         let event = node
             .service_builder(&service_name)
             .event()
+            .max_listeners(qos.max_subscribers + 2)
+            .max_nodes(qos.max_subscribers + 4)
             .open_or_create()
             .map_err(|e| svc_err(&e))?;
         let notifier = event
@@ -243,6 +289,7 @@ impl<T: Pod, H: WireHeader> StreamPublisher<T, H> {
             notifier,
             stats,
             seq: 0,
+            pending_dropped: 0,
         })
     }
 
@@ -274,19 +321,31 @@ impl<T: Pod, H: WireHeader> StreamPublisher<T, H> {
         );
     }
 
+    /// Records `n` elements the source lost (skipped, truncated); the next sample's header
+    /// reports them in `dropped_before`.
+    pub fn note_dropped(&mut self, n: u64) {
+        if n > 0 {
+            self.pending_dropped += n;
+            self.stats.source_drops.fetch_add(n, Ordering::Relaxed);
+        }
+    }
+
     /// Loans a sample of exactly `len` elements in shared memory. Counts loan failures.
     pub fn loan(&mut self, len: usize) -> Result<Loan<'_, T, H>, PublishError> {
+        // iceoryx2 has already written `H::default()` into the user header.
         match self.publisher.loan_slice_uninit(len) {
-            Ok(mut sample) => {
-                *sample.user_header_mut() = H::default();
-                Ok(Loan {
-                    sample,
-                    owner: self,
-                    len,
-                })
-            }
+            Ok(sample) => Ok(Loan {
+                sample,
+                owner: self,
+                len,
+            }),
             Err(e) => {
                 self.stats.loan_failures.fetch_add(1, Ordering::Relaxed);
+                self.note_dropped(if H::DROPS_COUNT_ELEMENTS {
+                    len as u64
+                } else {
+                    1
+                });
                 Err(PublishError::Loan(e))
             }
         }
@@ -332,12 +391,6 @@ impl<T: Pod, H: WireHeader> Loan<'_, T, H> {
         self.owner.seq
     }
 
-    /// The payload as possibly-uninitialised elements (for writers such as
-    /// `MaybeUninit::write` loops and decoders that take `&mut [MaybeUninit<T>]`).
-    pub fn payload_uninit(&mut self) -> &mut [MaybeUninit<T>] {
-        self.sample.payload_mut()
-    }
-
     /// The payload as `&mut [T]`, to be overwritten completely before [`Loan::send`].
     #[expect(
         unsafe_code,
@@ -364,13 +417,23 @@ impl<T: Pod, H: WireHeader> Loan<'_, T, H> {
         let seq = owner.seq;
         sample
             .user_header_mut()
-            .stamp(seq, monotonic_ns(), len as u64);
+            .stamp(seq, monotonic_ns(), len as u64, owner.pending_dropped);
         // SAFETY: `T: Pod`: the shared memory behind the slice has defined bytes and every bit
         // pattern is a valid `T` (see `Pod`), so the slice is initialised whether or not the
         // writer touched every element; writers are required to, for meaningful content.
         let sample = unsafe { sample.assume_init() };
-        sample.send().map_err(PublishError::Send)?;
+        // The sequence number is spent even if delivery fails part-way (iceoryx2 may have
+        // delivered to some subscribers already): a lost sample must show as a gap.
         owner.seq += 1;
+        if let Err(e) = sample.send() {
+            owner.note_dropped(if H::DROPS_COUNT_ELEMENTS {
+                len as u64
+            } else {
+                1
+            });
+            return Err(PublishError::Send(e));
+        }
+        owner.pending_dropped = 0;
         // Wake-ups are best effort: a listener that went away must not fail the stream.
         let _ = owner.notifier.notify();
         let stats = &owner.stats;

@@ -254,10 +254,16 @@ impl Pipeline {
         })
     }
 
-    /// Stops every node and joins its thread.
+    /// Stops every node and joins its thread (dropping a pipeline does the same).
     pub fn stop(self) {
+        drop(self);
+    }
+}
+
+impl Drop for Pipeline {
+    fn drop(&mut self) {
         self.stop.store(true, Ordering::Relaxed);
-        for t in self.threads {
+        for t in self.threads.drain(..) {
             if t.join().is_err() {
                 warn!("a node thread ended by panic during shutdown");
             }
@@ -265,9 +271,87 @@ impl Pipeline {
     }
 }
 
+/// What the supervised body of a node reports when it returns.
+enum Exit {
+    /// Stop requested.
+    Stopped,
+    /// A fatal failure: rebuild the node and run it again.
+    Failed(String),
+}
+
+/// Runs a node until shutdown: `run` does the work (handling transient errors itself);
+/// a failure or a panic is logged, counted and followed by a rebuild after a back-off that
+/// doubles up to [`RESTART_BACKOFF_MAX`] and resets after [`HEALTHY_RESET`] of good running.
+fn supervise<N>(
+    shared: &NodeShared,
+    role: &str,
+    mut node: N,
+    rebuild: impl Fn() -> Result<N, String>,
+    mut run: impl FnMut(&mut N) -> Exit,
+) {
+    let mut backoff = RESTART_BACKOFF_MIN;
+    'run: while !shared.ctx.stopping() {
+        let since = Instant::now();
+        let reason = match catch_unwind(AssertUnwindSafe(|| run(&mut node))) {
+            Ok(Exit::Stopped) => break,
+            Ok(Exit::Failed(e)) => e,
+            Err(p) => format!("panicked: {}", panic_message(p.as_ref())),
+        };
+        if since.elapsed() >= HEALTHY_RESET {
+            backoff = RESTART_BACKOFF_MIN;
+        }
+        shared.restarts.fetch_add(1, Ordering::Relaxed);
+        error!(node = %shared.name, role, %reason, "failed; restarting in {backoff:?}");
+        shared.set_state("restarting", Some(reason));
+        loop {
+            if !shared.ctx.sleep_until(Instant::now() + backoff) {
+                break 'run;
+            }
+            backoff = (backoff * 2).min(RESTART_BACKOFF_MAX);
+            match rebuild() {
+                Ok(n) => {
+                    node = n;
+                    shared.set_state("running", None);
+                    break;
+                }
+                Err(e) => {
+                    error!(node = %shared.name, role, error = %e, "rebuild failed; retrying in {backoff:?}");
+                    shared.set_state("failed", Some(e));
+                }
+            }
+        }
+    }
+    shared.set_state("stopped", None);
+    info!(node = %shared.name, role, "stopped");
+}
+
+/// Logs a transient error at most every [`TRANSIENT_LOG_EVERY`], with how many were folded.
+#[derive(Debug, Default)]
+struct TransientLog {
+    last: Option<Instant>,
+    folded: u64,
+}
+
+impl TransientLog {
+    fn note(&mut self, node: &str, what: &dyn core::fmt::Display) {
+        if self.last.is_some_and(|t| t.elapsed() < TRANSIENT_LOG_EVERY) {
+            self.folded += 1;
+            return;
+        }
+        warn!(node, error = %what, folded = self.folded, "sample lost (counted in the stream's drops)");
+        self.last = Some(Instant::now());
+        self.folded = 0;
+    }
+}
+
+const HEALTHY_RESET: Duration = Duration::from_secs(10);
+const TRANSIENT_LOG_EVERY: Duration = Duration::from_secs(10);
+/// Input samples a plugin handles per wake-up before it looks at shutdown and connections.
+const MAX_DRAIN: usize = 64;
+
 fn run_source(
     config: &SourceConfig,
-    mut src: Box<dyn source::Source>,
+    src: Box<dyn source::Source>,
     specs: &[StreamSpec],
     shared: &NodeShared,
     started: &mpsc::Sender<Result<(), String>>,
@@ -292,42 +376,31 @@ fn run_source(
     shared.set_state("running", None);
     let _ = started.send(Ok(()));
     info!(source = %config.name, kind = config.kind.kind_name(), "source started");
-    let mut backoff = RESTART_BACKOFF_MIN;
-    while !shared.ctx.stopping() {
-        let result = catch_unwind(AssertUnwindSafe(|| -> Result<(), source::SourceError> {
+    let mut transient = TransientLog::default();
+    supervise(
+        shared,
+        "source",
+        src,
+        || source::build(config).map_err(|e| e.to_string()),
+        |src| {
             while !shared.ctx.stopping() {
-                src.step(&shared.ctx, &mut outputs)?;
+                match src.step(&shared.ctx, &mut outputs) {
+                    Ok(()) => {}
+                    // A lost sample (no free loan, failed delivery) is counted by the
+                    // publisher and reported in the next header; the source carries on.
+                    Err(source::SourceError::Publish(e)) => transient.note(&config.name, &e),
+                    Err(e) => return Exit::Failed(e.to_string()),
+                }
             }
-            Ok(())
-        }));
-        let reason = match result {
-            Ok(Ok(())) => break,
-            Ok(Err(e)) => e.to_string(),
-            Err(p) => format!("panicked: {}", panic_message(p.as_ref())),
-        };
-        shared.restarts.fetch_add(1, Ordering::Relaxed);
-        error!(source = %config.name, %reason, "source failed; restarting in {backoff:?}");
-        shared.set_state("restarting", Some(reason));
-        if !shared.ctx.sleep_until(Instant::now() + backoff) {
-            break;
-        }
-        backoff = (backoff * 2).min(RESTART_BACKOFF_MAX);
-        match source::build(config) {
-            Ok(s) => {
-                src = s;
-                shared.set_state("running", None);
-            }
-            Err(e) => shared.set_state("failed", Some(e.to_string())),
-        }
-    }
-    shared.set_state("stopped", None);
-    info!(source = %config.name, "source stopped");
+            Exit::Stopped
+        },
+    );
 }
 
 fn run_plugin(
     config: &PluginConfig,
     input_spec: &StreamSpec,
-    mut plugin: Box<dyn plugin::Plugin>,
+    plugin: Box<dyn plugin::Plugin>,
     specs: &[StreamSpec],
     shared: &NodeShared,
     started: &mpsc::Sender<Result<(), String>>,
@@ -354,40 +427,31 @@ fn run_plugin(
     shared.set_state("running", None);
     let _ = started.send(Ok(()));
     info!(plugin = %config.name, kind = config.kind.kind_name(), input = %input_service, "plugin started");
-    let mut backoff = RESTART_BACKOFF_MIN;
-    while !shared.ctx.stopping() {
-        let result = catch_unwind(AssertUnwindSafe(|| -> Result<(), String> {
+    let mut transient = TransientLog::default();
+    supervise(
+        shared,
+        "plugin",
+        plugin,
+        || plugin::build(config, input_spec).map_err(|e| e.to_string()),
+        |plugin| {
             while !shared.ctx.stopping() {
-                input
-                    .process(source::IDLE_TICK, |inp| plugin.process(inp, &mut outputs))
-                    .map_err(|e| e.to_string())?;
+                let result = input.process(source::IDLE_TICK, MAX_DRAIN, |inp| {
+                    match plugin.process(inp, &mut outputs) {
+                        // A lost output sample or one odd input: counted, logged, carry on.
+                        Err(plugin::PluginError::Publish(e)) => transient.note(&config.name, &e),
+                        Err(e @ plugin::PluginError::Input(_)) => transient.note(&config.name, &e),
+                        Ok(()) => {}
+                    }
+                });
+                if let Err(e) = result {
+                    return Exit::Failed(e.to_string());
+                }
                 outputs.update_connections();
                 shared.ctx.beat();
             }
-            Ok(())
-        }));
-        let reason = match result {
-            Ok(Ok(())) => break,
-            Ok(Err(e)) => e,
-            Err(p) => format!("panicked: {}", panic_message(p.as_ref())),
-        };
-        shared.restarts.fetch_add(1, Ordering::Relaxed);
-        error!(plugin = %config.name, %reason, "plugin failed; restarting in {backoff:?}");
-        shared.set_state("restarting", Some(reason));
-        if !shared.ctx.sleep_until(Instant::now() + backoff) {
-            break;
-        }
-        backoff = (backoff * 2).min(RESTART_BACKOFF_MAX);
-        match plugin::build(config, input_spec) {
-            Ok(p) => {
-                plugin = p;
-                shared.set_state("running", None);
-            }
-            Err(e) => shared.set_state("failed", Some(e.to_string())),
-        }
-    }
-    shared.set_state("stopped", None);
-    info!(plugin = %config.name, "plugin stopped");
+            Exit::Stopped
+        },
+    );
 }
 
 /// A plugin's subscription to its input stream.
@@ -409,8 +473,6 @@ enum InputError {
     Client(#[from] panoptes_client::ClientError),
     #[error(transparent)]
     Recv(#[from] panoptes_client::RecvError),
-    #[error(transparent)]
-    Plugin(#[from] plugin::PluginError),
     #[error("plugins cannot consume {0} streams")]
     Unsupported(Stream),
 }
@@ -429,31 +491,34 @@ impl InputPort {
         })
     }
 
-    /// Waits up to `timeout` for input, then hands every available sample to `f`.
+    /// Waits up to `timeout` for input, then hands up to `max` available samples to `f`.
     fn process(
         &mut self,
         timeout: Duration,
-        mut f: impl FnMut(Input<'_>) -> Result<(), plugin::PluginError>,
+        max: usize,
+        mut f: impl FnMut(Input<'_>),
     ) -> Result<(), InputError> {
         match self {
             InputPort::Frames(sub) => {
                 let mut next = sub.recv_timeout(timeout)?;
-                while let Some(frame) = next {
+                for _ in 0..max {
+                    let Some(frame) = next else { break };
                     f(Input::Frame {
                         header: frame.header(),
                         data: frame.data(),
-                    })?;
+                    });
                     drop(frame);
                     next = sub.try_recv()?;
                 }
             }
             InputPort::Events(sub) => {
                 let mut next = sub.recv_timeout(timeout)?;
-                while let Some(packet) = next {
+                for _ in 0..max {
+                    let Some(packet) = next else { break };
                     f(Input::Events {
                         header: packet.header(),
                         events: packet.events(),
-                    })?;
+                    });
                     drop(packet);
                     next = sub.try_recv()?;
                 }
@@ -491,10 +556,11 @@ impl StatusReporter {
                     let (rate_hz, bytes_per_s, elements_per_s) = match self.previous.get(service) {
                         Some(&(t, p, b, e)) => {
                             let dt = now.duration_since(t).as_secs_f64().max(1e-9);
+                            // Counters restart from 0 when a node is rebuilt by a reload.
                             (
-                                (published - p) as f64 / dt,
-                                (bytes - b) as f64 / dt,
-                                (elements - e) as f64 / dt,
+                                published.saturating_sub(p) as f64 / dt,
+                                bytes.saturating_sub(b) as f64 / dt,
+                                elements.saturating_sub(e) as f64 / dt,
                             )
                         }
                         None => (0.0, 0.0, 0.0),

@@ -328,3 +328,60 @@ fn steady_state_publishing_allocates_nothing_of_its_own() {
         }
     }
 }
+
+#[test]
+fn a_waiting_subscriber_allocates_nothing() {
+    let domain = format!("noallocw{}", std::process::id());
+    let config = Config::from_str(
+        "[[source]]\nname = \"cam\"\nkind = \"test-frames\"\nwidth = 32\nheight = 32\nfps = 200.0\n",
+        "<no-alloc wait test>",
+    )
+    .expect("valid config");
+    let iox = ipc::iceoryx_config_for(Some(&domain)).expect("domain config");
+    let stop = Arc::new(AtomicBool::new(false));
+    let sc = config.sources[0].clone();
+    let publisher_iox = iox.clone();
+    let publisher_stop = Arc::clone(&stop);
+    let (tx, rx) = std::sync::mpsc::channel();
+    let publisher = std::thread::Builder::new()
+        .name("test-pub".into())
+        .spawn(move || {
+            let node = ipc::node_with_signals("pub", &publisher_iox, SignalHandlingMode::Disabled)
+                .expect("node");
+            let mut src = source::build(&sc).expect("source");
+            let mut outputs =
+                Outputs::create(&node, &sc.name, &src.streams(), &sc.qos).expect("outputs");
+            tx.send(()).expect("ready");
+            let ctx = SourceContext::new(Arc::clone(&publisher_stop));
+            while !ctx.stopping() {
+                src.step(&ctx, &mut outputs).expect("step");
+            }
+        })
+        .expect("spawn");
+    rx.recv().expect("publisher ready");
+    let node = ipc::node_with_signals("sub", &iox, SignalHandlingMode::Disabled).expect("node");
+    let mut sub = panoptes_client::subscribe_frames(
+        &node,
+        "panoptes/cam/frames",
+        &SubscribeOptions::default(),
+    )
+    .expect("subscriber");
+    let mut per_wait = Vec::new();
+    for _ in 0..120 {
+        // Each call blocks about 5 ms until the next frame arrives.
+        let (got, n) = counted(|| {
+            sub.recv_timeout(Duration::from_secs(2))
+                .expect("recv")
+                .map(|f| f.header().seq)
+        });
+        assert!(got.is_some(), "no frame within 2 s");
+        per_wait.push(n);
+    }
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    publisher.join().expect("publisher thread");
+    let steady = &per_wait[20..];
+    assert!(
+        steady.iter().all(|&n| n == 0),
+        "allocations per blocking receive: {steady:?}"
+    );
+}

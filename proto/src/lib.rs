@@ -256,9 +256,10 @@ pub struct EventPacketHeader {
     pub seq: u64,
     /// Number of elements in the payload.
     pub count: u64,
-    /// Timestamp of the first element, microseconds (0 when `count` is 0).
+    /// Timestamp of the first element, microseconds (when `count` is 0: the end of the sensor
+    /// time the packet covers, so consumers see time advance through quiet periods).
     pub t_first_us: i64,
-    /// Timestamp of the last element, microseconds (0 when `count` is 0).
+    /// Timestamp of the last element, microseconds (when `count` is 0: as `t_first_us`).
     pub t_last_us: i64,
     /// Host `CLOCK_MONOTONIC` at publish, nanoseconds.
     pub host_ns: u64,

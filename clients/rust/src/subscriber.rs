@@ -694,6 +694,22 @@ impl<K: StreamKind> Subscriber<K> {
             if remaining.is_zero() {
                 return Ok(None);
             }
+            // Connected: block on our own listener. That is one system call with no WaitSet
+            // attach/detach and no allocation per wait, which keeps a caught-up consumer (a
+            // daemon plugin, a 1 kHz event reader) allocation-free.
+            if let Some(listener) = self.conn.as_ref().and_then(|c| c.listener.as_ref()) {
+                match listener.timed_wait(|_| {}, remaining) {
+                    Ok(_) => continue,
+                    Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal)
+                        if self.node.signal_handling_mode()
+                            == iceoryx2::prelude::SignalHandlingMode::HandleTerminationRequests =>
+                    {
+                        return Err(RecvError::Interrupted);
+                    }
+                    Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal) => continue,
+                    Err(e) => return Err(RecvError::Listener(e)),
+                }
+            }
             let Some(waitset) = self.waitset.take() else {
                 return Err(RecvError::Wait(
                     iceoryx2::waitset::WaitSetRunError::InternalError,

@@ -2,7 +2,7 @@
 //! snapshots without touching the full-resolution stream).
 
 use panoptes_config::DownscaleConfig;
-use panoptes_proto::{Stream, pixel_format};
+use panoptes_proto::{FrameHeader, Stream, pixel_format};
 
 use super::{Input, Plugin, PluginError};
 use crate::publish::StreamSpec;
@@ -16,8 +16,9 @@ pub struct Downscale {
     out_h: u32,
     bpp: u32,
     pixel_format: u32,
-    /// One output row of per-channel sums, reused for every row (allocated once).
-    sums: Vec<u32>,
+    /// Vertical sums of `factor` source rows, one per source byte of the used width, reused
+    /// for every output row (allocated once). `factor * factor * 255 <= 65280` fits in `u16`.
+    sums: Vec<u16>,
 }
 
 impl Downscale {
@@ -47,7 +48,7 @@ impl Downscale {
             out_h,
             bpp,
             pixel_format: input.pixel_format,
-            sums: vec![0; (out_w * bpp) as usize],
+            sums: vec![0; (out_w * c.factor * bpp) as usize],
         })
     }
 }
@@ -67,21 +68,8 @@ impl Plugin for Downscale {
         let Input::Frame { header, data } = input else {
             return Ok(());
         };
-        let (f, bpp) = (self.factor as usize, self.bpp as usize);
-        let (ow, oh) = (self.out_w as usize, self.out_h as usize);
-        if header.pixel_format != self.pixel_format
-            || header.width / self.factor != self.out_w
-            || header.height / self.factor != self.out_h
-            || (header.stride as usize) < header.width as usize * bpp
-            || data.len() < header.stride as usize * header.height as usize
-        {
-            return Err(PluginError::Input(
-                "input frame geometry changed since configure".into(),
-            ));
-        }
-        let stride = header.stride as usize;
-        let area = (f * f) as u32;
-        let mut loan = out.frames().loan(ow * oh * bpp)?;
+        let len = (self.out_w * self.out_h * self.bpp) as usize;
+        let mut loan = out.frames().loan(len)?;
         {
             let hdr = loan.header_mut();
             hdr.t_us = header.t_us;
@@ -92,25 +80,65 @@ impl Plugin for Downscale {
             hdr.exposure_us = header.exposure_us;
             hdr.dropped_before = header.dropped_before;
         }
-        let dst = loan.payload_mut();
+        // Dropping the loan on error returns it unsent.
+        self.downscale_into(header, data, loan.payload_mut())?;
+        loan.send()?;
+        Ok(())
+    }
+}
+
+impl Downscale {
+    /// Box-filters `data` (a frame described by `header`) into `dst`
+    /// (`out_w * out_h * bpp` bytes, every byte written). No allocation.
+    pub fn downscale_into(
+        &mut self,
+        header: &FrameHeader,
+        data: &[u8],
+        dst: &mut [u8],
+    ) -> Result<(), PluginError> {
+        let (f, bpp) = (self.factor as usize, self.bpp as usize);
+        let (ow, oh) = (self.out_w as usize, self.out_h as usize);
+        if header.pixel_format != self.pixel_format
+            || header.width / self.factor != self.out_w
+            || header.height / self.factor != self.out_h
+            || (header.stride as usize) < header.width as usize * bpp
+            || data.len()
+                < header.stride as usize * (header.height as usize - 1)
+                    + header.width as usize * bpp
+            || dst.len() != ow * oh * bpp
+        {
+            return Err(PluginError::Input(
+                "input frame geometry changed since configure".into(),
+            ));
+        }
+        let stride = header.stride as usize;
+        let area = (f * f) as u32;
+        let used = ow * f * bpp;
         for (oy, dst_row) in dst.chunks_exact_mut(ow * bpp).enumerate() {
+            // Vertical pass: contiguous u8 -> u16 adds, which the compiler vectorises.
             self.sums.fill(0);
             for sy in oy * f..oy * f + f {
-                let src_row = &data[sy * stride..sy * stride + ow * f * bpp];
-                for (ox, block) in src_row.chunks_exact(f * bpp).enumerate() {
-                    let acc = &mut self.sums[ox * bpp..ox * bpp + bpp];
-                    for px in block.chunks_exact(bpp) {
-                        for (a, &v) in acc.iter_mut().zip(px) {
-                            *a += u32::from(v);
-                        }
-                    }
+                let src_row = &data[sy * stride..sy * stride + used];
+                for (a, &v) in self.sums.iter_mut().zip(src_row) {
+                    *a += u16::from(v);
                 }
             }
-            for (d, &s) in dst_row.iter_mut().zip(&self.sums) {
-                *d = ((s + area / 2) / area) as u8;
+            // Horizontal pass: f pixels of vertical sums per output pixel.
+            for (d_px, block) in dst_row
+                .chunks_exact_mut(bpp)
+                .zip(self.sums.chunks_exact(f * bpp))
+            {
+                let mut acc = [0u32; 4];
+                for px in block.chunks_exact(bpp) {
+                    for (a, &v) in acc.iter_mut().zip(px) {
+                        *a += u32::from(v);
+                    }
+                }
+                for (d, &a) in d_px.iter_mut().zip(&acc) {
+                    *d = ((a + area / 2) / area) as u8;
+                }
             }
         }
-        loan.send()?;
         Ok(())
     }
 }
@@ -133,6 +161,46 @@ mod tests {
         assert!(Downscale::new(&c, &spec(pixel_format::NV12, 64, 64)).is_err());
         assert!(Downscale::new(&c, &spec(pixel_format::RGB8, 3, 64)).is_err());
         let d = Downscale::new(&c, &spec(pixel_format::RGB8, 64, 32)).expect("valid");
-        assert_eq!((d.out_w, d.out_h, d.sums.len()), (16, 8, 48));
+        assert_eq!((d.out_w, d.out_h, d.sums.len()), (16, 8, 192));
+    }
+
+    #[test]
+    fn averages_blocks_with_rounding() {
+        // 4x2 RGB image, factor 2 -> 2x1; compare with a direct average.
+        let (w, h, f) = (4u32, 2u32, 2u32);
+        let data: Vec<u8> = (0..w * h * 3).map(|i| (i * 37 % 256) as u8).collect();
+        let spec = StreamSpec {
+            stream: Stream::Frames,
+            max_len: 0,
+            width: w,
+            height: h,
+            pixel_format: pixel_format::RGB8,
+        };
+        let mut d = Downscale::new(&DownscaleConfig { factor: f }, &spec).expect("valid");
+        let mut out = vec![0u8; 6];
+        let header = FrameHeader {
+            width: w,
+            height: h,
+            stride: w * 3,
+            pixel_format: pixel_format::RGB8,
+            ..FrameHeader::default()
+        };
+        d.downscale_into(&header, &data, &mut out)
+            .expect("downscale");
+        for ox in 0..2usize {
+            for c in 0..3usize {
+                let mut sum = 0u32;
+                for y in 0..2usize {
+                    for x in ox * 2..ox * 2 + 2 {
+                        sum += u32::from(data[y * 12 + x * 3 + c]);
+                    }
+                }
+                assert_eq!(
+                    u32::from(out[ox * 3 + c]),
+                    (sum + 2) / 4,
+                    "pixel {ox} channel {c}"
+                );
+            }
+        }
     }
 }

@@ -66,23 +66,40 @@ impl Plugin for EventFrame {
     }
 
     fn process(&mut self, input: Input<'_>, out: &mut Outputs) -> Result<(), PluginError> {
-        let Input::Events { events, .. } = input else {
+        let Input::Events { header, events } = input else {
             return Ok(());
         };
         let w = self.width as usize;
+        let period = self.period_us;
+        let boundary_after = |t: i64| t - t.rem_euclid(period) + period;
         for e in events {
+            if let Some(end) = self.window_end_us
+                && e.t < end - period
+            {
+                // Sensor time went back (the source restarted): start over.
+                self.image.fill(NEUTRAL);
+                self.window_end_us = None;
+            }
             let end = *self
                 .window_end_us
-                .get_or_insert(e.t - e.t.rem_euclid(self.period_us) + self.period_us);
+                .get_or_insert_with(|| boundary_after(e.t));
             if e.t >= end {
                 // Publish the finished image; skip empty periods after a gap in the stream.
                 self.publish(end, out)?;
-                let next = e.t - e.t.rem_euclid(self.period_us) + self.period_us;
-                self.window_end_us = Some(next);
+                self.window_end_us = Some(boundary_after(e.t));
             }
             if u32::from(e.x) < self.width && u32::from(e.y) < self.height {
                 self.image[e.y as usize * w + e.x as usize] = if e.p != 0 { 255 } else { 0 };
             }
+        }
+        // A packet carries the sensor time it covers even when it has few or no events, so a
+        // quiet scene still closes its windows on time.
+        if let Some(end) = self.window_end_us
+            && header.t_last_us >= end
+            && events.last().is_none_or(|e| e.t < end)
+        {
+            self.publish(end, out)?;
+            self.window_end_us = Some(boundary_after(header.t_last_us));
         }
         Ok(())
     }

@@ -203,7 +203,32 @@ impl Outputs {
             }
             std::thread::sleep((deadline - now).min(IDLE_TICK));
             self.update_connections();
+            // Waiting for the next frame is healthy: liveness, not frame rate, feeds the
+            // watchdog (a 0.1 fps camera must not look stalled).
+            ctx.beat();
         }
+    }
+
+    /// For a source paced at `period` since `start`: if `frame`'s slot is more than a period
+    /// late (the host could not keep up), skips to the latest due slot and records the skipped
+    /// frames as dropped, so subscribers see `dropped_before` instead of a growing lag.
+    pub fn skip_late_frames(
+        &mut self,
+        start: Instant,
+        period: Duration,
+        frame: &mut u64,
+    ) -> Instant {
+        let due = start + period.mul_f64(*frame as f64);
+        let now = Instant::now();
+        if now > due + period {
+            let behind = ((now - due).as_secs_f64() / period.as_secs_f64()) as u64;
+            *frame += behind;
+            if let Some(p) = self.frames.as_mut() {
+                p.note_dropped(behind);
+            }
+            return start + period.mul_f64(*frame as f64);
+        }
+        due
     }
 
     /// The frames publisher. Panics if the node did not declare a frames stream (a bug in the

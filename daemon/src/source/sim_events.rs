@@ -18,7 +18,8 @@ pub struct SimEvents {
     height: u16,
     packet_us: u64,
     max_packet_events: usize,
-    /// Nominal events per packet in test-pattern mode.
+    /// Nominal events per packet (rate x period): the test pattern's size, and the size the
+    /// shared memory is planned for.
     pattern_per_packet: u64,
     sim: Option<EventSim>,
     start: Option<Instant>,
@@ -60,18 +61,12 @@ impl SimEvents {
     fn publish_pattern(&mut self, out: &mut Outputs) -> Result<(), SourceError> {
         let publisher = out.events();
         let seq = publisher.next_seq();
-        let n = pattern::packet_event_count(seq, self.pattern_per_packet)
-            .min(self.max_packet_events as u64);
+        let wanted = pattern::packet_event_count(seq, self.pattern_per_packet);
+        let n = wanted.min(self.max_packet_events as u64);
+        publisher.note_dropped(wanted - n);
         let mut loan = publisher.loan(n as usize)?;
-        for (k, slot) in loan.payload_uninit().iter_mut().enumerate() {
-            slot.write(pattern::event(
-                seq,
-                k as u64,
-                self.packet_us,
-                n,
-                self.width,
-                self.height,
-            ));
+        for (k, slot) in loan.payload_mut().iter_mut().enumerate() {
+            *slot = pattern::event(seq, k as u64, self.packet_us, n, self.width, self.height);
         }
         let first = pattern::event(seq, 0, self.packet_us, n, self.width, self.height);
         let last = pattern::event(seq, n - 1, self.packet_us, n, self.width, self.height);
@@ -88,9 +83,13 @@ impl SimEvents {
 
 impl Source for SimEvents {
     fn streams(&self) -> Vec<StreamSpec> {
+        // Shared memory is sized for twice the nominal packet (every subscriber slot holds one),
+        // not for max_packet_events: the publisher's power-of-two allocation strategy grows the
+        // segment if a burst needs a larger packet.
+        let nominal = self.pattern_per_packet.saturating_mul(2).max(1024);
         vec![StreamSpec {
             stream: Stream::Events,
-            max_len: self.max_packet_events as u64,
+            max_len: nominal.min(self.max_packet_events as u64),
             width: u32::from(self.width),
             height: u32::from(self.height),
             pixel_format: 0,
@@ -117,10 +116,11 @@ impl Source for SimEvents {
         loop {
             let n = (total - written).min(self.max_packet_events);
             let mut loan = publisher.loan(n)?;
-            let got = sim.write_sorted(written, loan.payload_uninit());
+            let got = sim.write_sorted_init(written, loan.payload_mut());
             debug_assert_eq!(got, n);
+            // An empty packet carries the window end, so consumers see sensor time advance.
             let (t_first, t_last) = match loan.payload_mut() {
-                [] => (0, 0),
+                [] => (t_end_us as i64, t_end_us as i64),
                 [first, .., last] => (first.t, last.t),
                 [only] => (only.t, only.t),
             };

@@ -74,7 +74,7 @@ impl Source for SimPanoramic {
 
     fn step(&mut self, ctx: &SourceContext, out: &mut Outputs) -> Result<(), SourceError> {
         let start = *self.start.get_or_insert_with(Instant::now);
-        let due = start + self.period.mul_f64(self.frame as f64);
+        let due = out.skip_late_frames(start, self.period, &mut self.frame);
         if !out.sleep_until(ctx, due) {
             return Ok(());
         }

@@ -54,7 +54,8 @@ impl Source for TestFrames {
 
     fn step(&mut self, ctx: &SourceContext, out: &mut Outputs) -> Result<(), SourceError> {
         let start = *self.start.get_or_insert_with(Instant::now);
-        if !out.sleep_until(ctx, start + self.period.mul_f64(self.frame as f64)) {
+        let due = out.skip_late_frames(start, self.period, &mut self.frame);
+        if !out.sleep_until(ctx, due) {
             return Ok(());
         }
         let t_us = (self.period.as_secs_f64() * 1e6 * self.frame as f64) as i64;
