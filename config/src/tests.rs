@@ -52,6 +52,19 @@ const INVALID: &[(&str, &str)] = &[
         "[daemon]\nlog = 5\n",
         "test.toml:2:7: daemon.log: invalid type: integer `5`, expected a string",
     ),
+    // test-frames.
+    (
+        "[[source]]\nname = \"t\"\nkind = \"test-frames\"\nwidth = 16384\nheight = 16384\nformat = \"rgb8\"\n",
+        "test.toml:4:9: source[0].width: a 16384x16384 frame is 805306368 bytes, more than the 268435456 allowed",
+    ),
+    (
+        "[[source]]\nname = \"t\"\nkind = \"test-frames\"\nformat = \"yuv\"\n",
+        "test.toml:4:10: source[0].format: unknown variant `yuv`, expected `gray8` or `rgb8`",
+    ),
+    (
+        "[[source]]\nname = \"t\"\nkind = \"test-frames\"\nfps = 0.0\n",
+        "test.toml:4:7: source[0].fps: must be between 0.1 and 1000 (got 0)",
+    ),
     // Shared keys of sources and plugins.
     (
         "[[source]]\nkind = \"sim-panoramic\"\n",
@@ -59,15 +72,15 @@ const INVALID: &[(&str, &str)] = &[
     ),
     (
         "[[source]]\nname = \"pano\"\n",
-        "test.toml:1:1: source[0]: missing key `kind` (one of: sim-panoramic, sim-events)",
+        "test.toml:1:1: source[0]: missing key `kind` (one of: sim-panoramic, sim-events, test-frames)",
     ),
     (
         "[[source]]\nname = \"pano\"\nkind = \"webcam\"\n",
-        "test.toml:3:8: source[0].kind: unknown source kind `webcam`; known source kinds: sim-panoramic, sim-events",
+        "test.toml:3:8: source[0].kind: unknown source kind `webcam`; known source kinds: sim-panoramic, sim-events, test-frames",
     ),
     (
         "[[source]]\nname = \"pano\"\nkind = \"downscale\"\n",
-        "test.toml:3:8: source[0].kind: unknown source kind `downscale` (`downscale` is a plugin kind: declare it under [[plugin]]); known source kinds: sim-panoramic, sim-events",
+        "test.toml:3:8: source[0].kind: unknown source kind `downscale` (`downscale` is a plugin kind: declare it under [[plugin]]); known source kinds: sim-panoramic, sim-events, test-frames",
     ),
     (
         "[[source]]\nname = \"pano\"\nkind = 3\n",
@@ -460,7 +473,7 @@ fn registries_are_consistent() {
     );
     assert_eq!(
         SourceKind::known_kinds().collect::<Vec<_>>(),
-        ["sim-panoramic", "sim-events"]
+        ["sim-panoramic", "sim-events", "test-frames"]
     );
     assert_eq!(
         PluginKind::known_kinds().collect::<Vec<_>>(),

@@ -5,9 +5,10 @@
 //! Through the daemon: `panoptesd` runs a `test-frames` source of that payload size in its own
 //! process; this process subscribes with `panoptes-client` (WaitSet wake-up, zero-copy view)
 //! and measures from the header's `host_ns` (stamped right before send) to receipt.
-//! Bare iceoryx2: this benchmark re-executes itself as a publisher process that loans, stamps
-//! and sends the same header and payload size with a notifier, and a plain iceoryx2
-//! subscriber + listener + WaitSet receives it. Same rate, same QoS, same clock.
+//! Bare iceoryx2: this benchmark re-executes itself as a publisher process that loans, fills,
+//! stamps and sends the same header and payload size with a notifier, and a plain iceoryx2
+//! subscriber blocks on its listener and receives it, as the client library does. Same rate,
+//! same QoS, same clock.
 //!
 //! Run: `cargo bench -p panoptes-daemon --bench latency` (results also in
 //! `target/bench-latency.json`). Debug builds run a few samples only, as a smoke test.
@@ -21,6 +22,43 @@ use panoptes_client::{SubscribeOptions, monotonic_ns, subscribe_frames};
 use panoptes_proto::FrameHeader;
 
 const BARE_SERVICE: &str = "bench/bare/frames";
+
+/// The subscriber (this process) runs on CPU 0, every publisher process on CPU 1, so that both
+/// paths see the same scheduling instead of whatever the kernel picks each run.
+const SUBSCRIBER_CPU: &str = "0";
+const PUBLISHER_CPU: &str = "1";
+
+fn have_taskset() -> bool {
+    Command::new("taskset")
+        .arg("--version")
+        .output()
+        .is_ok_and(|o| o.status.success())
+}
+
+/// A command for `program`, pinned to `cpu` with taskset when it is available.
+fn pinned(cpu: &str, program: &std::path::Path) -> Command {
+    if have_taskset() {
+        let mut c = Command::new("taskset");
+        c.args(["-c", cpu]).arg(program);
+        c
+    } else {
+        Command::new(program)
+    }
+}
+
+fn pin_self(cpu: &str) -> bool {
+    have_taskset()
+        && Command::new("taskset")
+            .args(["-a", "-p", "-c", cpu, &std::process::id().to_string()])
+            .stdout(Stdio::null())
+            .status()
+            .is_ok_and(|s| s.success())
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
 
 struct Case {
     label: &'static str,
@@ -107,11 +145,11 @@ fn through_daemon(case: &Case) -> anyhow::Result<Stats> {
         ),
     )?;
     let _daemon = Killed(
-        Command::new(daemon_bin())
+        pinned(PUBLISHER_CPU, &daemon_bin())
             .arg("--config")
             .arg(&cfg)
             .env("PANOPTES_DOMAIN", &dom)
-            .env("RUST_LOG", "warn")
+            .env("RUST_LOG", "warn,iceoryx2_bb_loggers=error")
             .stdin(Stdio::null())
             .spawn()?,
     );
@@ -147,7 +185,7 @@ fn bare(case: &Case) -> anyhow::Result<Stats> {
     let dom = domain(&format!("b{}", case.width));
     let exe = std::env::current_exe()?;
     let _publisher = Killed(
-        Command::new(exe)
+        pinned(PUBLISHER_CPU, &exe)
             .args([
                 "--bare-publisher",
                 &dom,
@@ -178,27 +216,20 @@ fn bare(case: &Case) -> anyhow::Result<Stats> {
     };
     let subscriber = service.subscriber_builder().create()?;
     let listener = event.listener_builder().create()?;
-    let waitset = WaitSetBuilder::new().create::<ipc::Service>()?;
-    let _guard = waitset.attach_notification(&listener)?;
+    // The same wake-up the client library uses: block on the listener, then drain.
     let mut lat = Vec::with_capacity(case.samples);
     let mut skipped = 0;
     let deadline = Instant::now() + Duration::from_secs(120);
     while lat.len() < case.samples && Instant::now() < deadline {
-        waitset.wait_and_process_once_with_timeout(
-            |_| {
-                let _ = listener.try_wait(|_| {});
-                while let Ok(Some(sample)) = subscriber.receive() {
-                    let now = monotonic_ns();
-                    if skipped < 5 {
-                        skipped += 1;
-                        continue;
-                    }
-                    lat.push(now.saturating_sub(sample.user_header().host_ns) as f64 / 1e3);
-                }
-                CallbackProgression::Continue
-            },
-            Duration::from_secs(1),
-        )?;
+        listener.timed_wait(|_| {}, Duration::from_secs(1))?;
+        while let Some(sample) = subscriber.receive()? {
+            let now = monotonic_ns();
+            if skipped < 5 {
+                skipped += 1;
+                continue;
+            }
+            lat.push(now.saturating_sub(sample.user_header().host_ns) as f64 / 1e3);
+        }
     }
     anyhow::ensure!(!lat.is_empty(), "no samples from the bare publisher");
     Ok(stats(lat))
@@ -257,28 +288,46 @@ fn bare_publisher(args: &[String]) -> anyhow::Result<()> {
     Ok(())
 }
 
-fn cpu_of_default_daemon(measure: Duration) -> anyhow::Result<f64> {
+/// CPU of `panoptesd` with its default configuration: total and per thread, in percent of
+/// one core, over `measure` after a warm-up.
+fn cpu_of_default_daemon(measure: Duration) -> anyhow::Result<(f64, Vec<(String, f64)>)> {
     let dom = domain("cpu");
     let child = Killed(
         Command::new(daemon_bin())
             .env("PANOPTES_DOMAIN", &dom)
-            .env("RUST_LOG", "warn")
+            .env("RUST_LOG", "warn,iceoryx2_bb_loggers=error")
             .stdin(Stdio::null())
             .spawn()?,
     );
-    let ticks = |pid: u32| -> anyhow::Result<f64> {
-        let stat = std::fs::read_to_string(format!("/proc/{pid}/stat"))?;
-        let rest = stat.rsplit_once(')').map_or("", |(_, r)| r);
-        let f: Vec<&str> = rest.split_whitespace().collect();
-        // utime and stime are fields 14 and 15 of /proc/pid/stat (11 and 12 after the name).
-        Ok(f[11].parse::<f64>()? + f[12].parse::<f64>()?)
+    let pid = child.0.id();
+    // utime + stime (fields 14 and 15 of /proc/.../stat) per thread, in clock ticks.
+    let ticks = || -> anyhow::Result<Vec<(String, f64)>> {
+        let mut v = Vec::new();
+        for entry in std::fs::read_dir(format!("/proc/{pid}/task"))? {
+            let dir = entry?.path();
+            let name = std::fs::read_to_string(dir.join("comm"))?.trim().to_owned();
+            let stat = std::fs::read_to_string(dir.join("stat"))?;
+            let rest = stat.rsplit_once(')').map_or("", |(_, r)| r);
+            let f: Vec<&str> = rest.split_whitespace().collect();
+            v.push((name, f[11].parse::<f64>()? + f[12].parse::<f64>()?));
+        }
+        Ok(v)
     };
-    std::thread::sleep(Duration::from_secs(3));
-    let (t0, c0) = (Instant::now(), ticks(child.0.id())?);
+    std::thread::sleep(Duration::from_secs(4));
+    let (t0, c0) = (Instant::now(), ticks()?);
     std::thread::sleep(measure);
-    let (t1, c1) = (Instant::now(), ticks(child.0.id())?);
+    let (t1, c1) = (Instant::now(), ticks()?);
     let hz = 100.0; // USER_HZ on Linux
-    Ok((c1 - c0) / hz / (t1 - t0).as_secs_f64() * 100.0)
+    let secs = (t1 - t0).as_secs_f64();
+    let mut threads: Vec<(String, f64)> = c1
+        .iter()
+        .map(|(name, t)| {
+            let before = c0.iter().find(|(n, _)| n == name).map_or(0.0, |(_, t)| *t);
+            (name.clone(), (t - before) / hz / secs * 100.0)
+        })
+        .collect();
+    threads.sort_by(|a, b| b.1.total_cmp(&a.1));
+    Ok((threads.iter().map(|(_, p)| p).sum(), threads))
 }
 
 fn main() -> anyhow::Result<()> {
@@ -290,6 +339,15 @@ fn main() -> anyhow::Result<()> {
     let quick = cfg!(debug_assertions) || args.iter().any(|a| a == "--test");
     iceoryx2::prelude::set_log_level(LogLevel::Error);
     let mut rows = Vec::new();
+    let pinned_cpus = pin_self(SUBSCRIBER_CPU);
+    println!(
+        "subscriber on CPU {SUBSCRIBER_CPU}, publishers on CPU {PUBLISHER_CPU}: {}",
+        if pinned_cpus {
+            "pinned"
+        } else {
+            "not pinned (no taskset)"
+        }
+    );
     println!(
         "{:<8} {:>12} {:>12} {:>12} {:>12} {:>12} {:>12} {:>8}",
         "payload",
@@ -301,28 +359,66 @@ fn main() -> anyhow::Result<()> {
         "bare max",
         "ratio"
     );
+    let rounds = if quick { 1 } else { 3 };
     for case in cases(quick) {
-        let d = through_daemon(&case)?;
-        let b = bare(&case)?;
+        // Alternate the two paths so that slow drifts of the machine hit both alike; report
+        // the median of the rounds.
+        let (mut d_runs, mut b_runs) = (Vec::new(), Vec::new());
+        for _ in 0..rounds {
+            d_runs.push(through_daemon(&case)?);
+            b_runs.push(bare(&case)?);
+        }
+        let pick = |runs: &[Stats], f: fn(&Stats) -> f64| median(runs.iter().map(f).collect());
+        let d = Stats {
+            p50_us: pick(&d_runs, |s| s.p50_us),
+            p99_us: pick(&d_runs, |s| s.p99_us),
+            max_us: pick(&d_runs, |s| s.max_us),
+            n: d_runs.iter().map(|s| s.n).sum(),
+        };
+        let b = Stats {
+            p50_us: pick(&b_runs, |s| s.p50_us),
+            p99_us: pick(&b_runs, |s| s.p99_us),
+            max_us: pick(&b_runs, |s| s.max_us),
+            n: b_runs.iter().map(|s| s.n).sum(),
+        };
         let ratio = d.p50_us / b.p50_us;
         println!(
             "{:<8} {:>10.1}us {:>10.1}us {:>10.1}us {:>10.1}us {:>10.1}us {:>10.1}us {:>8.2}",
             case.label, d.p50_us, d.p99_us, d.max_us, b.p50_us, b.p99_us, b.max_us, ratio
         );
+        let rounds_json = |runs: &[Stats]| -> Vec<f64> { runs.iter().map(|s| s.p50_us).collect() };
         rows.push(serde_json::json!({
-            "payload": case.label, "rate_hz": case.rate_hz,
-            "daemon": {"n": d.n, "p50_us": d.p50_us, "p99_us": d.p99_us, "max_us": d.max_us},
-            "bare_iceoryx2": {"n": b.n, "p50_us": b.p50_us, "p99_us": b.p99_us, "max_us": b.max_us},
+            "payload": case.label, "rate_hz": case.rate_hz, "rounds": rounds,
+            "daemon": {"n": d.n, "p50_us": d.p50_us, "p99_us": d.p99_us, "max_us": d.max_us,
+                       "p50_us_per_round": rounds_json(&d_runs)},
+            "bare_iceoryx2": {"n": b.n, "p50_us": b.p50_us, "p99_us": b.p99_us, "max_us": b.max_us,
+                              "p50_us_per_round": rounds_json(&b_runs)},
             "p50_ratio": ratio,
         }));
     }
-    let cpu = cpu_of_default_daemon(if quick {
+    // The CPU figure is measured unpinned, as the daemon runs in production.
+    let _ = Command::new("taskset")
+        .args(["-a", "-p", "-c", "0,1", &std::process::id().to_string()])
+        .stdout(Stdio::null())
+        .status();
+    let (cpu, threads) = cpu_of_default_daemon(if quick {
         Duration::from_secs(2)
     } else {
         Duration::from_secs(20)
     })?;
     println!("panoptesd default configuration CPU: {cpu:.1} % of one core");
-    let out = serde_json::json!({"latency": rows, "default_config_cpu_percent": cpu});
+    for (name, p) in &threads {
+        println!("  {name:<16} {p:>6.1} %");
+    }
+    let by_thread: Vec<_> = threads
+        .iter()
+        .map(|(n, p)| serde_json::json!({"thread": n, "percent": p}))
+        .collect();
+    let out = serde_json::json!({
+        "latency": rows,
+        "default_config_cpu_percent": cpu,
+        "default_config_cpu_by_thread": by_thread,
+    });
     let path =
         std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../target/bench-latency.json");
     std::fs::write(&path, serde_json::to_string_pretty(&out)?)?;

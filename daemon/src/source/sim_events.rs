@@ -24,6 +24,8 @@ pub struct SimEvents {
     sim: Option<EventSim>,
     start: Option<Instant>,
     window: u64,
+    /// When the source last warned that it runs behind real time.
+    lag_warned: Option<Instant>,
 }
 
 impl SimEvents {
@@ -55,6 +57,7 @@ impl SimEvents {
             sim,
             start: None,
             window: 0,
+            lag_warned: None,
         })
     }
 
@@ -99,8 +102,20 @@ impl Source for SimEvents {
     fn step(&mut self, ctx: &SourceContext, out: &mut Outputs) -> Result<(), SourceError> {
         let start = *self.start.get_or_insert_with(Instant::now);
         let t_end_us = (self.window + 1) * self.packet_us;
-        if !out.sleep_until(ctx, start + Duration::from_micros(t_end_us)) {
+        let due = start + Duration::from_micros(t_end_us);
+        if !out.sleep_until(ctx, due) {
             return Ok(());
+        }
+        // Sensor time cannot be skipped without faking events: say so instead.
+        let lag = Instant::now().saturating_duration_since(due);
+        if lag > Duration::from_secs(1)
+            && self.lag_warned.is_none_or(|t| t.elapsed() > Duration::from_secs(10))
+        {
+            tracing::warn!(
+                lag_s = lag.as_secs_f64(),
+                "sim-events runs behind real time: lower render_hz, rate_mev_s or the sensor size"
+            );
+            self.lag_warned = Some(Instant::now());
         }
         self.window += 1;
         let Some(sim) = &mut self.sim else {
