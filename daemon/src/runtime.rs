@@ -158,31 +158,16 @@ impl Pipeline {
         };
         let src = source::build(sc).map_err(|e| err(e.to_string()))?;
         let specs = src.streams();
-        let shared = Arc::new(NodeShared {
-            name: sc.name.clone(),
-            kind: sc.kind.kind_name(),
-            input: None,
-            state: Mutex::new(("starting", None)),
-            restarts: AtomicU64::new(0),
-            streams: Mutex::new(Vec::new()),
-            ctx: SourceContext::new(Arc::clone(&self.stop)),
-            is_source: true,
-        });
-        let (tx, rx) = mpsc::channel::<Result<(), String>>();
-        let thread_shared = Arc::clone(&shared);
-        let config = sc.clone();
-        let thread_specs = specs.clone();
-        let handle = std::thread::Builder::new()
-            .name(format!("src-{}", sc.name))
-            .spawn(move || run_source(&config, src, &thread_specs, &thread_shared, &tx))
-            .map_err(|e| err(format!("cannot spawn thread: {e}")))?;
-        self.threads.push(handle);
-        self.nodes.push(shared);
-        match rx.recv() {
-            Ok(Ok(())) => Ok(specs),
-            Ok(Err(reason)) => Err(err(reason)),
-            Err(_) => Err(err("source thread ended during start".into())),
-        }
+        let (config, thread_specs) = (sc.clone(), specs.clone());
+        self.spawn_node(
+            &sc.name,
+            sc.kind.kind_name(),
+            None,
+            format!("src-{}", sc.name),
+            move |shared, started| run_source(&config, src, &thread_specs, shared, started),
+        )
+        .map_err(err)?;
+        Ok(specs)
     }
 
     fn start_plugin(
@@ -196,30 +181,51 @@ impl Pipeline {
         };
         let plugin = plugin::build(pc, &input).map_err(|e| err(e.to_string()))?;
         let specs = plugin.outputs();
+        let (config, thread_specs) = (pc.clone(), specs.clone());
+        self.spawn_node(
+            &pc.name,
+            pc.kind.kind_name(),
+            Some(pc.input.clone()),
+            format!("plg-{}", pc.name),
+            move |shared, started| {
+                run_plugin(&config, &input, plugin, &thread_specs, shared, started)
+            },
+        )
+        .map_err(err)?;
+        Ok(specs)
+    }
+
+    /// Starts `body` on a thread named `thread_name` and waits until it reports that its
+    /// streams exist (or why they could not be created).
+    fn spawn_node(
+        &mut self,
+        name: &str,
+        kind: &'static str,
+        input: Option<String>,
+        thread_name: String,
+        body: impl FnOnce(&NodeShared, &mpsc::Sender<Result<(), String>>) + Send + 'static,
+    ) -> Result<(), String> {
         let shared = Arc::new(NodeShared {
-            name: pc.name.clone(),
-            kind: pc.kind.kind_name(),
-            input: Some(pc.input.clone()),
+            name: name.to_owned(),
+            kind,
+            is_source: input.is_none(),
+            input,
             state: Mutex::new(("starting", None)),
             restarts: AtomicU64::new(0),
             streams: Mutex::new(Vec::new()),
             ctx: SourceContext::new(Arc::clone(&self.stop)),
-            is_source: false,
         });
         let (tx, rx) = mpsc::channel::<Result<(), String>>();
         let thread_shared = Arc::clone(&shared);
-        let config = pc.clone();
-        let thread_specs = specs.clone();
         let handle = std::thread::Builder::new()
-            .name(format!("plg-{}", pc.name))
-            .spawn(move || run_plugin(&config, &input, plugin, &thread_specs, &thread_shared, &tx))
-            .map_err(|e| err(format!("cannot spawn thread: {e}")))?;
+            .name(thread_name)
+            .spawn(move || body(&thread_shared, &tx))
+            .map_err(|e| format!("cannot spawn thread: {e}"))?;
         self.threads.push(handle);
         self.nodes.push(shared);
         match rx.recv() {
-            Ok(Ok(())) => Ok(specs),
-            Ok(Err(reason)) => Err(err(reason)),
-            Err(_) => Err(err("plugin thread ended during start".into())),
+            Ok(result) => result,
+            Err(_) => Err("the node's thread ended during start".into()),
         }
     }
 
@@ -349,6 +355,17 @@ const TRANSIENT_LOG_EVERY: Duration = Duration::from_secs(10);
 /// Input samples a plugin handles per wake-up before it looks at shutdown and connections.
 const MAX_DRAIN: usize = 64;
 
+/// The iceoryx2 node of a source or plugin thread and the publishers of its streams.
+fn node_outputs(
+    name: &str,
+    specs: &[StreamSpec],
+    qos: &panoptes_config::QosTable,
+) -> Result<(Node<ipc::Service>, Outputs), String> {
+    let node = create_node(&format!("panoptesd/{name}")).map_err(|e| e.to_string())?;
+    let outputs = Outputs::create(&node, name, specs, qos).map_err(|e| e.to_string())?;
+    Ok((node, outputs))
+}
+
 fn run_source(
     config: &SourceConfig,
     src: Box<dyn source::Source>,
@@ -356,17 +373,10 @@ fn run_source(
     shared: &NodeShared,
     started: &mpsc::Sender<Result<(), String>>,
 ) {
-    let node = match create_node(&format!("panoptesd/{}", config.name)) {
-        Ok(n) => n,
+    let (_node, mut outputs) = match node_outputs(&config.name, specs, &config.qos) {
+        Ok(v) => v,
         Err(e) => {
-            let _ = started.send(Err(e.to_string()));
-            return;
-        }
-    };
-    let mut outputs = match Outputs::create(&node, &config.name, specs, &config.qos) {
-        Ok(o) => o,
-        Err(e) => {
-            let _ = started.send(Err(e.to_string()));
+            let _ = started.send(Err(e));
             return;
         }
     };
@@ -408,13 +418,9 @@ fn run_plugin(
     let fail = |e: String| {
         let _ = started.send(Err(e));
     };
-    let node = match create_node(&format!("panoptesd/{}", config.name)) {
-        Ok(n) => n,
-        Err(e) => return fail(e.to_string()),
-    };
-    let mut outputs = match Outputs::create(&node, &config.name, specs, &config.qos) {
-        Ok(o) => o,
-        Err(e) => return fail(e.to_string()),
+    let (node, mut outputs) = match node_outputs(&config.name, specs, &config.qos) {
+        Ok(v) => v,
+        Err(e) => return fail(e),
     };
     let input_service = panoptes_proto::service_name(&config.input, input_spec.stream);
     let mut input = match InputPort::open(&node, &input_service, input_spec.stream) {

@@ -109,7 +109,9 @@ impl Source for SimEvents {
         // Sensor time cannot be skipped without faking events: say so instead.
         let lag = Instant::now().saturating_duration_since(due);
         if lag > Duration::from_secs(1)
-            && self.lag_warned.is_none_or(|t| t.elapsed() > Duration::from_secs(10))
+            && self
+                .lag_warned
+                .is_none_or(|t| t.elapsed() > Duration::from_secs(10))
         {
             tracing::warn!(
                 lag_s = lag.as_secs_f64(),
