@@ -96,6 +96,16 @@ fn init_logging(filter: &str) {
         .init();
 }
 
+/// The systemd watchdog interval, as libsystemd's `sd_watchdog_enabled` decides it:
+/// `WATCHDOG_USEC` set, and `WATCHDOG_PID` either unset or this process.
+fn watchdog_usec() -> Option<u64> {
+    let usec = std::env::var("WATCHDOG_USEC").ok()?.parse::<u64>().ok()?;
+    match std::env::var("WATCHDOG_PID") {
+        Ok(pid) if pid.parse::<u32>().ok() != Some(std::process::id()) => None,
+        _ => (usec > 0).then_some(usec),
+    }
+}
+
 struct Signals {
     stop: Arc<AtomicBool>,
     reload: Arc<AtomicBool>,
@@ -133,9 +143,16 @@ fn run(mut config: Config, path: Option<PathBuf>) -> anyhow::Result<()> {
     let mut pipeline = Pipeline::start(&config)?;
     let mut reporter = StatusReporter::default();
 
-    let mut watchdog_usec = 0u64;
-    let watchdog = sd_notify::watchdog_enabled(false, &mut watchdog_usec);
-    let watchdog_period = Duration::from_micros(watchdog_usec / 2);
+    let watchdog_usec = watchdog_usec();
+    let watchdog = watchdog_usec.is_some();
+    let watchdog_period = Duration::from_micros(watchdog_usec.unwrap_or(0) / 2);
+    if let Some(usec) = watchdog_usec {
+        info!(
+            "systemd watchdog: {} ms, pinging every {} ms while healthy",
+            usec / 1000,
+            usec / 2000
+        );
+    }
     let mut last_watchdog = Instant::now();
     let mut ready_sent = false;
     let mut last_status = Instant::now() - Duration::from_secs(3600);

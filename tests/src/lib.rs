@@ -90,7 +90,8 @@ pub struct Daemon {
     pub domain: String,
     config: Option<PathBuf>,
     log: PathBuf,
-    _scratch: Scratch,
+    env: Vec<(String, String)>,
+    scratch: Scratch,
 }
 
 impl Daemon {
@@ -98,28 +99,68 @@ impl Daemon {
     /// report shows every source running.
     #[must_use]
     pub fn start(toml: &str) -> Daemon {
+        Self::start_with_env(toml, &[])
+    }
+
+    /// As [`Daemon::start`], with extra environment variables.
+    #[must_use]
+    pub fn start_with_env(toml: &str, env: &[(&str, &str)]) -> Daemon {
         let scratch = Scratch::new("daemon");
         let config = scratch.write("panoptes.toml", toml);
-        Self::start_in(unique_domain("d"), Some(config), scratch)
+        Self::start_in(unique_domain("d"), Some(config), scratch, env)
     }
 
     /// Starts `panoptesd` with no arguments (the built-in default) in a fresh domain.
     #[must_use]
     pub fn start_default() -> Daemon {
-        Self::start_in(unique_domain("def"), None, Scratch::new("daemon"))
+        Self::start_in(unique_domain("def"), None, Scratch::new("daemon"), &[])
     }
 
-    fn start_in(domain: String, config: Option<PathBuf>, scratch: Scratch) -> Daemon {
+    fn start_in(
+        domain: String,
+        config: Option<PathBuf>,
+        scratch: Scratch,
+        env: &[(&str, &str)],
+    ) -> Daemon {
         let log = scratch.path("panoptesd.log");
         let mut d = Daemon {
             child: None,
             domain,
             config,
             log,
-            _scratch: scratch,
+            env: env
+                .iter()
+                .map(|(k, v)| ((*k).to_owned(), (*v).to_owned()))
+                .collect(),
+            scratch,
         };
         d.spawn();
         d
+    }
+
+    /// The config file the daemon was started with (rewrite it, then [`Daemon::signal`]
+    /// `HUP`).
+    #[must_use]
+    pub fn config_path(&self) -> Option<&Path> {
+        self.config.as_deref()
+    }
+
+    /// A path in the daemon's scratch directory.
+    #[must_use]
+    pub fn scratch_path(&self, name: &str) -> PathBuf {
+        self.scratch.path(name)
+    }
+
+    /// Sends `signal` without waiting.
+    pub fn signal(&self, signal: &str) {
+        let pid = self.pid();
+        let ok = Command::new("kill")
+            .arg(format!("-{signal}"))
+            .arg(pid.to_string())
+            .status()
+            .expect("run kill")
+            .success();
+        assert!(ok, "kill -{signal} {pid} failed");
     }
 
     fn spawn(&mut self) {
@@ -132,6 +173,7 @@ impl Daemon {
         if let Some(c) = &self.config {
             cmd.arg("--config").arg(c);
         }
+        cmd.envs(self.env.iter().map(|(k, v)| (k.as_str(), v.as_str())));
         let child = cmd
             .env("PANOPTES_DOMAIN", &self.domain)
             .env("RUST_LOG", "info")

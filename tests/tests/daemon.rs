@@ -461,3 +461,121 @@ fn the_builtin_default_runs_simulated_sensors() {
         start.elapsed()
     );
 }
+
+fn small_config(source: &str) -> String {
+    format!(
+        "[daemon]\nstatus_interval_ms = 100\n\n[[source]]\nname = \"{source}\"\nkind = \"test-frames\"\nwidth = 64\nheight = 64\nfps = 50.0\n"
+    )
+}
+
+fn services(d: &Daemon) -> Vec<String> {
+    let out = d.cli(&["list", "--json"]);
+    json_lines(&String::from_utf8_lossy(&out.stdout))
+        .iter()
+        .filter_map(|r| r["service"].as_str().map(str::to_owned))
+        .collect()
+}
+
+fn wait_for(what: &str, timeout: Duration, mut ok: impl FnMut() -> bool) {
+    let deadline = Instant::now() + timeout;
+    while !ok() {
+        assert!(Instant::now() < deadline, "timed out waiting for {what}");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+#[test]
+fn sighup_applies_a_valid_file_and_keeps_running_on_an_invalid_one() {
+    let mut d = Daemon::start(&small_config("first"));
+    let path = d.config_path().expect("config path").to_path_buf();
+    std::fs::write(&path, small_config("second")).expect("rewrite config");
+    d.signal("HUP");
+    wait_for("the reloaded source", Duration::from_secs(20), || {
+        let s = services(&d);
+        s.iter().any(|n| n == "panoptes/second/frames")
+    });
+    let s = probe(
+        &d,
+        &["panoptes/second/frames", "--count", "5", "--verify-pattern"],
+        Duration::from_secs(20),
+    );
+    assert_eq!(s["mismatches"], 0, "{s}");
+
+    // An invalid file is rejected; the running pipeline carries on.
+    std::fs::write(&path, "[[source]]\nname = \"x\"\nkind = \"nope\"\n").expect("rewrite config");
+    d.signal("HUP");
+    wait_for("the rejection in the log", Duration::from_secs(10), || {
+        d.log().contains("keeping the running configuration")
+    });
+    let s = probe(
+        &d,
+        &["panoptes/second/frames", "--count", "5"],
+        Duration::from_secs(20),
+    );
+    assert_eq!(s["received"], 5, "{s}");
+    assert!(
+        d.log().contains(":3:8: source[0].kind: "),
+        "the log names the position: {}",
+        d.log()
+    );
+    assert!(d.signal_and_wait("TERM").success());
+}
+
+#[test]
+fn a_second_daemon_in_the_same_domain_is_refused() {
+    let d = Daemon::start(&small_config("only"));
+    let out = Command::new(bin("panoptesd"))
+        .arg("--config")
+        .arg(d.config_path().expect("config"))
+        .env("PANOPTES_DOMAIN", &d.domain)
+        .output()
+        .expect("run second panoptesd");
+    assert_eq!(out.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("another panoptesd"), "{err}");
+    // The first one is untouched.
+    let s = probe(
+        &d,
+        &["panoptes/only/frames", "--count", "3", "--verify-pattern"],
+        Duration::from_secs(20),
+    );
+    assert_eq!(s["mismatches"], 0, "{s}");
+}
+
+#[test]
+fn systemd_notifications_ready_status_watchdog_stopping() {
+    use std::os::unix::net::UnixDatagram;
+    let dir = Scratch::new("notify");
+    let sock_path = dir.path("notify.sock");
+    let sock = UnixDatagram::bind(&sock_path).expect("bind notify socket");
+    sock.set_read_timeout(Some(Duration::from_millis(200)))
+        .expect("timeout");
+    let sock_str = sock_path.to_string_lossy().to_string();
+    let mut d = Daemon::start_with_env(
+        &small_config("cam"),
+        &[
+            ("NOTIFY_SOCKET", sock_str.as_str()),
+            ("WATCHDOG_USEC", "400000"),
+        ],
+    );
+    let mut seen = String::new();
+    let mut buf = [0u8; 4096];
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while Instant::now() < deadline
+        && !(seen.contains("READY=1") && seen.contains("WATCHDOG=1") && seen.contains("STATUS="))
+    {
+        if let Ok(n) = sock.recv(&mut buf) {
+            seen.push_str(&String::from_utf8_lossy(&buf[..n]));
+            seen.push('\n');
+        }
+    }
+    assert!(seen.contains("READY=1"), "{seen}");
+    assert!(seen.contains("WATCHDOG=1"), "{seen}");
+    assert!(seen.contains("STATUS=cam/frames"), "{seen}");
+    assert!(d.signal_and_wait("TERM").success());
+    let mut tail = String::new();
+    while let Ok(n) = sock.recv(&mut buf) {
+        tail.push_str(&String::from_utf8_lossy(&buf[..n]));
+    }
+    assert!(tail.contains("STOPPING=1"), "{tail}");
+}
