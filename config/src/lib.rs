@@ -65,8 +65,8 @@ pub use error::{ConfigError, ErrorKind};
 pub use plugin::{DownscaleConfig, EventFrameConfig, PluginConfig, PluginKind};
 pub use qos::{Overflow, Qos, QosConfig, QosTable};
 pub use source::{
-    Pattern, SimEventsConfig, SimPanoramicConfig, SourceConfig, SourceKind, TestFrameFormat,
-    TestFramesConfig,
+    Pattern, ReplayConfig, SimEventsConfig, SimPanoramicConfig, SourceConfig, SourceKind,
+    TestFrameFormat, TestFramesConfig,
 };
 
 /// The built-in default configuration, commented as the reference of every key

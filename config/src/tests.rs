@@ -52,6 +52,15 @@ const INVALID: &[(&str, &str)] = &[
         "[daemon]\nlog = 5\n",
         "test.toml:2:7: daemon.log: invalid type: integer `5`, expected a string",
     ),
+    // replay.
+    (
+        "[[source]]\nname = \"r\"\nkind = \"replay\"\n",
+        "test.toml:1:1: source[0].path: the recording to play is required (path = \"FILE\")",
+    ),
+    (
+        "[[source]]\nname = \"r\"\nkind = \"replay\"\npath = \"a.raw\"\nspeed = 5000.0\n",
+        "test.toml:5:9: source[0].speed: must be between 0.01 and 1000 (got 5000)",
+    ),
     // test-frames.
     (
         "[[source]]\nname = \"t\"\nkind = \"test-frames\"\nwidth = 16384\nheight = 16384\nformat = \"rgb8\"\n",
@@ -72,15 +81,15 @@ const INVALID: &[(&str, &str)] = &[
     ),
     (
         "[[source]]\nname = \"pano\"\n",
-        "test.toml:1:1: source[0]: missing key `kind` (one of: sim-panoramic, sim-events, test-frames)",
+        "test.toml:1:1: source[0]: missing key `kind` (one of: sim-panoramic, sim-events, test-frames, replay)",
     ),
     (
         "[[source]]\nname = \"pano\"\nkind = \"webcam\"\n",
-        "test.toml:3:8: source[0].kind: unknown source kind `webcam`; known source kinds: sim-panoramic, sim-events, test-frames",
+        "test.toml:3:8: source[0].kind: unknown source kind `webcam`; known source kinds: sim-panoramic, sim-events, test-frames, replay",
     ),
     (
         "[[source]]\nname = \"pano\"\nkind = \"downscale\"\n",
-        "test.toml:3:8: source[0].kind: unknown source kind `downscale` (`downscale` is a plugin kind: declare it under [[plugin]]); known source kinds: sim-panoramic, sim-events, test-frames",
+        "test.toml:3:8: source[0].kind: unknown source kind `downscale` (`downscale` is a plugin kind: declare it under [[plugin]]); known source kinds: sim-panoramic, sim-events, test-frames, replay",
     ),
     (
         "[[source]]\nname = \"pano\"\nkind = 3\n",
@@ -473,7 +482,7 @@ fn registries_are_consistent() {
     );
     assert_eq!(
         SourceKind::known_kinds().collect::<Vec<_>>(),
-        ["sim-panoramic", "sim-events", "test-frames"]
+        ["sim-panoramic", "sim-events", "test-frames", "replay"]
     );
     assert_eq!(
         PluginKind::known_kinds().collect::<Vec<_>>(),

@@ -112,8 +112,16 @@ impl Pipeline {
             threads: Vec::new(),
         };
         let mut specs: HashMap<String, Vec<StreamSpec>> = HashMap::new();
+        // Relative paths in the file (recordings) are taken from the file's directory.
+        let base = (config.origin != panoptes_config::BUILTIN_ORIGIN)
+            .then(|| {
+                std::path::Path::new(&config.origin)
+                    .parent()
+                    .map(std::path::Path::to_path_buf)
+            })
+            .flatten();
         for sc in config.sources.iter().filter(|s| s.enabled) {
-            let streams = pipeline.start_source(sc)?;
+            let streams = pipeline.start_source(sc, base.clone())?;
             specs.insert(sc.name.clone(), streams);
         }
         // Plugins may consume plugins: start each once its input exists.
@@ -151,12 +159,16 @@ impl Pipeline {
         Ok(pipeline)
     }
 
-    fn start_source(&mut self, sc: &SourceConfig) -> Result<Vec<StreamSpec>, StartError> {
+    fn start_source(
+        &mut self,
+        sc: &SourceConfig,
+        base: Option<std::path::PathBuf>,
+    ) -> Result<Vec<StreamSpec>, StartError> {
         let err = |reason: String| StartError::Source {
             name: sc.name.clone(),
             reason,
         };
-        let src = source::build(sc).map_err(|e| err(e.to_string()))?;
+        let src = source::build(sc, base.as_deref()).map_err(|e| err(e.to_string()))?;
         let specs = src.streams();
         let (config, thread_specs) = (sc.clone(), specs.clone());
         self.spawn_node(
@@ -164,7 +176,16 @@ impl Pipeline {
             sc.kind.kind_name(),
             None,
             format!("src-{}", sc.name),
-            move |shared, started| run_source(&config, src, &thread_specs, shared, started),
+            move |shared, started| {
+                run_source(
+                    &config,
+                    base.as_deref(),
+                    src,
+                    &thread_specs,
+                    shared,
+                    started,
+                );
+            },
         )
         .map_err(err)?;
         Ok(specs)
@@ -368,6 +389,7 @@ fn node_outputs(
 
 fn run_source(
     config: &SourceConfig,
+    base: Option<&std::path::Path>,
     src: Box<dyn source::Source>,
     specs: &[StreamSpec],
     shared: &NodeShared,
@@ -391,7 +413,7 @@ fn run_source(
         shared,
         "source",
         src,
-        || source::build(config).map_err(|e| e.to_string()),
+        || source::build(config, base).map_err(|e| e.to_string()),
         |src| {
             while !shared.ctx.stopping() {
                 match src.step(&shared.ctx, &mut outputs) {

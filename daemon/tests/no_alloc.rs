@@ -200,7 +200,7 @@ fn steady_state_publishing_allocates_nothing_of_its_own() {
 
     let mut nodes: Vec<Node> = Vec::new();
     for sc in &config.sources {
-        let src = source::build(sc).expect("source");
+        let src = source::build(sc, None).expect("source");
         let specs = src.streams();
         let outputs = Outputs::create(&node, &sc.name, &specs, &sc.qos).expect("outputs");
         let spec = specs[0].clone();
@@ -348,7 +348,7 @@ fn a_waiting_subscriber_allocates_nothing() {
         .spawn(move || {
             let node = ipc::node_with_signals("pub", &publisher_iox, SignalHandlingMode::Disabled)
                 .expect("node");
-            let mut src = source::build(&sc).expect("source");
+            let mut src = source::build(&sc, None).expect("source");
             let mut outputs =
                 Outputs::create(&node, &sc.name, &src.streams(), &sc.qos).expect("outputs");
             tx.send(()).expect("ready");

@@ -205,11 +205,12 @@ impl Daemon {
                 if !nodes.is_empty()
                     && nodes.iter().all(|n| {
                         n["state"] == "running"
-                            && n["streams"].as_array().is_some_and(|s| {
-                                s.iter().all(|s| {
-                                    s["published"].as_u64() > Some(0) || n["role"] == "plugin"
-                                })
-                            })
+                            && (n["role"] == "plugin"
+                                // A replay may hold playback until its subscribers connect.
+                                || n["kind"] == "replay"
+                                || n["streams"].as_array().is_some_and(|s| {
+                                    s.iter().all(|s| s["published"].as_u64() > Some(0))
+                                }))
                     })
                 {
                     return;
@@ -342,4 +343,34 @@ pub fn json_lines(text: &str) -> Vec<serde_json::Value> {
     text.lines()
         .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
         .collect()
+}
+
+/// A fixture file (`$PANOPTES_FIXTURES`, default `../shared/fixtures` from the project root),
+/// or `None` after printing that the test skipped; under `CI=true` a missing fixture fails.
+#[must_use]
+pub fn fixture(relative: &str) -> Option<PathBuf> {
+    let dir = std::env::var_os("PANOPTES_FIXTURES").map_or_else(
+        || PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/fixtures"),
+        PathBuf::from,
+    );
+    let path = dir.join(relative);
+    if path.exists() {
+        return Some(path);
+    }
+    assert!(
+        std::env::var("CI").as_deref() != Ok("true"),
+        "fixture {} not found (set PANOPTES_FIXTURES)",
+        path.display()
+    );
+    println!("skipped: fixture {} not found", path.display());
+    None
+}
+
+/// The `expected.json` entry of an events fixture.
+#[must_use]
+pub fn expected(name: &str) -> Option<serde_json::Value> {
+    let path = fixture("events/expected.json")?;
+    let text = std::fs::read_to_string(path).expect("read expected.json");
+    let all: serde_json::Value = serde_json::from_str(&text).expect("parse expected.json");
+    Some(all[name].clone())
 }

@@ -27,6 +27,10 @@ pub fn run(cli: &Cli) -> anyhow::Result<i32> {
         bail!("--timeout-s must be a non-negative number");
     }
     let timeout = Duration::from_secs_f64(cli.timeout_s);
+    if let Command::Events { command } = &cli.command {
+        // Offline: no iceoryx2 node.
+        return crate::events::run(command, cli.json, &mut std::io::stdout().lock());
+    }
     let node = ipc::node("panoptes-cli")?;
     let mut out = std::io::stdout().lock();
     match &cli.command {
@@ -57,6 +61,22 @@ pub fn run(cli: &Cli) -> anyhow::Result<i32> {
         } => snapshot(
             &node, service, path, *window_us, cli.json, timeout, &mut out,
         ),
+        Command::Record {
+            service,
+            out: path,
+            duration_s,
+            format,
+        } => crate::events::record(
+            &node,
+            service,
+            path,
+            *duration_s,
+            *format,
+            cli.json,
+            timeout,
+            &mut out,
+        ),
+        Command::Events { .. } => unreachable!("handled above"),
     }
 }
 

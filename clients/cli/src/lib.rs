@@ -10,6 +10,7 @@
 //! ```
 
 pub mod commands;
+pub mod events;
 pub mod image;
 
 use std::path::PathBuf;
@@ -72,6 +73,63 @@ pub enum Command {
         #[arg(long, default_value_t = 33_333)]
         window_us: u64,
     },
+    /// Record an events stream to a file (`.aedat4`, `.raw` EVT 3.0 by default, `.dat`, `.csv`,
+    /// `.npy`) until Ctrl-C or `--duration-s`.
+    Record {
+        /// Service name (an events stream).
+        service: String,
+        /// Output file; the format follows the extension.
+        out: PathBuf,
+        /// Stop after this many seconds (default: until Ctrl-C / SIGTERM).
+        #[arg(long)]
+        duration_s: Option<f64>,
+        /// Word format of a `.raw` output.
+        #[arg(long, value_enum, default_value_t = RawFormat::Evt3)]
+        format: RawFormat,
+    },
+    /// Work on event files offline (no daemon needed).
+    Events {
+        /// What to do.
+        #[command(subcommand)]
+        command: EventsCommand,
+    },
+}
+
+/// `panoptes events ...`.
+#[derive(Debug, Subcommand)]
+pub enum EventsCommand {
+    /// Summarise an event file: format, geometry, count, first and last timestamps, exact sums.
+    Info {
+        /// The file: `.raw` (EVT 2.0/2.1/3.0), `.aedat4`, `.dat`, `.csv`, `.npy`.
+        file: PathBuf,
+    },
+    /// Convert an event file; formats follow the extensions.
+    Convert {
+        /// Input file.
+        input: PathBuf,
+        /// Output file (`.raw`, `.aedat4`, `.dat`, `.csv`, `.npy`).
+        output: PathBuf,
+        /// Word format of a `.raw` output.
+        #[arg(long, value_enum, default_value_t = RawFormat::Evt3)]
+        format: RawFormat,
+        /// Sensor width when the input does not declare it (CSV without header, npy).
+        #[arg(long)]
+        width: Option<u32>,
+        /// Sensor height when the input does not declare it.
+        #[arg(long)]
+        height: Option<u32>,
+    },
+}
+
+/// Word formats of Prophesee RAW output.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum RawFormat {
+    /// EVT 2.0 (32-bit words).
+    Evt2,
+    /// EVT 2.1 (64-bit words).
+    Evt21,
+    /// EVT 3.0 (16-bit words, vectorised).
+    Evt3,
 }
 
 /// Runs the CLI; the exit code to use.

@@ -5,6 +5,7 @@
 //! `From<_> for SourceKind`), a variant of [`SourceKind`] with its arm in
 //! [`SourceKind::meta`], and one line in [`SOURCE_KINDS`].
 
+mod replay;
 mod sim_events;
 mod sim_panoramic;
 mod test_frames;
@@ -12,6 +13,7 @@ mod test_frames;
 use panoptes_proto::Stream;
 use serde::Deserialize;
 
+pub use replay::ReplayConfig;
 pub use sim_events::SimEventsConfig;
 pub use sim_panoramic::SimPanoramicConfig;
 pub use test_frames::{TestFrameFormat, TestFramesConfig};
@@ -24,6 +26,7 @@ pub(crate) const SOURCE_KINDS: &[Registered<SourceKind>] = &[
     register::<SimPanoramicConfig, SourceKind>(),
     register::<SimEventsConfig, SourceKind>(),
     register::<TestFramesConfig, SourceKind>(),
+    register::<ReplayConfig, SourceKind>(),
 ];
 
 /// One `[[source]]` table.
@@ -65,6 +68,8 @@ pub enum SourceKind {
     SimEvents(SimEventsConfig),
     /// `test-frames`: frames of the deterministic test pattern.
     TestFrames(TestFramesConfig),
+    /// `replay`: an event file played as a live camera.
+    Replay(ReplayConfig),
 }
 
 impl SourceKind {
@@ -90,6 +95,7 @@ impl SourceKind {
             SourceKind::SimPanoramic(_) => KindMeta::of::<SimPanoramicConfig>(),
             SourceKind::SimEvents(_) => KindMeta::of::<SimEventsConfig>(),
             SourceKind::TestFrames(_) => KindMeta::of::<TestFramesConfig>(),
+            SourceKind::Replay(_) => KindMeta::of::<ReplayConfig>(),
         }
     }
 }

@@ -32,8 +32,8 @@ pub struct SimEventsConfig {
     /// `packet_us`: time span of one published packet, microseconds, 100..=1000000.
     /// Default 1000.
     pub packet_us: u32,
-    /// `max_packet_events`: capacity of one packet, 1..=16777216; events beyond it are dropped
-    /// and counted. Default 262144.
+    /// `max_packet_events`: largest packet, 1..=16777216; a window with more events is split
+    /// into several packets. Default 262144.
     pub max_packet_events: u32,
     /// `seed` of the scene and the noise. Default 2.
     pub seed: u64,

@@ -5,6 +5,7 @@
 //! own named thread. A step waits until data is due (a simulated sensor paces itself by the
 //! wall clock; a USB driver waits for transfers), then writes it straight into loaned samples.
 
+pub mod replay;
 pub mod sim_events;
 pub mod sim_panoramic;
 pub mod test_frames;
@@ -50,12 +51,17 @@ pub trait Source: Send {
     fn step(&mut self, ctx: &SourceContext, out: &mut Outputs) -> Result<(), SourceError>;
 }
 
-/// Builds the source a config entry describes.
-pub fn build(config: &SourceConfig) -> Result<Box<dyn Source>, SourceError> {
+/// Builds the source a config entry describes; relative paths in it are taken from `base`
+/// (the configuration file's directory).
+pub fn build(
+    config: &SourceConfig,
+    base: Option<&std::path::Path>,
+) -> Result<Box<dyn Source>, SourceError> {
     Ok(match &config.kind {
         SourceKind::SimPanoramic(c) => Box::new(sim_panoramic::SimPanoramic::new(c)?),
         SourceKind::SimEvents(c) => Box::new(sim_events::SimEvents::new(c)?),
         SourceKind::TestFrames(c) => Box::new(test_frames::TestFrames::new(c)),
+        SourceKind::Replay(c) => Box::new(replay::Replay::new(c, base)?),
     })
 }
 

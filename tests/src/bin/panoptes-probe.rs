@@ -30,6 +30,9 @@ struct Args {
     /// Print a line `{"progress":n}` after each sample (for tests that act mid-stream).
     #[arg(long)]
     progress: bool,
+    /// For events: keep receiving until this many events arrived (instead of --count packets).
+    #[arg(long)]
+    until_events: Option<u64>,
 }
 
 #[derive(Debug, Default)]
@@ -43,6 +46,8 @@ struct Tally {
     first_seq: Option<u64>,
     first_after_ms: Option<f64>,
     elements: u64,
+    summary: panoptes_codec::Summary,
+    geometry: Option<(u32, u32)>,
 }
 
 impl Tally {
@@ -99,7 +104,11 @@ fn main() -> anyhow::Result<()> {
         }
         Stream::Events => {
             let mut sub = subscribe_events(&node, &args.service, &options)?;
-            while t.received < args.count && Instant::now() < deadline {
+            let done = |t: &Tally| match args.until_events {
+                Some(n) => t.elements >= n,
+                None => t.received >= args.count,
+            };
+            while !done(&t) && Instant::now() < deadline {
                 let Some(p) = sub.recv_timeout(Duration::from_millis(200))? else {
                     continue;
                 };
@@ -124,6 +133,8 @@ fn main() -> anyhow::Result<()> {
                     t.mismatches += 1;
                 }
                 t.elements += ev.len() as u64;
+                t.summary.add(ev);
+                t.geometry = Some((h.width, h.height));
                 t.received += 1;
                 if args.progress {
                     println!("{{\"progress\":{}}}", t.received);
@@ -145,8 +156,27 @@ fn main() -> anyhow::Result<()> {
             "last_seq": t.last_seq,
             "first_after_ms": t.first_after_ms,
             "elements": t.elements,
+            "count": t.summary.count,
+            "t_first": t.summary.t_first,
+            "t_last": t.summary.t_last,
+            "sum_dt": t.summary.sum_dt,
+            "sum_x": t.summary.sum_x,
+            "sum_y": t.summary.sum_y,
+            "on_count": t.summary.on_count,
+            "width": t.geometry.map(|g| g.0),
+            "height": t.geometry.map(|g| g.1),
         })
     );
+    if let Some(n) = args.until_events {
+        if t.elements < n {
+            bail!(
+                "received {} of {n} events within {} s",
+                t.elements,
+                args.timeout_s
+            );
+        }
+        return Ok(());
+    }
     if t.received < args.count {
         bail!(
             "received {} of {} samples within {} s",

@@ -1,0 +1,58 @@
+//! Event-camera file formats, shared by the daemon (replay, recording) and the clients
+//! (`panoptes events ...`).
+//!
+//! Pure byte-stream code: no I/O but `std::io::Read`/`Write`, no iceoryx2, no threads.
+//! Decoders are streaming with bounded memory (files larger than RAM stream through) and work
+//! in two passes where the format allows it: [`evt`] decoders count the events a buffer holds
+//! before decoding, so the daemon can loan a shared-memory slice of exactly that size and decode
+//! straight into it. Corrupt input gives a clear error or is resynchronised; it never panics.
+//!
+//! Module map:
+//! - [`evt`]: Prophesee RAW files (header) and the EVT 2.0 / 2.1 / 3.0 word formats;
+//! - [`aedat`]: iniVation AEDAT 4.0 (events, frames, IMU, triggers; LZ4 and zstd);
+//! - [`dat`]: Prophesee DAT (CD events);
+//! - [`text`]: CSV (`t,x,y,p`) and numpy `.npy` structured arrays;
+//! - [`file`]: [`open`] and [`create`] by file name;
+//! - [`summary`]: the exact summary (`count`, `t_first`, `t_last`, `sum_dt`, ...) tests and
+//!   `panoptes events info` compare against peers.
+
+pub mod aedat;
+pub mod dat;
+pub mod error;
+pub mod evt;
+pub mod file;
+pub mod summary;
+pub mod text;
+
+pub use error::CodecError;
+pub use file::{Opened, OutputFormat, create, open};
+pub use panoptes_proto::Event;
+pub use summary::Summary;
+
+/// Sensor geometry as a file declares it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Geometry {
+    /// Width in pixels.
+    pub width: u32,
+    /// Height in pixels.
+    pub height: u32,
+}
+
+/// A source of events read from a file, chunk by chunk, with bounded memory.
+pub trait EventReader {
+    /// The sensor size, when the file declares it.
+    fn geometry(&self) -> Option<Geometry>;
+
+    /// Appends up to `max` events to `out`. Returns how many were appended; 0 means the end of
+    /// the events.
+    fn read(&mut self, out: &mut Vec<Event>, max: usize) -> Result<usize, CodecError>;
+}
+
+/// A sink of events written to a file.
+pub trait EventWriter {
+    /// Writes `events` (time-ordered, continuing the previous calls).
+    fn write(&mut self, events: &[Event]) -> Result<(), CodecError>;
+
+    /// Completes the file (trailers, tables, flushing). Must be called once at the end.
+    fn finish(&mut self) -> Result<(), CodecError>;
+}

@@ -1,0 +1,83 @@
+//! `kind = "replay"`: plays an event file as a live camera.
+
+use panoptes_proto::Stream;
+use serde::Deserialize;
+
+use super::SourceKind;
+use crate::parse::{Check, KindParams};
+
+/// Settings of a `replay` source.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ReplayConfig {
+    /// `path`: the recording (`.raw`, `.aedat4`, `.dat`, `.csv`, `.npy`); a relative path is
+    /// taken from the configuration file's directory. Required.
+    pub path: String,
+    /// `speed`: playback speed relative to the recording's timestamps, 0.01..=1000; `0` plays
+    /// as fast as possible (subscribers that cannot keep up lose packets, counted). Default 1.
+    pub speed: f64,
+    /// `loop`: start again at the end (sensor time keeps increasing across loops). Default
+    /// false: the source then stays idle at the end.
+    #[serde(rename = "loop")]
+    pub repeat: bool,
+    /// `start_offset_us`: skip the first microseconds of the recording. Default 0.
+    pub start_offset_us: u64,
+    /// `packet_us`: time span of one published packet, microseconds, 100..=1000000. Default 1000.
+    pub packet_us: u32,
+    /// `max_packet_events`: largest packet, 1..=16777216; longer windows are split. Default
+    /// 262144.
+    pub max_packet_events: u32,
+    /// `width` / `height`: the sensor size for files that do not declare it (CSV, npy);
+    /// 0 = from the file. Default 0.
+    pub width: u32,
+    /// See `width`.
+    pub height: u32,
+    /// `wait_subscribers`: hold playback until the events service has this many subscribers
+    /// (so a recorder or test sees the first event), 0..=64. Default 0: start at once.
+    pub wait_subscribers: u32,
+}
+
+impl Default for ReplayConfig {
+    fn default() -> ReplayConfig {
+        ReplayConfig {
+            path: String::new(),
+            speed: 1.0,
+            repeat: false,
+            start_offset_us: 0,
+            packet_us: 1000,
+            max_packet_events: 262_144,
+            width: 0,
+            height: 0,
+            wait_subscribers: 0,
+        }
+    }
+}
+
+impl From<ReplayConfig> for SourceKind {
+    fn from(config: ReplayConfig) -> SourceKind {
+        SourceKind::Replay(config)
+    }
+}
+
+impl KindParams for ReplayConfig {
+    const KIND: &'static str = "replay";
+    const PRODUCES: &'static [Stream] = &[Stream::Events];
+    const CONSUMES: Option<Stream> = None;
+
+    fn validate(&self, check: &mut Check<'_>) {
+        if self.path.is_empty() {
+            check.fail(
+                "path",
+                "the recording to play is required (path = \"FILE\")",
+            );
+        }
+        if self.speed != 0.0 {
+            check.range("speed", self.speed, 0.01..=1000.0);
+        }
+        check.range("packet_us", self.packet_us, 100..=1_000_000);
+        check.range("max_packet_events", self.max_packet_events, 1..=16_777_216);
+        check.range("width", self.width, 0..=65_535);
+        check.range("height", self.height, 0..=65_535);
+        check.range("wait_subscribers", self.wait_subscribers, 0..=64);
+    }
+}

@@ -1,0 +1,122 @@
+//! The replay source delivers every event of a recording to a subscriber in another process:
+//! the subscriber's exact summary equals the file's (`expected.json`, computed by faery and
+//! dv-processing).
+
+use std::time::Duration;
+
+use panoptes_tests::{Daemon, bin, expected, finish, fixture, json_lines};
+
+fn replay_delivers_everything(name: &str, speed: f64) {
+    let (Some(path), Some(want)) = (fixture(&format!("events/{name}")), expected(name)) else {
+        return;
+    };
+    let toml = format!(
+        "[daemon]\nstatus_interval_ms = 100\n\n[[source]]\nname = \"rec\"\nkind = \"replay\"\n\
+         path = {path:?}\nspeed = {speed}\nwait_subscribers = 1\n\n[source.qos.events]\nbuffer = 1024\n"
+    );
+    let d = Daemon::start(&toml);
+    let count = want["count"].as_u64().expect("count");
+    let child = d.spawn_in_domain(
+        &bin("panoptes-probe"),
+        &[
+            "panoptes/rec/events",
+            "--until-events",
+            &count.to_string(),
+            "--timeout-s",
+            "90",
+        ],
+    );
+    let (ok, out, err) = finish(child, Duration::from_secs(120));
+    let s = json_lines(&out)
+        .into_iter()
+        .find(|v| v.get("count").is_some())
+        .unwrap_or_else(|| panic!("no summary from the probe: {out} {err}"));
+    assert!(ok, "probe failed: {s} {err}\n{}", d.log());
+    for key in [
+        "count", "t_first", "t_last", "sum_dt", "sum_x", "sum_y", "on_count", "width", "height",
+    ] {
+        assert_eq!(
+            s[key], want[key],
+            "{name}: {key} differs: got {s}, want {want}"
+        );
+    }
+    assert_eq!(s["gaps"], 0, "{s}");
+}
+
+#[test]
+fn replay_of_an_evt3_recording_delivers_every_event() {
+    replay_delivers_everything("moving_edges_evt3.raw", 8.0);
+}
+
+#[test]
+fn replay_of_an_aedat4_recording_delivers_every_event() {
+    replay_delivers_everything("davis346.aedat4", 4.0);
+}
+
+/// Replays a recording into the daemon, records it with `panoptes record` (stopped by
+/// `--duration-s` or by SIGINT) and checks the recording's summary equals the original's.
+fn record_round_trip(out_name: &str, stop_with_sigint: bool) {
+    let name = "davis346.aedat4";
+    let (Some(path), Some(want)) = (fixture(&format!("events/{name}")), expected(name)) else {
+        return;
+    };
+    let toml = format!(
+        "[daemon]\nstatus_interval_ms = 100\n\n[[source]]\nname = \"rec\"\nkind = \"replay\"\n\
+         path = {path:?}\nspeed = 2.0\nwait_subscribers = 1\n\n[source.qos.events]\nbuffer = 1024\n"
+    );
+    let d = Daemon::start(&toml);
+    let out = d.scratch_path(out_name);
+    let out_s = out.to_string_lossy().to_string();
+    let mut args = vec!["record", "panoptes/rec/events", out_s.as_str(), "--json"];
+    if !stop_with_sigint {
+        args.extend(["--duration-s", "3"]);
+    }
+    let child = d.spawn_in_domain(&bin("panoptes"), &args);
+    if stop_with_sigint {
+        // The 2.4 s recording plays in 1.2 s at speed 2.
+        std::thread::sleep(Duration::from_secs(3));
+        let ok = std::process::Command::new("kill")
+            .args(["-INT", &child.id().to_string()])
+            .status()
+            .expect("kill")
+            .success();
+        assert!(ok);
+    }
+    let (ok, stdout, err) = finish(child, Duration::from_secs(30));
+    assert!(ok, "record failed: {stdout} {err}");
+    let report = json_lines(&stdout)
+        .into_iter()
+        .next()
+        .expect("record report");
+    assert_eq!(report["events"], want["count"], "{report}");
+    assert_eq!(report["lost_packets"], 0, "{report}");
+    let info = std::process::Command::new(bin("panoptes"))
+        .args(["events", "info", "--json"])
+        .arg(&out)
+        .output()
+        .expect("events info");
+    assert!(
+        info.status.success(),
+        "{}",
+        String::from_utf8_lossy(&info.stderr)
+    );
+    let got = json_lines(&String::from_utf8_lossy(&info.stdout))
+        .into_iter()
+        .next()
+        .expect("info line");
+    for key in [
+        "count", "t_first", "t_last", "sum_dt", "sum_x", "sum_y", "on_count", "width", "height",
+    ] {
+        assert_eq!(got[key], want[key], "{out_name}: {key}: got {got}");
+    }
+}
+
+#[test]
+fn record_to_evt3_for_a_duration() {
+    record_round_trip("recorded.raw", false);
+}
+
+#[test]
+fn record_to_aedat4_until_sigint() {
+    record_round_trip("recorded.aedat4", true);
+}
