@@ -1,6 +1,7 @@
 //! Prints decode speed (million events per second, one core) of the RAW fixtures.
 //!
-//! `cargo run --release -p panoptes-codec --example evt_speed [fixtures dir]`
+//! `cargo run --release -p panoptes-codec --example evt_speed [fixtures dir | file.raw]`
+//! (an argument naming a file decodes that file alone instead of the two fixtures).
 
 use std::time::Instant;
 
@@ -13,8 +14,16 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/fixtures").into()
         })
     });
-    for name in ["moving_edges_evt3.raw", "moving_edges_evt2.raw"] {
-        let bytes = std::fs::read(format!("{dir}/events/{name}"))?;
+    let paths: Vec<(String, String)> = if std::path::Path::new(&dir).is_file() {
+        vec![(dir.clone(), dir.clone())]
+    } else {
+        ["moving_edges_evt3.raw", "moving_edges_evt2.raw"]
+            .into_iter()
+            .map(|name| (name.to_owned(), format!("{dir}/events/{name}")))
+            .collect()
+    };
+    for (name, path) in paths {
+        let bytes = std::fs::read(&path)?;
         let (header, n) = RawHeader::parse(&bytes)?;
         let words = &bytes[n..];
         let format = header.format()?;

@@ -120,3 +120,123 @@ fn record_to_evt3_for_a_duration() {
 fn record_to_aedat4_until_sigint() {
     record_round_trip("recorded.aedat4", true);
 }
+
+/// The length of a RAW file's `% ` header lines.
+fn raw_header_len(bytes: &[u8]) -> usize {
+    let mut at = 0;
+    while bytes[at..].starts_with(b"% ") {
+        match bytes[at..].iter().position(|&b| b == b'\n') {
+            Some(n) => at += n + 1,
+            None => return bytes.len(),
+        }
+    }
+    at
+}
+
+#[test]
+fn replay_of_an_evt3_recording_publishes_the_file_words_as_raw() {
+    let name = "moving_edges_evt3.raw";
+    let Some(path) = fixture(&format!("events/{name}")) else {
+        return;
+    };
+    let file = std::fs::read(&path).expect("read fixture");
+    let header_len = raw_header_len(&file);
+    let via_codec = panoptes_codec::evt::RawReader::new(file.as_slice())
+        .expect("RAW header")
+        .header_len();
+    assert_eq!(header_len, via_codec, "header length");
+    let words = &file[header_len..];
+    let toml = format!(
+        "[daemon]\nstatus_interval_ms = 100\n\n[[source]]\nname = \"rec\"\nkind = \"replay\"\n\
+         path = {path:?}\nspeed = 8.0\nwait_streams = [\"raw\"]\n\n\
+         [source.qos.raw]\nbuffer = 1024\n"
+    );
+    let d = Daemon::start(&toml);
+    let dump = d.scratch_path("raw.bin");
+    let child = d.spawn_in_domain(
+        &bin("panoptes-probe"),
+        &[
+            "panoptes/rec/raw",
+            "--until-bytes",
+            &words.len().to_string(),
+            "--dump",
+            &dump.to_string_lossy(),
+            "--timeout-s",
+            "90",
+        ],
+    );
+    let (ok, out, err) = finish(child, Duration::from_secs(120));
+    let s = json_lines(&out)
+        .into_iter()
+        .find(|v| v.get("bytes").is_some())
+        .unwrap_or_else(|| panic!("no summary from the probe: {out} {err}"));
+    assert!(ok, "probe failed: {s} {err}\n{}", d.log());
+    assert_eq!(s["gaps"], 0, "{s}");
+    assert_eq!(s["raw_format"], "evt3", "{s}");
+    assert_eq!(s["width"], 1280, "{s}");
+    assert_eq!(s["height"], 720, "{s}");
+    let got = std::fs::read(&dump).expect("read dump");
+    assert_eq!(got.len(), words.len(), "{s}");
+    assert!(got == words, "raw payloads differ from the file's words");
+}
+
+#[test]
+fn replay_of_an_aedat4_recording_publishes_frames_imu_and_triggers() {
+    let name = "davis346.aedat4";
+    let (Some(path), Some(want)) = (fixture(&format!("events/{name}")), expected(name)) else {
+        return;
+    };
+    let frames = want["frames"].as_u64().expect("frames");
+    let imu = want["imu_samples"].as_u64().expect("imu_samples");
+    let triggers = want["triggers"].as_u64().expect("triggers");
+    let toml = format!(
+        "[daemon]\nstatus_interval_ms = 100\n\n[[source]]\nname = \"rec\"\nkind = \"replay\"\n\
+         path = {path:?}\nspeed = 4.0\nwait_streams = [\"frames\", \"imu\", \"triggers\"]\n\n\
+         [source.qos.frames]\nbuffer = 128\n\n[source.qos.imu]\nbuffer = 1024\n\n\
+         [source.qos.triggers]\nbuffer = 1024\n"
+    );
+    let d = Daemon::start(&toml);
+    let probe = |service: &str, args: &[&str]| {
+        let mut all = vec![service, "--timeout-s", "60"];
+        all.extend_from_slice(args);
+        d.spawn_in_domain(&bin("panoptes-probe"), &all)
+    };
+    let (frames_s, imu_s, triggers_s) = (frames.to_string(), imu.to_string(), triggers.to_string());
+    let children = [
+        (
+            "frames",
+            probe("panoptes/rec/frames", &["--count", &frames_s]),
+        ),
+        (
+            "imu",
+            probe("panoptes/rec/imu", &["--until-elements", &imu_s]),
+        ),
+        (
+            "triggers",
+            probe("panoptes/rec/triggers", &["--until-elements", &triggers_s]),
+        ),
+    ];
+    let mut summaries = Vec::new();
+    for (what, child) in children {
+        let (ok, out, err) = finish(child, Duration::from_secs(90));
+        let s = json_lines(&out)
+            .into_iter()
+            .find(|v| v.get("received").is_some())
+            .unwrap_or_else(|| panic!("{what}: no summary from the probe: {out} {err}"));
+        assert!(ok, "{what} probe failed: {s} {err}\n{}", d.log());
+        assert_eq!(s["gaps"], 0, "{what}: {s}");
+        summaries.push(s);
+    }
+    let [f, i, t] = &summaries[..] else {
+        unreachable!()
+    };
+    assert_eq!(f["received"], frames, "{f}");
+    assert_eq!(f["width"], 346, "{f}");
+    assert_eq!(f["height"], 260, "{f}");
+    assert_eq!(f["pixel_format"], "gray8", "{f}");
+    assert_eq!(f["bytes"], frames * 346 * 260, "{f}");
+    assert_eq!(i["elements"], imu, "{i}");
+    assert_eq!(i["unordered"], 0, "{i}");
+    assert_eq!(t["elements"], triggers, "{t}");
+    assert_eq!(t["unordered"], 0, "{t}");
+}

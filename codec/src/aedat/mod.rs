@@ -32,6 +32,7 @@
 mod fb;
 
 use std::io::{Read, Seek, SeekFrom, Write};
+use std::ops::Range;
 
 use panoptes_proto::{Event, ImuSample, Trigger, pixel_format};
 
@@ -349,7 +350,7 @@ fn decompress(
         }
         // Independent blocks decode straight into `dst`; linked blocks (dv-processing's) are
         // faster through lz4_flex's frame decoder, which keeps the previous block in place.
-        Compression::Lz4 | Compression::Lz4High if src.get(4).is_some_and(|f| f & 0x20 != 0) => {
+        Compression::Lz4 | Compression::Lz4High if src.get(4).is_some() => {
             return lz4_frames(src, dst)
                 .map_err(|reason| corrupt(offset, format!("LZ4 decompression failed: {reason}")));
         }
@@ -481,6 +482,8 @@ pub struct Aedat4Reader<R: Read> {
     buf: Vec<u8>,
     pending: Vec<Event>,
     pending_pos: usize,
+    /// Byte range in `buf` of event records not yet returned by `read`.
+    unread: Range<usize>,
     done: bool,
 }
 
@@ -538,6 +541,7 @@ impl<R: Read> Aedat4Reader<R> {
             buf: Vec::new(),
             pending: Vec::new(),
             pending_pos: 0,
+            unread: 0..0,
             done: false,
         })
     }
@@ -616,6 +620,11 @@ impl<R: Read> Aedat4Reader<R> {
     /// [`CodecError::Corrupt`] for a truncated or malformed packet (the reader then stops),
     /// [`CodecError::Io`] when reading fails.
     pub fn next_packet(&mut self) -> Result<Option<Packet>, CodecError> {
+        if !self.unread.is_empty() {
+            // Keep the events `read` has not returned yet: the next packet reuses `self.buf`.
+            let unread = std::mem::take(&mut self.unread);
+            convert_events(&self.buf[unread], &mut self.pending);
+        }
         let Some((stream, at)) = self.next_raw()? else {
             return Ok(None);
         };
@@ -643,17 +652,20 @@ impl<R: Read> Aedat4Reader<R> {
         result.map(Some)
     }
 
-    /// Reads packets until the next events packet and decodes it into `out` (appending).
-    /// Returns false at the end.
-    fn next_events_into(&mut self, out: &mut Vec<Event>) -> Result<bool, CodecError> {
+    /// Reads packets until the next events packet and points `self.unread` at its event
+    /// records. Returns false at the end.
+    fn next_events(&mut self) -> Result<bool, CodecError> {
         loop {
             let Some((stream, at)) = self.next_raw()? else {
                 return Ok(false);
             };
             if self.kind_of(stream) == Some(&StreamKind::Events) {
-                if let Err(e) = decode_events(&self.buf, at, out) {
-                    self.done = true;
-                    return Err(e);
+                match event_records(&self.buf, at) {
+                    Ok(range) => self.unread = range,
+                    Err(e) => {
+                        self.done = true;
+                        return Err(e);
+                    }
                 }
                 return Ok(true);
             }
@@ -676,21 +688,20 @@ impl<R: Read> EventReader for Aedat4Reader<R> {
                 appended += n;
                 continue;
             }
+            if !self.unread.is_empty() {
+                // Convert straight from the decompressed packet, only what fits.
+                let n = (self.unread.len() / 16).min(max - appended);
+                let end = self.unread.start + n * 16;
+                out.reserve(n);
+                convert_events(&self.buf[self.unread.start..end], out);
+                self.unread.start = end;
+                appended += n;
+                continue;
+            }
             self.pending.clear();
             self.pending_pos = 0;
-            let before = out.len();
-            // Decode straight into `out`, then move what exceeds `max` to `pending`.
-            if !self.next_events_into(out)? {
+            if !self.next_events()? {
                 break;
-            }
-            let got = out.len() - before;
-            let room = max - appended;
-            if got > room {
-                self.pending.extend_from_slice(&out[before + room..]);
-                out.truncate(before + room);
-                appended += room;
-            } else {
-                appended += got;
             }
         }
         Ok(appended)
@@ -698,23 +709,35 @@ impl<R: Read> EventReader for Aedat4Reader<R> {
 }
 
 fn decode_events(buf: &[u8], at: u64, out: &mut Vec<Event>) -> Result<(), CodecError> {
+    let range = event_records(buf, at)?;
+    convert_events(&buf[range], out);
+    Ok(())
+}
+
+/// The byte range in `buf` of an event packet's 16-byte event records.
+fn event_records(buf: &[u8], at: u64) -> Result<Range<usize>, CodecError> {
     let b = unprefix(buf, at)?;
     let root = Table::root(b, b"EVTS").map_err(bad(at, "event packet"))?;
-    let Some((bytes, n)) = root.vector(0, 16).map_err(bad(at, "event packet"))? else {
-        return Ok(());
+    let Some((bytes, _)) = root.vector(0, 16).map_err(bad(at, "event packet"))? else {
+        return Ok(0..0);
     };
-    out.reserve(n);
-    out.extend(bytes.chunks_exact(16).map(|c| {
-        let mut t = [0u8; 8];
-        t.copy_from_slice(&c[..8]);
+    // `bytes` is a sub-slice of `buf`.
+    let start = bytes.as_ptr().addr() - buf.as_ptr().addr();
+    Ok(start..start + bytes.len())
+}
+
+/// Appends the events of whole 16-byte records (dv-processing's `Event` struct) to `out`.
+fn convert_events(bytes: &[u8], out: &mut Vec<Event>) {
+    let (records, _) = bytes.as_chunks::<16>();
+    out.extend(records.iter().map(|r| {
+        let [t0, t1, t2, t3, t4, t5, t6, t7, x0, x1, y0, y1, p, ..] = *r;
         Event::new(
-            i64::from_le_bytes(t),
-            u16::from_le_bytes([c[8], c[9]]),
-            u16::from_le_bytes([c[10], c[11]]),
-            u8::from(c[12] != 0),
+            i64::from_le_bytes([t0, t1, t2, t3, t4, t5, t6, t7]),
+            u16::from_le_bytes([x0, x1]),
+            u16::from_le_bytes([y0, y1]),
+            u8::from(p != 0),
         )
     }));
-    Ok(())
 }
 
 fn decode_frame(buf: &[u8], at: u64) -> Result<Frame, CodecError> {

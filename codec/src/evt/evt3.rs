@@ -31,6 +31,8 @@ pub struct Evt3State {
     low: u32,
     loops: u64,
     dropped: u64,
+    /// Scratch for writing vectors (see [`write_vector`]); not decoder state.
+    tmpl: Event,
 }
 
 /// Streaming EVT 3.0 decoder.
@@ -60,6 +62,7 @@ impl WordFormat for Evt3State {
             low: 0,
             loops: 0,
             dropped: 0,
+            tmpl: Event::new(0, 0, 0, 0),
         }
     }
 
@@ -87,12 +90,17 @@ impl WordFormat for Evt3State {
         let mut s = *self;
         let mut t = s.time();
         let mut k = *n;
+        // `tmpl` is the template event (t, y, polarity) of the vectors; `stale` says it must
+        // be rebuilt before the next vector is written.
+        let tmpl = &mut self.tmpl;
+        let mut stale = true;
         for w in words {
             let w = u16::from_le_bytes(*w);
             match w >> 12 {
                 ADDR_Y => {
                     s.y = w & 0x7FF;
                     s.y_ok = u32::from(s.y) < s.height;
+                    stale = true;
                 }
                 ADDR_X => {
                     let x = w & 0x7FF;
@@ -109,6 +117,7 @@ impl WordFormat for Evt3State {
                 VECT_BASE_X => {
                     s.base_x = u32::from(w & 0x7FF);
                     s.pol = ((w >> 11) & 1) as u8;
+                    stale = true;
                 }
                 VECT_12 | VECT_8 => {
                     let (mask, span) = if w >> 12 == VECT_12 {
@@ -116,43 +125,40 @@ impl WordFormat for Evt3State {
                     } else {
                         (u32::from(w & 0xFF), 8)
                     };
-                    if mask != 0 {
-                        let base = s.base_x;
-                        let top = base + 31 - mask.leading_zeros();
+                    let base = s.base_x;
+                    if s.y_ok && base + span <= s.width {
+                        // Every bit of the vector is inside the sensor (the common case).
                         let cnt = mask.count_ones() as usize;
-                        if s.y_ok && top < s.width {
-                            if WRITE {
-                                let dst = out.get_mut(k..k + cnt).ok_or(OutOfSpace)?;
-                                let mut m = mask;
-                                for slot in dst {
-                                    let i = m.trailing_zeros();
-                                    m &= m - 1;
-                                    *slot = Event::new(t, (base + i) as u16, s.y, s.pol);
-                                }
+                        if WRITE {
+                            if stale {
+                                *tmpl = Event::new(t, 0, s.y, s.pol);
+                                stale = false;
                             }
-                            k += cnt;
-                        } else {
-                            let mut m = mask;
-                            while m != 0 {
-                                let x = base + m.trailing_zeros();
-                                m &= m - 1;
-                                if s.y_ok && x < s.width {
-                                    if WRITE {
-                                        let slot = out.get_mut(k).ok_or(OutOfSpace)?;
-                                        *slot = Event::new(t, x as u16, s.y, s.pol);
-                                    }
-                                    k += 1;
-                                } else {
-                                    s.dropped += 1;
+                            write_vector(out, k, cnt, mask, span, base, tmpl)?;
+                        }
+                        k += cnt;
+                    } else if mask != 0 {
+                        let mut m = mask;
+                        while m != 0 {
+                            let x = base + m.trailing_zeros();
+                            m &= m - 1;
+                            if s.y_ok && x < s.width {
+                                if WRITE {
+                                    let slot = out.get_mut(k).ok_or(OutOfSpace)?;
+                                    *slot = Event::new(t, x as u16, s.y, s.pol);
                                 }
+                                k += 1;
+                            } else {
+                                s.dropped += 1;
                             }
                         }
                     }
-                    s.base_x = (s.base_x + span).min(BASE_X_CAP);
+                    s.base_x = (base + span).min(BASE_X_CAP);
                 }
                 TIME_LOW => {
                     s.low = u32::from(w & 0xFFF);
                     t = s.time();
+                    stale = true;
                 }
                 TIME_HIGH => {
                     let high = u32::from(w & 0xFFF);
@@ -164,6 +170,7 @@ impl WordFormat for Evt3State {
                     }
                     s.high = high;
                     t = s.time();
+                    stale = true;
                 }
                 EXT_TRIGGER if WRITE => {
                     triggers.push(Trigger {
@@ -176,10 +183,57 @@ impl WordFormat for Evt3State {
                 _ => {}
             }
         }
+        s.tmpl = *tmpl;
         *self = s;
         *n = k;
         Ok(())
     }
+}
+
+/// Writes the `cnt` events of a vector `mask` (of `span` bits, all inside the sensor) at
+/// `out[k..]`.
+///
+/// Each slot is a copy of `tmpl` (the current t, y and polarity, read through a reference so
+/// the copy stays one wide move) with its x then set: far fewer stores than writing every
+/// field of every event.
+#[inline(always)]
+fn write_vector(
+    out: &mut [Event],
+    k: usize,
+    cnt: usize,
+    mask: u32,
+    span: u32,
+    base: u32,
+    tmpl: &Event,
+) -> Result<(), OutOfSpace> {
+    if mask == (1u32 << span) - 1 {
+        let dst = out.get_mut(k..k + span as usize).ok_or(OutOfSpace)?;
+        for (i, slot) in (0u32..).zip(dst) {
+            *slot = *tmpl;
+            slot.x = (base + i) as u16;
+        }
+    } else if let Some(dst) = out.get_mut(k..k + 12) {
+        // Room for a whole vector: store every candidate and advance by its bit, so the set
+        // bits end up packed without a data-dependent branch.
+        let mut j = 0;
+        for i in 0..12 {
+            let slot = &mut dst[j];
+            *slot = *tmpl;
+            slot.x = (base + i) as u16;
+            j += ((mask >> i) & 1) as usize;
+        }
+        debug_assert_eq!(j, cnt);
+    } else {
+        let dst = out.get_mut(k..k + cnt).ok_or(OutOfSpace)?;
+        let mut m = mask;
+        for slot in dst {
+            let i = m.trailing_zeros();
+            m &= m - 1;
+            *slot = *tmpl;
+            slot.x = (base + i) as u16;
+        }
+    }
+    Ok(())
 }
 
 /// Most TIME_HIGH words the encoder emits to step across one time gap.

@@ -48,7 +48,7 @@ pub use evt2::{
 };
 pub use evt3::{Evt3Decoder, Evt3Encoder, Evt3State};
 pub use header::{EvtFormat, RawHeader};
-pub use io::{RawReader, RawWriter};
+pub use io::{RawReader, RawWriter, T_OFFSET_KEY};
 pub use stream::{OutOfSpace, StreamDecoder, WordFormat};
 
 use panoptes_proto::{Event, Trigger};

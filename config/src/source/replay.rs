@@ -1,4 +1,9 @@
 //! `kind = "replay"`: plays an event file as a live camera.
+//!
+//! The streams a replay publishes depend on the file (known only when it is opened), so the
+//! kind declares every stream a file can hold: `events` (always), `raw` and `triggers` (RAW
+//! files), `frames`, `imu` and `triggers` (AEDAT4). QoS may be set for any of them; the daemon
+//! creates only the services the file has.
 
 use panoptes_proto::Stream;
 use serde::Deserialize;
@@ -34,7 +39,13 @@ pub struct ReplayConfig {
     pub height: u32,
     /// `wait_subscribers`: hold playback until the events service has this many subscribers
     /// (so a recorder or test sees the first event), 0..=64. Default 0: start at once.
+    /// Applies to the events stream only; see `wait_streams` for the others.
     pub wait_subscribers: u32,
+    /// `wait_streams`: also hold playback until each of these streams (`"events"`, `"raw"`,
+    /// `"frames"`, `"imu"`, `"triggers"`) has at least one subscriber, e.g. `["raw"]` or
+    /// `["frames", "imu", "triggers"]`; playback starts once both conditions hold. A stream the
+    /// file does not have is an error when the source starts. Default empty.
+    pub wait_streams: Vec<String>,
 }
 
 impl Default for ReplayConfig {
@@ -49,6 +60,7 @@ impl Default for ReplayConfig {
             width: 0,
             height: 0,
             wait_subscribers: 0,
+            wait_streams: Vec::new(),
         }
     }
 }
@@ -61,7 +73,13 @@ impl From<ReplayConfig> for SourceKind {
 
 impl KindParams for ReplayConfig {
     const KIND: &'static str = "replay";
-    const PRODUCES: &'static [Stream] = &[Stream::Events];
+    const PRODUCES: &'static [Stream] = &[
+        Stream::Events,
+        Stream::Raw,
+        Stream::Frames,
+        Stream::Imu,
+        Stream::Triggers,
+    ];
     const CONSUMES: Option<Stream> = None;
 
     fn validate(&self, check: &mut Check<'_>) {
@@ -79,5 +97,15 @@ impl KindParams for ReplayConfig {
         check.range("width", self.width, 0..=65_535);
         check.range("height", self.height, 0..=65_535);
         check.range("wait_subscribers", self.wait_subscribers, 0..=64);
+        if let Some(bad) = self
+            .wait_streams
+            .iter()
+            .find(|s| Stream::parse(s).is_none())
+        {
+            check.fail(
+                "wait_streams",
+                format!("unknown stream `{bad}` (one of: events, raw, frames, imu, triggers)"),
+            );
+        }
     }
 }

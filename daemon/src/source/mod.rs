@@ -258,4 +258,18 @@ impl Outputs {
             .as_mut()
             .expect("node publishes raw without declaring the stream")
     }
+
+    /// The IMU publisher (see [`Outputs::frames`]).
+    pub fn imu(&mut self) -> &mut ImuPublisher {
+        self.imu
+            .as_mut()
+            .expect("node publishes imu without declaring the stream")
+    }
+
+    /// The triggers publisher (see [`Outputs::frames`]).
+    pub fn triggers(&mut self) -> &mut TriggerPublisher {
+        self.triggers
+            .as_mut()
+            .expect("node publishes triggers without declaring the stream")
+    }
 }

@@ -7,7 +7,9 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context as _, bail};
 use clap::Parser;
-use panoptes_client::{SubscribeOptions, subscribe_events, subscribe_frames};
+use panoptes_client::{
+    Imu, SubscribeOptions, Triggers, subscribe, subscribe_events, subscribe_frames, subscribe_raw,
+};
 use panoptes_proto::{Stream, flags, parse_service_name, pattern};
 
 /// Subscribe to a panoptes service and check what arrives.
@@ -33,6 +35,15 @@ struct Args {
     /// For events: keep receiving until this many events arrived (instead of --count packets).
     #[arg(long)]
     until_events: Option<u64>,
+    /// For events, imu and triggers: keep receiving until this many elements arrived.
+    #[arg(long)]
+    until_elements: Option<u64>,
+    /// For raw: keep receiving until this many payload bytes arrived.
+    #[arg(long)]
+    until_bytes: Option<u64>,
+    /// For raw: write the concatenated payloads to this file.
+    #[arg(long)]
+    dump: Option<std::path::PathBuf>,
 }
 
 #[derive(Debug, Default)]
@@ -48,6 +59,12 @@ struct Tally {
     elements: u64,
     summary: panoptes_codec::Summary,
     geometry: Option<(u32, u32)>,
+    bytes: u64,
+    pixel_format: Option<u32>,
+    raw_format: Option<u32>,
+    /// Element timestamps that went backwards (imu, triggers).
+    unordered: u64,
+    last_t: Option<i64>,
 }
 
 impl Tally {
@@ -63,6 +80,21 @@ impl Tally {
         }
         self.last_seq = Some(seq);
     }
+
+    fn times(&mut self, times: impl Iterator<Item = i64>) {
+        for t in times {
+            if self.last_t.is_some_and(|last| t < last) {
+                self.unordered += 1;
+            }
+            self.last_t = Some(t);
+        }
+    }
+
+    fn first(&mut self, start: Instant) {
+        if self.first_after_ms.is_none() {
+            self.first_after_ms = Some(start.elapsed().as_secs_f64() * 1e3);
+        }
+    }
 }
 
 fn main() -> anyhow::Result<()> {
@@ -77,10 +109,16 @@ fn main() -> anyhow::Result<()> {
     };
     let deadline = start + Duration::from_secs_f64(args.timeout_s);
     let mut t = Tally::default();
+    let until_elements = args.until_elements.or(args.until_events);
+    let done = |t: &Tally| match (until_elements, args.until_bytes) {
+        (Some(n), _) => t.elements >= n,
+        (None, Some(n)) => t.bytes >= n,
+        (None, None) => t.received >= args.count,
+    };
     match stream {
         Stream::Frames => {
             let mut sub = subscribe_frames(&node, &args.service, &options)?;
-            while t.received < args.count && Instant::now() < deadline {
+            while !done(&t) && Instant::now() < deadline {
                 let Some(f) = sub.recv_timeout(Duration::from_millis(200))? else {
                     continue;
                 };
@@ -96,6 +134,9 @@ fn main() -> anyhow::Result<()> {
                     t.mismatches += 1;
                 }
                 t.elements += 1;
+                t.bytes += f.data().len() as u64;
+                t.geometry = Some((h.width, h.height));
+                t.pixel_format = Some(h.pixel_format);
                 t.received += 1;
                 if args.progress {
                     println!("{{\"progress\":{}}}", t.received);
@@ -104,10 +145,6 @@ fn main() -> anyhow::Result<()> {
         }
         Stream::Events => {
             let mut sub = subscribe_events(&node, &args.service, &options)?;
-            let done = |t: &Tally| match args.until_events {
-                Some(n) => t.elements >= n,
-                None => t.received >= args.count,
-            };
             while !done(&t) && Instant::now() < deadline {
                 let Some(p) = sub.recv_timeout(Duration::from_millis(200))? else {
                     continue;
@@ -141,7 +178,64 @@ fn main() -> anyhow::Result<()> {
                 }
             }
         }
-        other => bail!("the probe does not handle {other} streams"),
+        Stream::Raw => {
+            let mut sub = subscribe_raw(&node, &args.service, &options)?;
+            let mut dump = match &args.dump {
+                Some(path) => Some(std::io::BufWriter::new(
+                    std::fs::File::create(path).with_context(|| format!("{}", path.display()))?,
+                )),
+                None => None,
+            };
+            while !done(&t) && Instant::now() < deadline {
+                let Some(p) = sub.recv_timeout(Duration::from_millis(200))? else {
+                    continue;
+                };
+                let h = *p.header();
+                t.seq(h.seq);
+                t.first(start);
+                let data = p.data();
+                if let Some(w) = dump.as_mut() {
+                    std::io::Write::write_all(w, data)?;
+                }
+                t.bytes += data.len() as u64;
+                t.geometry = Some((h.width, h.height));
+                t.raw_format = Some(h.format);
+                t.received += 1;
+            }
+            if let Some(mut w) = dump {
+                std::io::Write::flush(&mut w)?;
+            }
+        }
+        Stream::Imu => {
+            let mut sub = subscribe::<Imu>(&node, &args.service, &options)?;
+            while !done(&t) && Instant::now() < deadline {
+                let Some(p) = sub.recv_timeout(Duration::from_millis(200))? else {
+                    continue;
+                };
+                let h = *p.header();
+                t.seq(h.seq);
+                t.first(start);
+                let samples = p.samples();
+                t.times(samples.iter().map(|s| s.t_us));
+                t.elements += samples.len() as u64;
+                t.received += 1;
+            }
+        }
+        Stream::Triggers => {
+            let mut sub = subscribe::<Triggers>(&node, &args.service, &options)?;
+            while !done(&t) && Instant::now() < deadline {
+                let Some(p) = sub.recv_timeout(Duration::from_millis(200))? else {
+                    continue;
+                };
+                let h = *p.header();
+                t.seq(h.seq);
+                t.first(start);
+                let triggers = p.triggers();
+                t.times(triggers.iter().map(|x| x.t_us));
+                t.elements += triggers.len() as u64;
+                t.received += 1;
+            }
+        }
     }
     println!(
         "{}",
@@ -165,13 +259,27 @@ fn main() -> anyhow::Result<()> {
             "on_count": t.summary.on_count,
             "width": t.geometry.map(|g| g.0),
             "height": t.geometry.map(|g| g.1),
+            "bytes": t.bytes,
+            "pixel_format": t.pixel_format.map(panoptes_proto::pixel_format::name),
+            "raw_format": t.raw_format.map(panoptes_proto::raw_format::name),
+            "unordered": t.unordered,
         })
     );
-    if let Some(n) = args.until_events {
+    if let Some(n) = until_elements {
         if t.elements < n {
             bail!(
-                "received {} of {n} events within {} s",
+                "received {} of {n} elements within {} s",
                 t.elements,
+                args.timeout_s
+            );
+        }
+        return Ok(());
+    }
+    if let Some(n) = args.until_bytes {
+        if t.bytes < n {
+            bail!(
+                "received {} of {n} bytes within {} s",
+                t.bytes,
                 args.timeout_s
             );
         }
