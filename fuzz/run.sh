@@ -7,8 +7,8 @@
 #   bash fuzz/run.sh 60 evt3_decoder csv  some targets
 #
 # Environment: FUZZ_SANITIZER (default address; "none" where the sanitizer runtime is
-# missing). The seeds in fuzz/corpus/<target>/ are only read: new inputs go to a scratch
-# corpus under fuzz/target/, kept between runs.
+# missing). Seeds are made in fuzz/target/seeds/<target>/ from the fixtures by seeds.py and only
+# read: new inputs go to a scratch corpus under fuzz/target/corpus/, kept between runs.
 set -euo pipefail
 cd "$(dirname "$0")"
 SECONDS_EACH="${1:-10}"
@@ -30,6 +30,17 @@ else
     mapfile -t targets < <(cargo fuzz list)
 fi
 
+# Seeds: slices of the fixtures, made at run time (fixtures are never copied into the repo).
+fixtures="${PANOPTES_FIXTURES:-$(cd .. && cd .. && pwd)/shared/fixtures}"
+if [ -f "$fixtures/events/expected.json" ]; then
+    python3 seeds.py "$fixtures"
+elif [ "${CI:-}" = "true" ]; then
+    echo "fuzz: fixtures not found at $fixtures (set PANOPTES_FIXTURES)" >&2
+    exit 1
+else
+    echo "fuzz: fixtures not found at $fixtures; running without seeds"
+fi
+
 start=$(date +%s)
 cargo fuzz build --sanitizer "$SANITIZER"
 echo "build: $(($(date +%s) - start)) s (sanitizer $SANITIZER)"
@@ -39,10 +50,10 @@ summary=()
 for t in "${targets[@]}"; do
     scratch="target/corpus/$t"
     log="target/logs/$t.log"
-    mkdir -p "$scratch" "corpus/$t" "$(dirname "$log")"
+    mkdir -p "$scratch" "target/seeds/$t" "$(dirname "$log")"
     echo "=== fuzz $t for ${SECONDS_EACH}s"
     status=0
-    cargo fuzz run --sanitizer "$SANITIZER" "$t" "$scratch" "corpus/$t" -- \
+    cargo fuzz run --sanitizer "$SANITIZER" "$t" "$scratch" "target/seeds/$t" -- \
         -max_total_time="$SECONDS_EACH" -timeout=20 -rss_limit_mb=2048 -print_final_stats=1 \
         >"$log" 2>&1 || status=$?
     runs=$(grep -Eo '^Done [0-9]+ runs' "$log" | grep -Eo '[0-9]+' || echo "?")

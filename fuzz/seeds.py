@@ -1,7 +1,9 @@
 #!/usr/bin/env python3
-"""Regenerates the seed corpus fuzz/corpus/<target>/ from small slices of the test fixtures.
+"""Makes the seed corpus fuzz/target/seeds/<target>/ from small slices of the test fixtures
+(which are never copied into the repository) and from the project's example configurations.
 
 Usage: python3 fuzz/seeds.py [FIXTURES_DIR]   (default: $PANOPTES_FIXTURES or ../shared/fixtures)
+Output: $FUZZ_SEEDS_DIR (default fuzz/target/seeds).
 
 Every seed is at most a few KiB cut from the start of a fixture (see README.md for the
 licence of the faery test data); DAT and EVT 2.1 seeds are the first EVT 2.0 events re-encoded.
@@ -17,7 +19,7 @@ ROOT = os.path.dirname(HERE)
 fixtures = sys.argv[1] if len(sys.argv) > 1 else os.environ.get(
     "PANOPTES_FIXTURES", os.path.join(ROOT, "..", "shared", "fixtures"))
 EV = os.path.join(fixtures, "events")
-CORPUS = os.path.join(HERE, "corpus")
+CORPUS = os.environ.get("FUZZ_SEEDS_DIR", os.path.join(HERE, "target", "seeds"))
 SLICE = 2048
 
 
