@@ -458,6 +458,16 @@ fn lz4_frames(mut src: &[u8], dst: &mut Vec<u8>) -> Result<(), String> {
     Ok(())
 }
 
+/// An LZ4 frame encoder with 64 KiB blocks, as dv-processing writes them. lz4_flex would pick
+/// the block size from the first write (up to 4 MiB for a whole packet), and readers reserve a
+/// whole declared block per block, so small declared blocks read about twice as fast.
+fn lz4_encoder() -> lz4_flex::frame::FrameEncoder<Vec<u8>> {
+    lz4_flex::frame::FrameEncoder::with_frame_info(
+        lz4_flex::frame::FrameInfo::new().block_size(lz4_flex::frame::BlockSize::Max64KB),
+        Vec::new(),
+    )
+}
+
 /// Strips the size prefix of a size-prefixed flatbuffer, checking it.
 fn unprefix(buf: &[u8], offset: u64) -> Result<&[u8], CodecError> {
     let size = fb::read_u32(buf, 0).map_err(bad(offset, "packet"))? as usize;
@@ -1062,7 +1072,7 @@ impl<W: Write + Seek> Aedat4Writer<W> {
         let payload = match self.compression {
             Compression::None => flatbuffer.to_vec(),
             Compression::Lz4 | Compression::Lz4High => {
-                let mut enc = lz4_flex::frame::FrameEncoder::new(Vec::new());
+                let mut enc = lz4_encoder();
                 enc.write_all(flatbuffer)?;
                 enc.finish()
                     .map_err(|e| CodecError::Io(std::io::Error::other(e)))?
@@ -1255,7 +1265,7 @@ impl<W: Write + Seek> EventWriter for Aedat4Writer<W> {
         let compressed = match self.compression {
             Compression::None => table,
             Compression::Lz4 | Compression::Lz4High => {
-                let mut enc = lz4_flex::frame::FrameEncoder::new(Vec::new());
+                let mut enc = lz4_encoder();
                 enc.write_all(&table)?;
                 enc.finish()
                     .map_err(|e| CodecError::Io(std::io::Error::other(e)))?
