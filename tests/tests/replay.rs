@@ -240,3 +240,87 @@ fn replay_of_an_aedat4_recording_publishes_frames_imu_and_triggers() {
     assert_eq!(t["elements"], triggers, "{t}");
     assert_eq!(t["unordered"], 0, "{t}");
 }
+
+/// Decodes a fixture with the codec: every event.
+fn all_events(path: &std::path::Path) -> Vec<panoptes_codec::Event> {
+    let mut opened = panoptes_codec::open(path).expect("open fixture");
+    let mut v = Vec::new();
+    while opened.reader.read(&mut v, 1 << 20).expect("read fixture") > 0 {}
+    v
+}
+
+fn probe_until(d: &Daemon, events: u64) -> serde_json::Value {
+    let child = d.spawn_in_domain(
+        &bin("panoptes-probe"),
+        &[
+            "panoptes/rec/events",
+            "--until-events",
+            &events.to_string(),
+            "--timeout-s",
+            "90",
+        ],
+    );
+    let (ok, out, err) = finish(child, Duration::from_secs(120));
+    let s = json_lines(&out)
+        .into_iter()
+        .find(|v| v.get("count").is_some())
+        .unwrap_or_else(|| panic!("no summary from the probe: {out} {err}"));
+    assert!(ok, "probe failed: {s} {err}\n{}", d.log());
+    s
+}
+
+#[test]
+fn replay_start_offset_skips_the_beginning() {
+    let Some(path) = fixture("events/moving_edges_evt3.raw") else {
+        return;
+    };
+    let events = all_events(&path);
+    let offset = 4_000_000;
+    let from = events[0].t + offset;
+    let rest: Vec<_> = events.iter().copied().filter(|e| e.t >= from).collect();
+    let mut want = panoptes_codec::Summary::default();
+    want.add(&rest);
+    let toml = format!(
+        "[[source]]\nname = \"rec\"\nkind = \"replay\"\npath = {path:?}\nspeed = 8.0\n\
+         start_offset_us = {offset}\nwait_subscribers = 1\n\n[source.qos.events]\nbuffer = 1024\n"
+    );
+    let d = Daemon::start(&toml);
+    let s = probe_until(&d, want.count);
+    assert_eq!(s["count"], want.count, "{s}");
+    assert_eq!(s["t_first"], want.t_first.expect("t_first"), "{s}");
+    assert_eq!(s["t_last"], want.t_last.expect("t_last"), "{s}");
+    assert_eq!(s["sum_x"].as_u64().map(u128::from), Some(want.sum_x), "{s}");
+    assert_eq!(s["on_count"], want.on_count, "{s}");
+}
+
+#[test]
+fn replay_loop_plays_the_file_again_with_time_moving_on() {
+    let Some(path) = fixture("events/moving_edges_evt3.raw") else {
+        return;
+    };
+    let events = all_events(&path);
+    let mut once = panoptes_codec::Summary::default();
+    once.add(&events);
+    let toml = format!(
+        "[[source]]\nname = \"rec\"\nkind = \"replay\"\npath = {path:?}\nspeed = 16.0\n\
+         loop = true\nwait_subscribers = 1\n\n[source.qos.events]\nbuffer = 1024\n"
+    );
+    let d = Daemon::start(&toml);
+    let s = probe_until(&d, 2 * once.count);
+    // Exactly two plays (the probe stops at the first packet that reaches the count, which may
+    // hold a few events of the third play).
+    let got = s["count"].as_u64().expect("count");
+    assert!(
+        got >= 2 * once.count && got < 2 * once.count + 50_000,
+        "{s}"
+    );
+    assert_eq!(s["gaps"], 0, "{s}");
+    // Time keeps increasing: the second play starts after the first one ends.
+    let t_last = s["t_last"].as_i64().expect("t_last");
+    let span = once.t_last.expect("t_last") - once.t_first.expect("t_first");
+    assert!(
+        t_last > once.t_first.expect("t_first") + 2 * span - 1_000_000,
+        "{s}"
+    );
+    assert_eq!(s["t_first"], once.t_first.expect("t_first"), "{s}");
+}
