@@ -15,23 +15,7 @@ fn replay_delivers_everything(name: &str, speed: f64) {
          path = {path:?}\nspeed = {speed}\nwait_subscribers = 1\n\n[source.qos.events]\nbuffer = 1024\n"
     );
     let d = Daemon::start(&toml);
-    let count = want["count"].as_u64().expect("count");
-    let child = d.spawn_in_domain(
-        &bin("panoptes-probe"),
-        &[
-            "panoptes/rec/events",
-            "--until-events",
-            &count.to_string(),
-            "--timeout-s",
-            "90",
-        ],
-    );
-    let (ok, out, err) = finish(child, Duration::from_secs(120));
-    let s = json_lines(&out)
-        .into_iter()
-        .find(|v| v.get("count").is_some())
-        .unwrap_or_else(|| panic!("no summary from the probe: {out} {err}"));
-    assert!(ok, "probe failed: {s} {err}\n{}", d.log());
+    let s = probe_until(&d, want["count"].as_u64().expect("count"));
     for key in [
         "count", "t_first", "t_last", "sum_dt", "sum_x", "sum_y", "on_count", "width", "height",
     ] {
