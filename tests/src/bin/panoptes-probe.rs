@@ -97,6 +97,30 @@ impl Tally {
     }
 }
 
+/// Receives packets of timestamped elements (IMU samples, triggers) until `done` or the
+/// deadline, counting them and the timestamps that go backwards.
+fn tally_timed<K: panoptes_client::StreamKind>(
+    sub: &mut panoptes_client::Subscriber<K>,
+    t: &mut Tally,
+    start: Instant,
+    deadline: Instant,
+    done: &dyn Fn(&Tally) -> bool,
+    time_of: impl Fn(&K::Element) -> i64,
+) -> anyhow::Result<()> {
+    while !done(t) && Instant::now() < deadline {
+        let Some(p) = sub.recv_timeout(Duration::from_millis(200))? else {
+            continue;
+        };
+        t.seq(K::seq(p.header()));
+        t.first(start);
+        let items = p.payload();
+        t.times(items.iter().map(&time_of));
+        t.elements += items.len() as u64;
+        t.received += 1;
+    }
+    Ok(())
+}
+
 fn main() -> anyhow::Result<()> {
     let args = Args::parse();
     let (_, stream) =
@@ -206,35 +230,14 @@ fn main() -> anyhow::Result<()> {
                 std::io::Write::flush(&mut w)?;
             }
         }
+        // IMU samples and triggers: counted, with their timestamps checked for order.
         Stream::Imu => {
             let mut sub = subscribe::<Imu>(&node, &args.service, &options)?;
-            while !done(&t) && Instant::now() < deadline {
-                let Some(p) = sub.recv_timeout(Duration::from_millis(200))? else {
-                    continue;
-                };
-                let h = *p.header();
-                t.seq(h.seq);
-                t.first(start);
-                let samples = p.samples();
-                t.times(samples.iter().map(|s| s.t_us));
-                t.elements += samples.len() as u64;
-                t.received += 1;
-            }
+            tally_timed(&mut sub, &mut t, start, deadline, &done, |s| s.t_us)?;
         }
         Stream::Triggers => {
             let mut sub = subscribe::<Triggers>(&node, &args.service, &options)?;
-            while !done(&t) && Instant::now() < deadline {
-                let Some(p) = sub.recv_timeout(Duration::from_millis(200))? else {
-                    continue;
-                };
-                let h = *p.header();
-                t.seq(h.seq);
-                t.first(start);
-                let triggers = p.triggers();
-                t.times(triggers.iter().map(|x| x.t_us));
-                t.elements += triggers.len() as u64;
-                t.received += 1;
-            }
+            tally_timed(&mut sub, &mut t, start, deadline, &done, |x| x.t_us)?;
         }
     }
     println!(
