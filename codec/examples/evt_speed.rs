@@ -2,11 +2,40 @@
 //!
 //! `cargo run --release -p panoptes-codec --example evt_speed [fixtures dir | file.raw]`
 //! (an argument naming a file decodes that file alone instead of the two fixtures).
+//!
+//! The file is read into memory first. Figures, each the best of 20 passes over the whole file:
+//! - `decode`: one call decoding the whole file into one preallocated buffer (event count
+//!   known); `count`: the counting pass alone; `count+decode`: both, as a two-pass reader;
+//! - `stream-replay`: the daemon's `replay` source way: words decoded in groups of
+//!   [`REPLAY_GROUP`] bytes, each with `decode_to_vec` (grow by the stateless bound of the
+//!   count, decode, truncate) into one reused `Vec` cleared before each group;
+//! - `stream-loan`: chunks of [`LOAN_CHUNK`] bytes, each counted then decoded into the front of
+//!   one reused buffer sized for the worst case of a chunk (as into a loaned sample);
+//! - `stream-loan-decode`: the same chunks with their counts known beforehand: the decode kernel
+//!   alone with its output in cache;
+//! - `store-only baseline`: only writing that many events into the whole-file buffer (the
+//!   memory-bandwidth bound of this machine for a 16-byte event layout).
 
 use std::time::Instant;
 
 use panoptes_codec::Event;
-use panoptes_codec::evt::{RawDecoder, RawHeader};
+use panoptes_codec::evt::{EvtFormat, RawDecoder, RawHeader};
+
+/// Bytes per group of the daemon's replay source (`RAW_GROUP` in daemon/src/source/replay.rs).
+const REPLAY_GROUP: usize = 1024;
+/// Bytes per chunk of the loan-style streaming measurement (~20 k events of EVT 3.0 vectors).
+const LOAN_CHUNK: usize = 8 * 1024;
+const ROUNDS: usize = 20;
+
+fn best_of(mut f: impl FnMut()) -> f64 {
+    let mut best = f64::MAX;
+    for _ in 0..ROUNDS {
+        let start = Instant::now();
+        f();
+        best = best.min(start.elapsed().as_secs_f64());
+    }
+    best
+}
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let dir = std::env::args().nth(1).unwrap_or_else(|| {
@@ -27,33 +56,93 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let (header, n) = RawHeader::parse(&bytes)?;
         let words = &bytes[n..];
         let format = header.format()?;
-        let count = RawDecoder::new(format, header.geometry()).count(words);
+        let geometry = header.geometry();
+        let count = RawDecoder::new(format, geometry).count(words);
         let mut out = vec![Event::default(); count];
-        let mut best_decode = f64::MAX;
-        let mut best_count = f64::MAX;
-        for _ in 0..20 {
-            let start = Instant::now();
-            let d = RawDecoder::new(format, header.geometry());
+
+        let best_count = best_of(|| {
+            let d = RawDecoder::new(format, geometry);
             std::hint::black_box(d.count(std::hint::black_box(words)));
-            best_count = best_count.min(start.elapsed().as_secs_f64());
-            let start = Instant::now();
-            let mut d = RawDecoder::new(format, header.geometry());
-            let got = d.decode(std::hint::black_box(words), &mut out)?;
-            best_decode = best_decode.min(start.elapsed().as_secs_f64());
+        });
+        let best_decode = best_of(|| {
+            let mut d = RawDecoder::new(format, geometry);
+            let got = d
+                .decode(std::hint::black_box(words), &mut out)
+                .expect("decode");
             assert_eq!(got, count);
-        }
-        // Baseline: only storing `count` events (the memory-bandwidth bound of this machine).
-        let mut best_store = f64::MAX;
-        for r in 0..20 {
-            let start = Instant::now();
+        });
+
+        // The replay source's way: decode_to_vec per 1 KiB group into a reused Vec.
+        let mut scratch: Vec<Event> = Vec::new();
+        let best_replay = best_of(|| {
+            let mut d = RawDecoder::new(format, geometry);
+            let mut total = 0;
+            for group in words.chunks(REPLAY_GROUP) {
+                scratch.clear();
+                total += d.decode_to_vec(group, &mut scratch).expect("decode");
+                std::hint::black_box(&scratch);
+            }
+            assert_eq!(total, count);
+        });
+
+        // Loan style: count, then decode into the front of a reused worst-case buffer.
+        let worst = match format {
+            EvtFormat::Evt3 => LOAN_CHUNK / 2 * 12,
+            _ => LOAN_CHUNK / 4 * 32,
+        };
+        let mut loan = vec![Event::default(); worst];
+        let best_loan = best_of(|| {
+            let mut d = RawDecoder::new(format, geometry);
+            let mut total = 0;
+            for chunk in words.chunks(LOAN_CHUNK) {
+                let n = d.count(chunk);
+                total += d.decode(chunk, &mut loan[..n]).expect("decode");
+                std::hint::black_box(&loan);
+            }
+            assert_eq!(total, count);
+        });
+
+        // The same chunks with the counts known: the decode kernel alone, output in cache.
+        let counts: Vec<usize> = {
+            let mut d = RawDecoder::new(format, geometry);
+            words
+                .chunks(LOAN_CHUNK)
+                .map(|chunk| {
+                    let n = d.count(chunk);
+                    d.decode(chunk, &mut loan[..n]).expect("decode")
+                })
+                .collect()
+        };
+        let best_loan_decode = best_of(|| {
+            let mut d = RawDecoder::new(format, geometry);
+            for (chunk, &n) in words.chunks(LOAN_CHUNK).zip(&counts) {
+                d.decode(chunk, &mut loan[..n]).expect("decode");
+                std::hint::black_box(&loan);
+            }
+        });
+
+        let mut r = 0;
+        let best_store = best_of(|| {
             for (i, e) in out.iter_mut().enumerate() {
                 *e = Event::new(i as i64 + r, i as u16, 3, 1);
             }
+            r += 1;
             std::hint::black_box(&mut out);
-            best_store = best_store.min(start.elapsed().as_secs_f64());
-        }
+        });
         let mev = count as f64 / 1e6;
         println!("  store-only baseline {:.0} Mev/s", mev / best_store);
+        println!(
+            "  stream-replay {:.0} Mev/s ({REPLAY_GROUP} B groups, decode_to_vec into a reused Vec)",
+            mev / best_replay
+        );
+        println!(
+            "  stream-loan {:.0} Mev/s ({LOAN_CHUNK} B chunks, count+decode into a reused buffer)",
+            mev / best_loan
+        );
+        println!(
+            "  stream-loan-decode {:.0} Mev/s (the same chunks, decode alone: counts known)",
+            mev / best_loan_decode
+        );
         println!(
             "{name}: {count} events, decode {:.0} Mev/s, count {:.0} Mev/s, count+decode {:.0} Mev/s",
             mev / best_decode,

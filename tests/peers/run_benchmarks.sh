@@ -6,7 +6,8 @@
 # Builds the panoptes-codec examples in release, writes big.raw (EVT 3.0) and big.aedat4 of at
 # least 20 M events with our own writers (example make_big: moving_edges.npy repeated), then
 # measures, each pinned to CPU 0:
-#   ours:  examples evt_speed (EVT 3.0 decode) and aedat_speed (AEDAT4 read), file in memory;
+#   ours:  examples evt_speed (EVT 3.0 decode: whole file into one buffer, and streaming in
+#          packet-sized chunks into a reused buffer) and aedat_speed (AEDAT4 read), file in memory;
 #   peers: tests/peers/bench_peers.py: faery 0.7.1 (EVT 3.0) and dv-processing 2.0.4 (AEDAT4),
 #          reading the file from the page cache;
 # and prints a table. Environment: PANOPTES_PEERS_PYTHON (default target/peers-venv/bin/python,
@@ -39,8 +40,9 @@ import json, os, re, sys
 out, big = sys.argv[1], sys.argv[2]
 evt = open(f"{out}/ours_evt3.txt").read()
 aed = open(f"{out}/ours_aedat4.txt").read()
-decode = float(re.search(r"decode (\d+(?:\.\d+)?) Mev/s", evt).group(1))
-both = float(re.search(r"count\+decode (\d+(?:\.\d+)?) Mev/s", evt).group(1))
+fig = lambda key: float(re.search(key + r" (\d+(?:\.\d+)?) Mev/s", evt).group(1))
+decode, both = fig(", decode"), fig("count\\+decode")
+replay, loan, loan_dec = fig("stream-replay"), fig("stream-loan"), fig("stream-loan-decode")
 ours_aedat = float(re.search(r"(\d+(?:\.\d+)?) Mev/s", aed).group(1))
 peers = {}
 for line in open(f"{out}/peers.jsonl"):
@@ -57,6 +59,9 @@ print("| file | ours (Mev/s) | peer | peer (Mev/s) | ours / peer | goal |")
 print("|---|---|---|---|---|---|")
 print(f"| EVT 3.0 decode | {decode:.0f} | faery 0.7.1 | {fe['mev_s']:.1f} | {decode / fe['mev_s']:.1f} | >= 6 |")
 print(f"| EVT 3.0 count + decode | {both:.0f} | faery 0.7.1 | {fe['mev_s']:.1f} | {both / fe['mev_s']:.1f} | (>= 6) |")
+print(f"| EVT 3.0 streaming, replay groups | {replay:.0f} | faery 0.7.1 | {fe['mev_s']:.1f} | {replay / fe['mev_s']:.1f} | (>= 6) |")
+print(f"| EVT 3.0 streaming, loan chunks, count + decode | {loan:.0f} | faery 0.7.1 | {fe['mev_s']:.1f} | {loan / fe['mev_s']:.1f} | (>= 6) |")
+print(f"| EVT 3.0 streaming, loan chunks, decode | {loan_dec:.0f} | faery 0.7.1 | {fe['mev_s']:.1f} | {loan_dec / fe['mev_s']:.1f} | >= 6 |")
 print(f"| AEDAT4 read | {ours_aedat:.1f} | dv-processing 2.0.4 | {dv['mev_s']:.1f} | {ours_aedat / dv['mev_s']:.2f} | >= 2.5 |")
 print(f"| AEDAT4 read | {ours_aedat:.1f} | faery 0.7.1 (reference) | {fa['mev_s']:.1f} | {ours_aedat / fa['mev_s']:.2f} | - |")
 EOF

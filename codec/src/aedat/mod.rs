@@ -336,31 +336,39 @@ fn read_exact_into<R: Read>(
     Ok(())
 }
 
+/// Decompresses `src` into `dst[..n]` and returns `n`. `dst` is a reused buffer: it only
+/// grows (bytes past `n` are left from earlier packets), so that no block is zero-filled again.
 fn decompress(
     compression: Compression,
     src: &[u8],
     dst: &mut Vec<u8>,
     offset: u64,
-) -> Result<(), CodecError> {
-    dst.clear();
+) -> Result<usize, CodecError> {
     let result = match compression {
         Compression::None => {
+            dst.clear();
             dst.extend_from_slice(src);
-            return Ok(());
+            return Ok(dst.len());
         }
-        // Independent blocks decode straight into `dst`; linked blocks (dv-processing's) are
-        // faster through lz4_flex's frame decoder, which keeps the previous block in place.
+        // Independent blocks decode straight into `dst`; linked blocks (dv-processing's) use
+        // the previous output as dictionary, also in place.
         Compression::Lz4 | Compression::Lz4High if src.get(4).is_some() => {
             return lz4_frames(src, dst)
                 .map_err(|reason| corrupt(offset, format!("LZ4 decompression failed: {reason}")));
         }
-        Compression::Lz4 | Compression::Lz4High => lz4_flex::frame::FrameDecoder::new(src)
-            .take(MAX_DECOMPRESSED_BYTES)
-            .read_to_end(dst),
-        Compression::Zstd | Compression::ZstdHigh => match zstd::stream::read::Decoder::new(src) {
-            Ok(d) => d.take(MAX_DECOMPRESSED_BYTES).read_to_end(dst),
-            Err(e) => Err(e),
-        },
+        Compression::Lz4 | Compression::Lz4High => {
+            dst.clear();
+            lz4_flex::frame::FrameDecoder::new(src)
+                .take(MAX_DECOMPRESSED_BYTES)
+                .read_to_end(dst)
+        }
+        Compression::Zstd | Compression::ZstdHigh => {
+            dst.clear();
+            match zstd::stream::read::Decoder::new(src) {
+                Ok(d) => d.take(MAX_DECOMPRESSED_BYTES).read_to_end(dst),
+                Err(e) => Err(e),
+            }
+        }
     };
     result.map_err(|e| {
         corrupt(
@@ -368,13 +376,22 @@ fn decompress(
             format!("{} decompression failed: {e}", compression.name()),
         )
     })?;
-    Ok(())
+    Ok(dst.len())
 }
 
-/// Decodes concatenated LZ4 frames straight into `dst` (block by block, linked blocks using
-/// the previous output as dictionary). Block and content checksums are skipped: the
-/// flatbuffer checks that follow catch structural damage.
-fn lz4_frames(mut src: &[u8], dst: &mut Vec<u8>) -> Result<(), String> {
+/// Makes `dst` at least `len` bytes long (growing only: a reused buffer is not zero-filled
+/// again).
+fn ensure_len(dst: &mut Vec<u8>, len: usize) {
+    if dst.len() < len {
+        dst.resize(len, 0);
+    }
+}
+
+/// Decodes concatenated LZ4 frames straight into `dst[..n]` (block by block, linked blocks
+/// using the previous output as dictionary) and returns `n`. Block and content checksums are
+/// skipped: the flatbuffer checks that follow catch structural damage. (liblz4 through the `lz4`
+/// crate was measured slower than lz4_flex on these blocks: 145 against 130 ms for big.aedat4.)
+fn lz4_frames(mut src: &[u8], dst: &mut Vec<u8>) -> Result<usize, String> {
     fn take<'a>(src: &mut &'a [u8], n: usize) -> Result<&'a [u8], String> {
         if src.len() < n {
             return Err("truncated frame".into());
@@ -386,6 +403,7 @@ fn lz4_frames(mut src: &[u8], dst: &mut Vec<u8>) -> Result<(), String> {
     fn u32_of(b: &[u8]) -> u32 {
         u32::from_le_bytes([b[0], b[1], b[2], b[3]])
     }
+    let mut pos = 0usize;
     while !src.is_empty() {
         let magic = u32_of(take(&mut src, 4)?);
         if (0x184D_2A50..=0x184D_2A5F).contains(&magic) {
@@ -418,7 +436,7 @@ fn lz4_frames(mut src: &[u8], dst: &mut Vec<u8>) -> Result<(), String> {
             take(&mut src, 8)?;
         }
         take(&mut src, 1)?; // header checksum
-        let frame_start = dst.len();
+        let frame_start = pos;
         loop {
             let word = u32_of(take(&mut src, 4)?);
             if word == 0 {
@@ -429,33 +447,35 @@ fn lz4_frames(mut src: &[u8], dst: &mut Vec<u8>) -> Result<(), String> {
             if block_checksum {
                 take(&mut src, 4)?;
             }
-            if dst.len() as u64 + max_block as u64 > MAX_DECOMPRESSED_BYTES {
+            if pos as u64 + max_block as u64 > MAX_DECOMPRESSED_BYTES {
                 return Err("decompressed packet too large".into());
             }
             if word & 0x8000_0000 != 0 {
                 if len > max_block {
                     return Err("block larger than the declared maximum".into());
                 }
-                dst.extend_from_slice(block);
+                ensure_len(dst, pos + len);
+                dst[pos..pos + len].copy_from_slice(block);
+                pos += len;
                 continue;
             }
-            let pos = dst.len();
-            dst.resize(pos + max_block, 0);
+            ensure_len(dst, pos + max_block);
             let (before, out) = dst.split_at_mut(pos);
+            let out = &mut out[..max_block];
             let n = if independent {
-                lz4_flex::block::decompress_into(block, out)
+                lz4_flex::block::decompress_into(block, out).map_err(|e| e.to_string())?
             } else {
                 let dict = &before[frame_start.max(pos.saturating_sub(64 << 10))..];
                 lz4_flex::block::decompress_into_with_dict(block, out, dict)
-            }
-            .map_err(|e| e.to_string())?;
-            dst.truncate(pos + n);
+                    .map_err(|e| e.to_string())?
+            };
+            pos += n;
         }
         if content_checksum {
             take(&mut src, 4)?;
         }
     }
-    Ok(())
+    Ok(pos)
 }
 
 /// An LZ4 frame encoder with 64 KiB blocks, as dv-processing writes them. lz4_flex would pick
@@ -489,7 +509,9 @@ pub struct Aedat4Reader<R: Read> {
     streams: Vec<StreamInfo>,
     geometry: Option<Geometry>,
     raw: Vec<u8>,
+    /// The decompressed packet is `buf[..buf_len]` (`buf` only grows).
     buf: Vec<u8>,
+    buf_len: usize,
     pending: Vec<Event>,
     pending_pos: usize,
     /// Byte range in `buf` of event records not yet returned by `read`.
@@ -549,6 +571,7 @@ impl<R: Read> Aedat4Reader<R> {
             geometry,
             raw: Vec::new(),
             buf: Vec::new(),
+            buf_len: 0,
             pending: Vec::new(),
             pending_pos: 0,
             unread: 0..0,
@@ -619,7 +642,7 @@ impl<R: Read> Aedat4Reader<R> {
         if self.kind_of(stream).is_none() {
             return Err(corrupt(at, format!("packet of undeclared stream {stream}")));
         }
-        decompress(self.compression, &self.raw, &mut self.buf, at)?;
+        self.buf_len = decompress(self.compression, &self.raw, &mut self.buf, at)?;
         self.done = false;
         Ok(Some((stream, at)))
     }
@@ -633,7 +656,7 @@ impl<R: Read> Aedat4Reader<R> {
         if !self.unread.is_empty() {
             // Keep the events `read` has not returned yet: the next packet reuses `self.buf`.
             let unread = std::mem::take(&mut self.unread);
-            convert_events(&self.buf[unread], &mut self.pending);
+            convert_events(&self.buf[..self.buf_len][unread], &mut self.pending);
         }
         let Some((stream, at)) = self.next_raw()? else {
             return Ok(None);
@@ -642,18 +665,15 @@ impl<R: Read> Aedat4Reader<R> {
         let result = match kind {
             Some(StreamKind::Events) => {
                 let mut events = Vec::new();
-                decode_events(&self.buf, at, &mut events)
+                decode_events(&self.buf[..self.buf_len], at, &mut events)
                     .map(|()| Packet::Events { stream, events })
             }
-            Some(StreamKind::Frames) => {
-                decode_frame(&self.buf, at).map(|frame| Packet::Frame { stream, frame })
-            }
-            Some(StreamKind::Imu) => {
-                decode_imu(&self.buf, at).map(|samples| Packet::Imu { stream, samples })
-            }
-            Some(StreamKind::Triggers) => {
-                decode_triggers(&self.buf, at).map(|triggers| Packet::Triggers { stream, triggers })
-            }
+            Some(StreamKind::Frames) => decode_frame(&self.buf[..self.buf_len], at)
+                .map(|frame| Packet::Frame { stream, frame }),
+            Some(StreamKind::Imu) => decode_imu(&self.buf[..self.buf_len], at)
+                .map(|samples| Packet::Imu { stream, samples }),
+            Some(StreamKind::Triggers) => decode_triggers(&self.buf[..self.buf_len], at)
+                .map(|triggers| Packet::Triggers { stream, triggers }),
             Some(StreamKind::Other(_)) | None => Ok(Packet::Other { stream }),
         };
         if result.is_err() {
@@ -670,7 +690,7 @@ impl<R: Read> Aedat4Reader<R> {
                 return Ok(false);
             };
             if self.kind_of(stream) == Some(&StreamKind::Events) {
-                match event_records(&self.buf, at) {
+                match event_records(&self.buf[..self.buf_len], at) {
                     Ok(range) => self.unread = range,
                     Err(e) => {
                         self.done = true;
@@ -703,7 +723,7 @@ impl<R: Read> EventReader for Aedat4Reader<R> {
                 let n = (self.unread.len() / 16).min(max - appended);
                 let end = self.unread.start + n * 16;
                 out.reserve(n);
-                convert_events(&self.buf[self.unread.start..end], out);
+                convert_events(&self.buf[..self.buf_len][self.unread.start..end], out);
                 self.unread.start = end;
                 appended += n;
                 continue;
@@ -737,6 +757,7 @@ fn event_records(buf: &[u8], at: u64) -> Result<Range<usize>, CodecError> {
 }
 
 /// Appends the events of whole 16-byte records (dv-processing's `Event` struct) to `out`.
+/// (Writing them as two 8-byte words into a zero-filled tail was measured slower.)
 fn convert_events(bytes: &[u8], out: &mut Vec<Event>) {
     let (records, _) = bytes.as_chunks::<16>();
     out.extend(records.iter().map(|r| {
@@ -872,8 +893,8 @@ pub fn decode_data_table(
     at: u64,
 ) -> Result<Vec<DataTableEntry>, CodecError> {
     let mut buf = Vec::new();
-    decompress(compression, compressed, &mut buf, at)?;
-    let b = unprefix(&buf, at)?;
+    let n = decompress(compression, compressed, &mut buf, at)?;
+    let b = unprefix(&buf[..n], at)?;
     let e = |b: Bad| corrupt(at, format!("file data table: {}", b.0));
     let root = Table::root(b, b"FTAB").map_err(e)?;
     let mut out = Vec::new();

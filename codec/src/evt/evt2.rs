@@ -56,6 +56,7 @@ pub type Evt2Decoder = StreamDecoder<Evt2State>;
 
 impl WordFormat for Evt2State {
     const WORD: usize = 4;
+    const MAX_PER_WORD: usize = 1;
 
     fn with_geometry(geometry: Option<Geometry>) -> Self {
         let (width, height) = limits(geometry);
@@ -145,6 +146,7 @@ fn word21<const LEGACY: bool>(bytes: [u8; 8]) -> u64 {
 
 impl<const LEGACY: bool> WordFormat for Evt21State<LEGACY> {
     const WORD: usize = 8;
+    const MAX_PER_WORD: usize = 32;
 
     fn with_geometry(geometry: Option<Geometry>) -> Self {
         let (width, height) = limits(geometry);

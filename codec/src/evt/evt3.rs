@@ -3,6 +3,7 @@
 use panoptes_proto::{Event, Trigger};
 
 use super::stream::{OutOfSpace, StreamDecoder, WordFormat, limits};
+use crate::pairs::{as_pairs, upper};
 use crate::{CodecError, Geometry};
 
 const ADDR_Y: u16 = 0x0;
@@ -31,8 +32,6 @@ pub struct Evt3State {
     low: u32,
     loops: u64,
     dropped: u64,
-    /// Scratch for writing vectors (see [`write_vector`]); not decoder state.
-    tmpl: Event,
 }
 
 /// Streaming EVT 3.0 decoder.
@@ -47,6 +46,29 @@ impl Evt3State {
 
 impl WordFormat for Evt3State {
     const WORD: usize = 2;
+    const MAX_PER_WORD: usize = 12;
+
+    fn bound(words: &[u8]) -> Option<usize> {
+        // Every ADDR_X word and every set bit of a vector word, in blocks whose sums fit u16
+        // lanes (so the loop vectorises).
+        let (words, _) = words.as_chunks::<2>();
+        let mut total = 0;
+        for block in words.chunks(4096) {
+            let mut sum = 0u16;
+            for w in block {
+                let w = u16::from_le_bytes(*w);
+                let ty = w >> 12;
+                let m = match ty {
+                    VECT_12 => 0xFFF,
+                    VECT_8 => 0xFF,
+                    _ => 0,
+                };
+                sum += (w & m).count_ones() as u16 + u16::from(ty == ADDR_X);
+            }
+            total += usize::from(sum);
+        }
+        Some(total)
+    }
 
     fn with_geometry(geometry: Option<Geometry>) -> Self {
         let (width, height) = limits(geometry);
@@ -62,7 +84,6 @@ impl WordFormat for Evt3State {
             low: 0,
             loops: 0,
             dropped: 0,
-            tmpl: Event::new(0, 0, 0, 0),
         }
     }
 
@@ -87,153 +108,278 @@ impl WordFormat for Evt3State {
             words = &words[i..];
             self.started = true;
         }
-        let mut s = *self;
-        let mut t = s.time();
+        if WRITE {
+            self.decode_words(words, out, n, triggers)
+        } else {
+            *n += self.count_words(words);
+            Ok(())
+        }
+    }
+}
+
+/// Set bits of every 12-bit value.
+static POPCOUNT_12: [u8; 4096] = {
+    let mut t = [0u8; 4096];
+    let mut i = 0;
+    while i < 4096 {
+        t[i] = (i as u32).count_ones() as u8;
+        i += 1;
+    }
+    t
+};
+
+/// The bits of a 12-bit vector whose pixel is inside the sensor: `room` columns are left
+/// before the right edge (0 when the row itself is outside).
+#[inline(always)]
+fn inside_bits(room: u32) -> u32 {
+    (1u32 << room.min(12)) - 1
+}
+
+impl Evt3State {
+    /// Counts the CD events of `words` (after the start), keeping only what counting needs
+    /// (row, its validity, the vector base): one branch-free step per word.
+    #[inline]
+    fn count_words(&mut self, words: &[[u8; 2]]) -> usize {
+        let (width, height) = (self.width, self.height);
+        let mut y = self.y;
+        let mut y_ok = self.y_ok;
+        let mut base = self.base_x;
+        let mut k = 0usize;
+        for w in words {
+            let w = u32::from(u16::from_le_bytes(*w));
+            let ty = w >> 12;
+            let a = w & 0x7FF;
+            let span = match ty {
+                4 => 12,
+                5 => 8,
+                _ => 0,
+            };
+            let room = if y_ok { width.saturating_sub(base) } else { 0 };
+            let bits = w & ((1u32 << span) - 1) & inside_bits(room);
+            k += usize::from(POPCOUNT_12[bits as usize]);
+            k += usize::from(ty == u32::from(ADDR_X) && y_ok && a < width);
+            base = if ty == u32::from(VECT_BASE_X) {
+                a
+            } else {
+                (base + span).min(BASE_X_CAP)
+            };
+            if ty == u32::from(ADDR_Y) {
+                y = a as u16;
+                y_ok = a < height;
+            }
+        }
+        self.y = y;
+        self.y_ok = y_ok;
+        self.base_x = base;
+        k
+    }
+
+    /// Decodes `words` (after the start) into `out[*n..]`. On [`OutOfSpace`] the state is
+    /// left half-updated: the caller restores its saved copy.
+    #[inline]
+    fn decode_words(
+        &mut self,
+        words: &[[u8; 2]],
+        out: &mut [Event],
+        n: &mut usize,
+        triggers: &mut Vec<Trigger>,
+    ) -> Result<(), OutOfSpace> {
+        let out = as_pairs(out);
+        let width = self.width;
+        // The hot state, in few registers: the time (loops, high, low), the upper half of the
+        // vector events (y and polarity, x = 0), the row's x limit (0 outside the sensor), the
+        // vector base, the output index.
+        let mut t = self.time() as u64;
+        let mut row = upper(0, self.y, self.pol);
+        let mut lim = if self.y_ok { width } else { 0 };
+        let mut base = self.base_x;
         let mut k = *n;
-        // `tmpl` is the template event (t, y, polarity) of the vectors; `stale` says it must
-        // be rebuilt before the next vector is written.
-        let tmpl = &mut self.tmpl;
-        let mut stale = true;
+        let mut dropped = 0u64;
         for w in words {
             let w = u16::from_le_bytes(*w);
             match w >> 12 {
+                VECT_12 => {
+                    vector::<12>(u32::from(w & 0xFFF), t, row, lim, &mut base, out, &mut k)
+                        .map_err(|()| OutOfSpace)
+                        .map(|d| dropped += d)?;
+                }
                 ADDR_Y => {
-                    s.y = w & 0x7FF;
-                    s.y_ok = u32::from(s.y) < s.height;
-                    stale = true;
+                    let y = w & 0x7FF;
+                    row = (row & !0xFFFF_FFFF) | u64::from(y) << 16;
+                    lim = if u32::from(y) < self.height { width } else { 0 };
+                }
+                VECT_BASE_X => {
+                    base = u32::from(w & 0x7FF);
+                    row = (row & 0xFFFF_FFFF) | u64::from((w >> 11) & 1) << 32;
+                }
+                VECT_8 => {
+                    vector::<8>(u32::from(w & 0xFF), t, row, lim, &mut base, out, &mut k)
+                        .map_err(|()| OutOfSpace)
+                        .map(|d| dropped += d)?;
                 }
                 ADDR_X => {
                     let x = w & 0x7FF;
-                    if s.y_ok && u32::from(x) < s.width {
-                        if WRITE {
-                            let slot = out.get_mut(k).ok_or(OutOfSpace)?;
-                            *slot = Event::new(t, x, s.y, ((w >> 11) & 1) as u8);
-                        }
+                    if u32::from(x) < lim {
+                        let p = u64::from((w >> 11) & 1) << 32;
+                        *out.get_mut(k).ok_or(OutOfSpace)? =
+                            [t, (row & 0xFFFF_0000) | p | u64::from(x)];
                         k += 1;
                     } else {
-                        s.dropped += 1;
+                        dropped += 1;
                     }
                 }
-                VECT_BASE_X => {
-                    s.base_x = u32::from(w & 0x7FF);
-                    s.pol = ((w >> 11) & 1) as u8;
-                    stale = true;
-                }
-                VECT_12 | VECT_8 => {
-                    let (mask, span) = if w >> 12 == VECT_12 {
-                        (u32::from(w & 0xFFF), 12)
-                    } else {
-                        (u32::from(w & 0xFF), 8)
-                    };
-                    let base = s.base_x;
-                    if s.y_ok && base + span <= s.width {
-                        // Every bit of the vector is inside the sensor (the common case).
-                        let cnt = mask.count_ones() as usize;
-                        if WRITE {
-                            if stale {
-                                *tmpl = Event::new(t, 0, s.y, s.pol);
-                                stale = false;
-                            }
-                            write_vector(out, k, cnt, mask, span, base, tmpl)?;
-                        }
-                        k += cnt;
-                    } else if mask != 0 {
-                        let mut m = mask;
-                        while m != 0 {
-                            let x = base + m.trailing_zeros();
-                            m &= m - 1;
-                            if s.y_ok && x < s.width {
-                                if WRITE {
-                                    let slot = out.get_mut(k).ok_or(OutOfSpace)?;
-                                    *slot = Event::new(t, x as u16, s.y, s.pol);
-                                }
-                                k += 1;
-                            } else {
-                                s.dropped += 1;
-                            }
-                        }
-                    }
-                    s.base_x = (base + span).min(BASE_X_CAP);
-                }
-                TIME_LOW => {
-                    s.low = u32::from(w & 0xFFF);
-                    t = s.time();
-                    stale = true;
-                }
+                TIME_LOW => t = (t & !0xFFF) | u64::from(w & 0xFFF),
                 TIME_HIGH => {
-                    let high = u32::from(w & 0xFFF);
-                    if s.high >= 2048 + high {
-                        s.loops += 1;
+                    let high = u64::from(w & 0xFFF);
+                    let old = (t >> 12) & 0xFFF;
+                    let mut loops = t >> 24;
+                    if old >= 2048 + high {
+                        loops += 1;
                     }
-                    if high != s.high {
-                        s.low = 0;
-                    }
-                    s.high = high;
-                    t = s.time();
-                    stale = true;
+                    // A new high restarts the low bits; the same high keeps them.
+                    let low = if high == old { t & 0xFFF } else { 0 };
+                    t = loops << 24 | high << 12 | low;
                 }
-                EXT_TRIGGER if WRITE => {
-                    triggers.push(Trigger {
-                        t_us: t,
-                        channel: u32::from((w >> 8) & 0xF),
-                        value: u32::from(w & 1),
-                    });
-                }
-                // OTHERS (0xE), CONTINUED_4/12 (0x7, 0xF), padding and unknown types: no state.
+                EXT_TRIGGER => triggers.push(Trigger {
+                    t_us: t as i64,
+                    channel: u32::from((w >> 8) & 0xF),
+                    value: u32::from(w & 1),
+                }),
+                // OTHERS (0xE), CONTINUED_4/12 (0x7, 0xF), padding and unknown types.
                 _ => {}
             }
         }
-        s.tmpl = *tmpl;
-        *self = s;
+        self.loops = t >> 24;
+        self.high = ((t >> 12) & 0xFFF) as u32;
+        self.low = (t & 0xFFF) as u32;
+        self.y = ((row >> 16) & 0xFFFF) as u16;
+        self.pol = ((row >> 32) & 1) as u8;
+        // (A zero-width sensor keeps nothing either way.)
+        self.y_ok = lim != 0;
+        self.base_x = base;
+        self.dropped += dropped;
         *n = k;
         Ok(())
     }
 }
 
-/// Writes the `cnt` events of a vector `mask` (of `span` bits, all inside the sensor) at
-/// `out[k..]`.
-///
-/// Each slot is a copy of `tmpl` (the current t, y and polarity, read through a reference so
-/// the copy stays one wide move) with its x then set: far fewer stores than writing every
-/// field of every event.
+/// Writes one VECT_12 (`SPAN` 12) or VECT_8 (`SPAN` 8) word of `mask` at `*base` (then
+/// advanced) into `out[*k..]`: events `[t, row + x]`, columns at or past `lim` dropped. Returns
+/// the events dropped; `Err` when `out` is full.
 #[inline(always)]
-fn write_vector(
-    out: &mut [Event],
-    k: usize,
-    cnt: usize,
+fn vector<const SPAN: u32>(
     mask: u32,
-    span: u32,
-    base: u32,
-    tmpl: &Event,
-) -> Result<(), OutOfSpace> {
-    if mask == (1u32 << span) - 1 {
-        let dst = out.get_mut(k..k + span as usize).ok_or(OutOfSpace)?;
-        for (i, slot) in (0u32..).zip(dst) {
-            *slot = *tmpl;
-            slot.x = (base + i) as u16;
+    t: u64,
+    row: u64,
+    lim: u32,
+    base: &mut u32,
+    out: &mut [[u64; 2]],
+    k: &mut usize,
+) -> Result<u64, ()> {
+    let b = *base;
+    *base = (b + SPAN).min(BASE_X_CAP);
+    // x < 2^16 here, so adding it to `row` only sets the x bytes.
+    let first = Pair::new(t, row + u64::from(b));
+    if b + SPAN <= lim {
+        // Every pixel of the vector is inside the sensor (the common case).
+        if let Some(dst) = out.get_mut(*k..*k + 12) {
+            let dst: &mut [[u64; 2]; 12] = dst.try_into().map_err(|_| ())?;
+            if mask == (1 << SPAN) - 1 {
+                for (i, slot) in (0u32..).zip(&mut dst[..SPAN as usize]) {
+                    first.plus(i).store(slot);
+                }
+                *k += SPAN as usize;
+            } else {
+                // Store every candidate and advance by its bit: the set bits end up packed
+                // without a data-dependent branch.
+                let mut j = 0;
+                for i in 0..SPAN {
+                    first.plus(i).store(&mut dst[j]);
+                    j += ((mask >> i) & 1) as usize;
+                }
+                *k += j;
+            }
+            return Ok(0);
         }
-    } else if let Some(dst) = out.get_mut(k..k + 12) {
-        // Room for a whole vector: store every candidate and advance by its bit, so the set
-        // bits end up packed without a data-dependent branch.
-        let mut j = 0;
-        for i in 0..12 {
-            let slot = &mut dst[j];
-            *slot = *tmpl;
-            slot.x = (base + i) as u16;
-            j += ((mask >> i) & 1) as usize;
-        }
-        debug_assert_eq!(j, cnt);
-    } else {
-        let dst = out.get_mut(k..k + cnt).ok_or(OutOfSpace)?;
+        let cnt = mask.count_ones() as usize;
+        let dst = out.get_mut(*k..*k + cnt).ok_or(())?;
         let mut m = mask;
         for slot in dst {
-            let i = m.trailing_zeros();
+            first.plus(m.trailing_zeros()).store(slot);
             m &= m - 1;
-            *slot = *tmpl;
-            slot.x = (base + i) as u16;
+        }
+        *k += cnt;
+        return Ok(0);
+    }
+    let mut m = mask;
+    let mut dropped = 0;
+    while m != 0 {
+        let i = m.trailing_zeros();
+        m &= m - 1;
+        if b + i < lim {
+            first.plus(i).store(out.get_mut(*k).ok_or(())?);
+            *k += 1;
+        } else {
+            dropped += 1;
         }
     }
-    Ok(())
+    Ok(dropped)
+}
+
+/// One event as its two 8-byte halves (t; x, y, p, padding) in one SSE2 register, so that it is
+/// written with one 16-byte store: x86-64 always has SSE2.
+#[cfg(all(target_arch = "x86_64", target_feature = "sse2"))]
+#[derive(Clone, Copy)]
+struct Pair(std::arch::x86_64::__m128i);
+
+// SAFETY (every block below): the intrinsics need SSE2, which this impl is compiled only with
+// (`target_feature = "sse2"`, part of every x86-64 target).
+#[cfg(all(target_arch = "x86_64", target_feature = "sse2"))]
+#[allow(unsafe_code)]
+impl Pair {
+    #[inline(always)]
+    fn new(t: u64, upper: u64) -> Pair {
+        // SAFETY: SSE2 (above); no memory access.
+        Pair(unsafe { std::arch::x86_64::_mm_set_epi64x(upper as i64, t as i64) })
+    }
+
+    /// The event `i` columns to the right.
+    #[inline(always)]
+    fn plus(self, i: u32) -> Pair {
+        use std::arch::x86_64::{_mm_add_epi64, _mm_set_epi64x};
+        // SAFETY: SSE2 (above); no memory access.
+        Pair(unsafe { _mm_add_epi64(self.0, _mm_set_epi64x(i64::from(i), 0)) })
+    }
+
+    #[inline(always)]
+    fn store(self, slot: &mut [u64; 2]) {
+        // SAFETY: SSE2 (above); `slot` is a live, exclusive, writable 16-byte location (a
+        // `&mut [u64; 2]`) and `_mm_storeu_si128` has no alignment requirement.
+        unsafe { std::arch::x86_64::_mm_storeu_si128(std::ptr::from_mut(slot).cast(), self.0) }
+    }
+}
+
+/// One event as its two 8-byte halves (portable version).
+#[cfg(not(all(target_arch = "x86_64", target_feature = "sse2")))]
+#[derive(Clone, Copy)]
+struct Pair([u64; 2]);
+
+#[cfg(not(all(target_arch = "x86_64", target_feature = "sse2")))]
+impl Pair {
+    #[inline(always)]
+    fn new(t: u64, upper: u64) -> Pair {
+        Pair([t, upper])
+    }
+
+    #[inline(always)]
+    fn plus(self, i: u32) -> Pair {
+        Pair([self.0[0], self.0[1] + u64::from(i)])
+    }
+
+    #[inline(always)]
+    fn store(self, slot: &mut [u64; 2]) {
+        *slot = self.0;
+    }
 }
 
 /// Most TIME_HIGH words the encoder emits to step across one time gap.
@@ -450,5 +596,49 @@ mod tests {
         assert_eq!(d.decode(&b, &mut out).expect("decode"), 6);
         assert_eq!(d.dropped(), 7);
         assert_eq!(out[5].x, 15);
+    }
+
+    #[test]
+    fn split_anywhere_matches_whole_and_bound_covers_count() {
+        // A pseudo-random word stream (all types, rows and bases beyond a small sensor):
+        // decoding it in pieces of every size gives the same events, and the stateless bound
+        // is never below the exact count.
+        let mut x = 0x1234_5678u32;
+        let ws: Vec<u16> = std::iter::once(0x8001)
+            .chain((0..4000).map(|_| {
+                x ^= x << 13;
+                x ^= x >> 17;
+                x ^= x << 5;
+                let ty = [0u16, 2, 3, 4, 4, 4, 5, 6, 8, 0xA, 0xE][(x % 11) as usize];
+                let payload = if ty == 0 || ty == 2 || ty == 3 {
+                    ((x >> 8) & 0xFFF) as u16 & 0x87F
+                } else {
+                    ((x >> 8) & 0xFFF) as u16
+                };
+                (ty << 12) | payload
+            }))
+            .collect();
+        let b = words(&ws);
+        let g = Some(Geometry {
+            width: 100,
+            height: 90,
+        });
+        let mut whole = Vec::new();
+        let mut d = Evt3Decoder::new(g);
+        d.decode_to_vec(&b, &mut whole).expect("decode");
+        assert!(!whole.is_empty());
+        for piece in [1, 3, 64, 1000] {
+            let mut d = Evt3Decoder::new(g);
+            let mut v = Vec::new();
+            for chunk in b.chunks(piece) {
+                assert!(d.bound(chunk) >= d.count(chunk));
+                let n = d.count(chunk);
+                let mut exact = vec![Event::default(); n];
+                assert_eq!(d.clone().decode(chunk, &mut exact).expect("decode"), n);
+                d.decode_to_vec(chunk, &mut v).expect("decode");
+                assert_eq!(&v[v.len() - n..], &exact[..]);
+            }
+            assert_eq!(v, whole, "pieces of {piece} bytes");
+        }
     }
 }

@@ -119,6 +119,12 @@ impl RawDecoder {
         each!(self, d => d.count(bytes))
     }
 
+    /// See [`StreamDecoder::bound`].
+    #[must_use]
+    pub fn bound(&self, bytes: &[u8]) -> usize {
+        each!(self, d => d.bound(bytes))
+    }
+
     /// See [`StreamDecoder::decode`].
     ///
     /// # Errors

@@ -32,6 +32,15 @@ pub trait WordFormat: Copy + std::fmt::Debug {
 
     /// Events dropped so far (outside the geometry).
     fn dropped(&self) -> u64;
+
+    /// Most CD events one word can hold.
+    const MAX_PER_WORD: usize;
+
+    /// An upper bound of the CD events in whole `words` whatever the state, cheaper than an
+    /// exact count (default: none cheaper, so `None`).
+    fn bound(_words: &[u8]) -> Option<usize> {
+        None
+    }
 }
 
 /// A streaming decoder of one word format: feed it byte slices split anywhere.
@@ -84,6 +93,23 @@ impl<F: WordFormat> StreamDecoder<F> {
         n
     }
 
+    /// At least [`Self::count`]`(bytes)`: the format's stateless bound when it has one (for
+    /// EVT 3.0, the set bits of every vector word), else the exact count.
+    #[must_use]
+    pub fn bound(&self, bytes: &[u8]) -> usize {
+        // The word completing the carried bytes, then the whole words after it.
+        let skip = if self.carry_len > 0 {
+            (F::WORD - self.carry_len).min(bytes.len())
+        } else {
+            0
+        };
+        let rest = &bytes[skip..];
+        match F::bound(&rest[..rest.len() - rest.len() % F::WORD]) {
+            Some(n) => n + if skip > 0 { F::MAX_PER_WORD } else { 0 },
+            None => self.count(bytes),
+        }
+    }
+
     /// Decodes `bytes` (continuing the previous calls) into `out`; returns the events written.
     /// External triggers go to an internal list (see [`Self::take_triggers`]).
     ///
@@ -122,7 +148,8 @@ impl<F: WordFormat> StreamDecoder<F> {
         }
     }
 
-    /// Decodes `bytes` and appends the events to `out` (count, grow, decode).
+    /// Decodes `bytes` and appends the events to `out` (grow by a bound of the count, decode,
+    /// truncate).
     ///
     /// # Errors
     /// As [`Self::decode`] (cannot happen here).
@@ -132,7 +159,7 @@ impl<F: WordFormat> StreamDecoder<F> {
         out: &mut Vec<Event>,
     ) -> Result<usize, CodecError> {
         let start = out.len();
-        out.resize(start + self.count(bytes), Event::default());
+        out.resize(start + self.bound(bytes), Event::default());
         let n = self.decode(bytes, &mut out[start..])?;
         out.truncate(start + n);
         Ok(n)
