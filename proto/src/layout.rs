@@ -24,7 +24,7 @@ pub struct FieldLayout {
 pub struct TypeLayout {
     /// Rust type name (`"FrameHeader"`).
     pub rust_name: &'static str,
-    /// The iceoryx2 `#[type_name]` (`"panoptes::FrameHeader.v1"`).
+    /// The iceoryx2 `#[type_name]` (`"panoptes::FrameHeader.v2"`).
     pub type_name: &'static str,
     /// `size_of`.
     pub size: u64,
@@ -77,6 +77,9 @@ pub fn all() -> Vec<TypeLayout> {
             pixel_format: "u32",
             exposure_us: "u32",
             flags: "u32",
+            planes: "u32",
+            reserved: "u32",
+            t_end_us: "i64",
         }),
         layout!(EventPacketHeader {
             seq: "u64",
@@ -184,7 +187,7 @@ mod tests {
     #[test]
     fn frame_header_layout() {
         let t = find("FrameHeader");
-        assert_eq!((t.size, t.align), (64, 8));
+        assert_eq!((t.size, t.align), (80, 8));
         assert_eq!(
             offsets(&t),
             vec![
@@ -199,6 +202,9 @@ mod tests {
                 ("pixel_format", 52),
                 ("exposure_us", 56),
                 ("flags", 60),
+                ("planes", 64),
+                ("reserved", 68),
+                ("t_end_us", 72),
             ]
         );
     }

@@ -120,8 +120,11 @@ pub mod pixel_format {
     pub const NV12: u32 = 6;
     /// 16-bit little-endian grey.
     pub const GRAY16: u32 = 7;
-    /// 32-bit little-endian float, one channel (plugin outputs such as accumulators).
+    /// 32-bit little-endian float, one channel (plugin outputs such as accumulators, time
+    /// surfaces and voxel grids; see [`crate::FrameHeader::planes`]).
     pub const F32: u32 = 8;
+    /// 16-bit little-endian unsigned counts, one channel (event histograms).
+    pub const U16: u32 = 9;
     /// A whole JPEG image (compressed; stride is 0).
     pub const MJPEG: u32 = 16;
     /// One H.264 access unit in Annex-B byte-stream form (compressed; stride is 0).
@@ -139,6 +142,7 @@ pub mod pixel_format {
             NV12 => "nv12",
             GRAY16 => "gray16",
             F32 => "f32",
+            U16 => "u16",
             MJPEG => "mjpeg",
             H264 => "h264",
             _ => "unknown",
@@ -152,7 +156,7 @@ pub mod pixel_format {
             GRAY8 => Some(1),
             RGB8 | BGR8 => Some(3),
             RGBA8 | F32 => Some(4),
-            YUYV | GRAY16 => Some(2),
+            YUYV | GRAY16 | U16 => Some(2),
             _ => None,
         }
     }
@@ -220,7 +224,7 @@ pub mod flags {
 /// The user header of a `frames` service; the payload is `[u8]` of `payload_len` bytes.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
-#[type_name("panoptes::FrameHeader.v1")]
+#[type_name("panoptes::FrameHeader.v2")]
 pub struct FrameHeader {
     /// Sequence number of this frame on this service, starting at 0, without gaps at the source.
     pub seq: u64,
@@ -244,6 +248,27 @@ pub struct FrameHeader {
     pub exposure_us: u32,
     /// [`flags`] bits.
     pub flags: u32,
+    /// Planes of `height` rows each (0 and 1 both mean one plane). Event representations
+    /// publish several: a histogram or time surface has 2 ([OFF, ON]), a voxel grid one per
+    /// bin; the payload is `planes * height * stride` bytes.
+    pub planes: u32,
+    /// Reserved, zero.
+    pub reserved: u32,
+    /// End of the sensor time the frame covers, microseconds (exclusive): for an event
+    /// representation, the window is [`t_us`, `t_end_us`); for a camera frame, the end of the
+    /// exposure (or `t_us` when unknown).
+    ///
+    /// [`t_us`]: FrameHeader::t_us
+    /// [`t_end_us`]: FrameHeader::t_end_us
+    pub t_end_us: i64,
+}
+
+impl FrameHeader {
+    /// Number of planes (at least 1).
+    #[must_use]
+    pub const fn plane_count(&self) -> u32 {
+        if self.planes == 0 { 1 } else { self.planes }
+    }
 }
 
 /// The user header of an `events`, `imu` or `triggers` service; the payload is a slice of
