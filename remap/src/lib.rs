@@ -1,0 +1,263 @@
+//! Fixed-point lookup-table remapping: bilinear GRAY8/RGB8/RGBA8 and YUYV/NV12 to RGB8, banded
+//! threads, SIMD.
+//!
+//! This crate knows nothing about cameras. Its input is a *float map*: for every output pixel the
+//! source position `(x, y)` in source pixel coordinates (pixel `i` has its centre at `i`, as in
+//! OpenCV), or NaN where nothing maps. Camera models build such maps elsewhere.
+//!
+//! # Pipeline
+//!
+//! 1. [`Lut::from_map`] converts the float map once into a compact fixed-point table (8 bytes per
+//!    output pixel, see [`Lut`] for the exact encoding and the border rules).
+//! 2. A [`Remapper`] (created once, it owns a small persistent worker pool) applies a [`Lut`] to a
+//!    [`SrcImage`] and writes straight into a caller-provided `&mut [u8]` with a given stride, so
+//!    the daemon can write into a loaned shared-memory sample. [`Remapper::remap`] never allocates.
+//! 3. For stitching (dual fisheye, bird's-eye view), [`Remapper::remap_weighted_accumulate`] adds
+//!    `weight * gain * sample` of one source into a [`BlendAccumulator`]; after all sources,
+//!    [`BlendAccumulator::finish`] writes the blended 8-bit image. [`normalize_weights`] turns
+//!    per-camera float weights into fixed-point weights that sum exactly to [`WEIGHT_ONE`].
+//!
+//! # Performance notes
+//!
+//! Output rows are split into `threads` contiguous bands (one per pool thread, the caller runs
+//! band 0). Inside a band the output is walked in tiles of 16 rows x 256 pixels, so a rotated or
+//! curved map touches a small source footprint, and the source neighbourhood 32 pixels ahead is
+//! prefetched from the LUT (the hardware prefetcher cannot follow a remap's curves). AVX2
+//! kernels: RGB8 and RGBA8 (two pixels per 256-bit register) and NV12 -> RGB8 (eight pixels,
+//! hardware gathers); GRAY8, YUYV and blending are scalar.
+//!
+//! # Accuracy
+//!
+//! Fractions are stored with 14 bits ([`FRAC_BITS`]); the horizontal pass keeps 7 fractional bits
+//! of the intermediate value. The result of every packed kernel is within 0.53 LSB of the exact
+//! bilinear value (so within 1 LSB, and equal to the correctly rounded value except in a tiny
+//! fraction of ties). 8-bit fractions (as `u8`) would not do: their quantisation alone can reach
+//! 255/512 LSB per axis, about 1.5 LSB in total after rounding. OpenCV's `CV_16SC2` maps use
+//! 5-bit fractions (errors up to about 4 LSB on sharp edges).
+//!
+//! The SIMD kernels (AVX2, chosen at run time) compute exactly the same integers as the portable
+//! scalar kernels; the tests check bit equality.
+
+mod blend;
+mod kernels;
+mod lut;
+mod pool;
+mod remapper;
+#[cfg(target_arch = "x86_64")]
+mod simd;
+mod yuv;
+
+pub use blend::{BlendAccumulator, WEIGHT_ONE, normalize_weights};
+pub use lut::{FRAC_BITS, Lut};
+pub use remapper::{MAX_THREADS, RemapOptions, Remapper};
+pub use yuv::YuvMatrix;
+
+/// Errors of LUT construction and remapping.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum RemapError {
+    /// The float map does not hold `out_width * out_height` entries.
+    #[error("map has {got} entries, expected {expected} ({width}x{height})")]
+    MapSize {
+        /// Entries in the map.
+        got: usize,
+        /// `out_width * out_height`.
+        expected: usize,
+        /// Output width.
+        width: usize,
+        /// Output height.
+        height: usize,
+    },
+    /// A dimension is out of the supported range.
+    #[error("unsupported dimensions: {0}")]
+    Dimensions(String),
+    /// The source image does not match the LUT's source size.
+    #[error("source is {got_w}x{got_h}, the LUT was built for {lut_w}x{lut_h}")]
+    SourceSize {
+        /// Source image width.
+        got_w: usize,
+        /// Source image height.
+        got_h: usize,
+        /// LUT source width.
+        lut_w: usize,
+        /// LUT source height.
+        lut_h: usize,
+    },
+    /// A buffer (source plane, output, weights, accumulator) is too small or a stride too short.
+    #[error("{what}: {detail}")]
+    Buffer {
+        /// Which buffer.
+        what: &'static str,
+        /// What is wrong.
+        detail: String,
+    },
+    /// Invalid argument (gain count, thread count, format combination).
+    #[error("invalid argument: {0}")]
+    Argument(String),
+    /// A worker thread could not be spawned.
+    #[error("cannot spawn remap worker thread: {0}")]
+    Spawn(String),
+}
+
+/// Pixel formats of source images.
+///
+/// Output formats: GRAY8, RGB8 and RGBA8 are remapped into the same format; YUYV and NV12 are
+/// remapped *and* converted to RGB8 in the same pass.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum PixelFormat {
+    /// One byte per pixel.
+    Gray8,
+    /// Three bytes per pixel, R G B.
+    Rgb8,
+    /// Four bytes per pixel, R G B A (all four channels are interpolated).
+    Rgba8,
+    /// Packed 4:2:2, bytes Y0 U Y1 V per pixel pair; chroma co-sited with the even luma sample.
+    Yuyv,
+    /// 4:2:0: a luma plane, then an interleaved U V plane at half width and half height; chroma
+    /// siting "left" (MPEG-2 / H.264 default: horizontally co-sited with the even luma column,
+    /// vertically between the two luma rows).
+    Nv12,
+}
+
+impl PixelFormat {
+    /// Bytes per pixel of the output this format is remapped into (1, 3, 4, or 3 for YUV inputs).
+    pub fn output_bytes_per_pixel(self) -> usize {
+        match self {
+            PixelFormat::Gray8 => 1,
+            PixelFormat::Rgb8 | PixelFormat::Yuyv | PixelFormat::Nv12 => 3,
+            PixelFormat::Rgba8 => 4,
+        }
+    }
+
+    /// Channels of the output (the same number as [`PixelFormat::output_bytes_per_pixel`]).
+    pub fn output_channels(self) -> usize {
+        self.output_bytes_per_pixel()
+    }
+}
+
+/// A borrowed source image: format, size, one or two planes with their strides (bytes per row).
+#[derive(Debug, Clone, Copy)]
+pub struct SrcImage<'a> {
+    format: PixelFormat,
+    width: usize,
+    height: usize,
+    planes: [&'a [u8]; 2],
+    strides: [usize; 2],
+}
+
+impl<'a> SrcImage<'a> {
+    /// A single-plane image (GRAY8, RGB8, RGBA8 or YUYV) with `stride` bytes per row.
+    ///
+    /// Errors: NV12 (use [`SrcImage::nv12`]), a stride shorter than a row, a buffer shorter than
+    /// `(height - 1) * stride + row bytes`, or an odd YUYV width.
+    pub fn packed(
+        format: PixelFormat,
+        data: &'a [u8],
+        width: usize,
+        height: usize,
+        stride: usize,
+    ) -> Result<Self, RemapError> {
+        let bpp = match format {
+            PixelFormat::Gray8 => 1,
+            PixelFormat::Rgb8 => 3,
+            PixelFormat::Rgba8 => 4,
+            PixelFormat::Yuyv => 2,
+            PixelFormat::Nv12 => {
+                return Err(RemapError::Argument(
+                    "NV12 has two planes: use SrcImage::nv12".into(),
+                ));
+            }
+        };
+        if format == PixelFormat::Yuyv && !width.is_multiple_of(2) {
+            return Err(RemapError::Dimensions(format!("YUYV width {width} is odd")));
+        }
+        check_plane("source", data, width * bpp, height, stride)?;
+        Ok(SrcImage {
+            format,
+            width,
+            height,
+            planes: [data, &[]],
+            strides: [stride, 0],
+        })
+    }
+
+    /// An NV12 image: luma plane `y` (`y_stride` bytes per row, `height` rows) and interleaved
+    /// chroma plane `uv` (`uv_stride` bytes per row, `height / 2` rows). Width and height must be
+    /// even.
+    pub fn nv12(
+        y: &'a [u8],
+        y_stride: usize,
+        uv: &'a [u8],
+        uv_stride: usize,
+        width: usize,
+        height: usize,
+    ) -> Result<Self, RemapError> {
+        if !width.is_multiple_of(2) || !height.is_multiple_of(2) {
+            return Err(RemapError::Dimensions(format!(
+                "NV12 size {width}x{height} is not even"
+            )));
+        }
+        check_plane("NV12 luma plane", y, width, height, y_stride)?;
+        check_plane("NV12 chroma plane", uv, width, height / 2, uv_stride)?;
+        Ok(SrcImage {
+            format: PixelFormat::Nv12,
+            width,
+            height,
+            planes: [y, uv],
+            strides: [y_stride, uv_stride],
+        })
+    }
+
+    /// An NV12 image in one contiguous buffer: `height` luma rows, then `height / 2` chroma rows,
+    /// both with `stride` bytes per row.
+    pub fn nv12_contiguous(
+        data: &'a [u8],
+        width: usize,
+        height: usize,
+        stride: usize,
+    ) -> Result<Self, RemapError> {
+        let split = (stride * height).min(data.len());
+        let (y, uv) = data.split_at(split);
+        Self::nv12(y, stride, uv, stride, width, height)
+    }
+
+    /// Pixel format.
+    pub fn format(&self) -> PixelFormat {
+        self.format
+    }
+
+    /// Width in pixels.
+    pub fn width(&self) -> usize {
+        self.width
+    }
+
+    /// Height in pixels.
+    pub fn height(&self) -> usize {
+        self.height
+    }
+}
+
+pub(crate) fn check_plane(
+    what: &'static str,
+    data: &[u8],
+    row_bytes: usize,
+    rows: usize,
+    stride: usize,
+) -> Result<(), RemapError> {
+    if rows == 0 || row_bytes == 0 {
+        return Ok(());
+    }
+    if stride < row_bytes {
+        return Err(RemapError::Buffer {
+            what,
+            detail: format!("stride {stride} is shorter than a row ({row_bytes} bytes)"),
+        });
+    }
+    let need = (rows - 1) * stride + row_bytes;
+    if data.len() < need {
+        return Err(RemapError::Buffer {
+            what,
+            detail: format!("{} bytes, need at least {need}", data.len()),
+        });
+    }
+    Ok(())
+}

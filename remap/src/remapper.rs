@@ -1,0 +1,385 @@
+//! The remap engine: options, persistent pool, band splitting, kernel dispatch.
+
+use std::ops::Range;
+use std::sync::{Mutex, PoisonError};
+
+use crate::blend::BlendAccumulator;
+use crate::kernels::{self, Src};
+use crate::lut::{BORDER, Lut};
+use crate::pool::Pool;
+use crate::yuv::{Coeffs, YuvMatrix};
+use crate::{PixelFormat, RemapError, SrcImage, check_plane};
+
+/// Output tile height (rows) and width (pixels) of the remap traversal.
+const TILE_ROWS: usize = 16;
+const TILE_COLS: usize = 256;
+
+/// Largest supported `threads` setting.
+pub const MAX_THREADS: usize = 64;
+
+/// Settings of a [`Remapper`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct RemapOptions {
+    /// Threads per remap call, including the calling thread (1 = single-threaded, no pool).
+    /// The output rows are split into this many contiguous bands.
+    pub threads: usize,
+    /// Constant border colour, `[R, G, B, A]` (GRAY8 uses `border[0]`, RGB8 and the YUV
+    /// formats the first three bytes).
+    pub border: [u8; 4],
+    /// Matrix of YUYV / NV12 sources.
+    pub yuv: YuvMatrix,
+    /// Use the AVX2 kernels when the CPU has them (runtime detection). `false` forces the
+    /// portable scalar kernels (which produce identical bytes).
+    pub simd: bool,
+}
+
+impl Default for RemapOptions {
+    /// One thread, black border (alpha 255), BT.601, SIMD on.
+    fn default() -> Self {
+        RemapOptions {
+            threads: 1,
+            border: [0, 0, 0, 255],
+            yuv: YuvMatrix::Bt601,
+            simd: true,
+        }
+    }
+}
+
+/// Applies [`Lut`]s to images. Create once (it starts `threads - 1` persistent worker threads),
+/// then call [`Remapper::remap`] per frame: no allocation, no thread spawn per call.
+#[derive(Debug)]
+pub struct Remapper {
+    opts: RemapOptions,
+    pool: Option<Pool>,
+    coeffs: Coeffs,
+    simd: bool,
+}
+
+impl Remapper {
+    /// A remapper with the given options; `threads` must be in `1..=MAX_THREADS`.
+    pub fn new(opts: RemapOptions) -> Result<Self, RemapError> {
+        if !(1..=MAX_THREADS).contains(&opts.threads) {
+            return Err(RemapError::Argument(format!(
+                "threads = {}: must be in 1..={MAX_THREADS}",
+                opts.threads
+            )));
+        }
+        let pool = if opts.threads > 1 {
+            Some(Pool::new(opts.threads).map_err(|e| RemapError::Spawn(e.to_string()))?)
+        } else {
+            None
+        };
+        Ok(Remapper {
+            opts,
+            pool,
+            coeffs: opts.yuv.coeffs(),
+            simd: opts.simd && simd_available(),
+        })
+    }
+
+    /// The options this remapper was created with.
+    pub fn options(&self) -> &RemapOptions {
+        &self.opts
+    }
+
+    /// Whether the SIMD kernels are in use (requested and supported by the CPU).
+    pub fn simd_active(&self) -> bool {
+        self.simd
+    }
+
+    /// Changes the border colour.
+    pub fn set_border(&mut self, border: [u8; 4]) {
+        self.opts.border = border;
+    }
+
+    /// Changes the YUV matrix.
+    pub fn set_yuv_matrix(&mut self, yuv: YuvMatrix) {
+        self.opts.yuv = yuv;
+        self.coeffs = yuv.coeffs();
+    }
+
+    /// Remaps `src` through `lut` into `out` (`out_stride` bytes per row,
+    /// `out.len() >= (out_height - 1) * out_stride + out_width * bpp`).
+    ///
+    /// Output format: GRAY8/RGB8/RGBA8 sources keep their format, YUYV/NV12 become RGB8
+    /// ([`PixelFormat::output_bytes_per_pixel`]). Bytes between rows (stride padding) are not
+    /// touched. Never allocates.
+    pub fn remap(
+        &mut self,
+        lut: &Lut,
+        src: &SrcImage<'_>,
+        out: &mut [u8],
+        out_stride: usize,
+    ) -> Result<(), RemapError> {
+        let k = validate_src(lut, src)?;
+        let (ow, oh) = (lut.out_width, lut.out_height);
+        let obpp = src.format.output_bytes_per_pixel();
+        check_plane("output", out, ow * obpp, oh, out_stride)?;
+        if ow == 0 || oh == 0 {
+            return Ok(());
+        }
+        let border = self.opts.border;
+        let coeffs = self.coeffs;
+        let simd = self.simd;
+        let band = |rows: Range<usize>, band: &mut [u8]| {
+            // Tiles of TILE_ROWS x TILE_COLS keep the source footprint small (rotated maps
+            // walk diagonally through the source). Output rows stay contiguous per segment.
+            for t0 in rows.clone().step_by(TILE_ROWS) {
+                for c0 in (0..ow).step_by(TILE_COLS) {
+                    let c1 = (c0 + TILE_COLS).min(ow);
+                    for r in t0..(t0 + TILE_ROWS).min(rows.end) {
+                        let i = r - rows.start;
+                        let entries = &lut.entries[r * ow + c0..r * ow + c1];
+                        // The segment's output runs to the end of the row, so kernels may write a few
+                        // bytes past the segment (rewritten by the next segment).
+                        let o = &mut band[i * out_stride + c0 * obpp..i * out_stride + ow * obpp];
+                        match k {
+                            Src::Packed {
+                                data,
+                                stride,
+                                channels,
+                            } => match channels {
+                                1 => kernels::row_packed::<1>(entries, data, stride, o, &border),
+                                3 => packed_row::<3>(simd, entries, data, stride, o, &border),
+                                _ => packed_row::<4>(simd, entries, data, stride, o, &border),
+                            },
+                            #[cfg(target_arch = "x86_64")]
+                            Src::Nv12 {
+                                y,
+                                ys,
+                                uv,
+                                uvs,
+                                cw,
+                                ch,
+                            } if simd => {
+                                let s = crate::simd::Nv12 {
+                                    y,
+                                    ys,
+                                    uv,
+                                    uvs,
+                                    cw,
+                                    ch,
+                                };
+                                crate::simd::row_nv12_avx2(entries, &s, &coeffs, o, &border);
+                            }
+                            _ => kernels::row_yuv(entries, &k, &coeffs, o, &border),
+                        }
+                    }
+                }
+            }
+        };
+        run_bands(
+            self.pool.as_ref(),
+            self.opts.threads,
+            oh,
+            out_stride,
+            out,
+            &band,
+        );
+        Ok(())
+    }
+
+    /// Adds one source to a blend: for every output pixel with a non-zero weight and a
+    /// non-border LUT entry, `acc += weight * gain[c] * sample[c]` per channel, with
+    /// `weights` in units of 1/[`crate::WEIGHT_ONE`] (one `u16` per output pixel, the second
+    /// LUT layer; see [`crate::normalize_weights`]) and `gain` one `f32` per output channel
+    /// (`0.0..16.0`, quantised to 1/4096). YUV sources are converted to RGB before weighting.
+    ///
+    /// Fixed point: the sample keeps 7 fractional bits, `k = (weight * round(gain * 4096) +
+    /// 2^11) >> 12`, `acc += (sample_q7 * k + 64) >> 7` (saturating). Never allocates.
+    pub fn remap_weighted_accumulate(
+        &mut self,
+        acc: &mut BlendAccumulator,
+        lut: &Lut,
+        weights: &[u16],
+        src: &SrcImage<'_>,
+        gain: &[f32],
+    ) -> Result<(), RemapError> {
+        let k = validate_src(lut, src)?;
+        let (ow, oh) = (lut.out_width, lut.out_height);
+        let ch = src.format.output_channels();
+        if acc.width != ow || acc.height != oh || acc.channels != ch {
+            return Err(RemapError::Argument(format!(
+                "accumulator is {}x{}x{}, the LUT output is {ow}x{oh} with {ch} channels",
+                acc.width, acc.height, acc.channels
+            )));
+        }
+        if weights.len() != ow * oh {
+            return Err(RemapError::Buffer {
+                what: "weights",
+                detail: format!("{} weights, need {}", weights.len(), ow * oh),
+            });
+        }
+        if gain.len() != ch {
+            return Err(RemapError::Argument(format!(
+                "{} gains for {ch} channels",
+                gain.len()
+            )));
+        }
+        let mut g = [0u32; 4];
+        for (q, &f) in g.iter_mut().zip(gain) {
+            if !(0.0..16.0).contains(&f) {
+                return Err(RemapError::Argument(format!("gain {f} outside 0.0..16.0")));
+            }
+            *q = (f64::from(f) * 4096.0).round() as u32;
+        }
+        if ow == 0 || oh == 0 {
+            return Ok(());
+        }
+        let coeffs = self.coeffs;
+        let row = ow * ch;
+        let band = |rows: Range<usize>, band: &mut [u32]| {
+            let mut s = [0u32; 4];
+            for (i, r) in rows.enumerate() {
+                let sums = &mut band[i * row..(i + 1) * row];
+                let entries = &lut.entries[r * ow..(r + 1) * ow];
+                let ws = &weights[r * ow..(r + 1) * ow];
+                for ((&e, &w), px) in entries.iter().zip(ws).zip(sums.chunks_exact_mut(ch)) {
+                    if w == 0 || e.xy == BORDER {
+                        continue;
+                    }
+                    kernels::sample_q7(e, &k, &coeffs, &mut s);
+                    for c in 0..ch {
+                        let kw = (u32::from(w) * g[c] + (1 << 11)) >> 12;
+                        let add = ((u64::from(s[c]) * u64::from(kw) + 64) >> 7) as u32;
+                        px[c] = px[c].saturating_add(add);
+                    }
+                }
+            }
+        };
+        run_bands(
+            self.pool.as_ref(),
+            self.opts.threads,
+            oh,
+            row,
+            &mut acc.sums,
+            &band,
+        );
+        Ok(())
+    }
+}
+
+/// Whether the CPU supports the SIMD kernels.
+fn simd_available() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        crate::simd::available()
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+#[inline]
+fn packed_row<const C: usize>(
+    simd: bool,
+    entries: &[crate::lut::Entry],
+    src: &[u8],
+    stride: usize,
+    out: &mut [u8],
+    border: &[u8; 4],
+) {
+    #[cfg(target_arch = "x86_64")]
+    if simd {
+        crate::simd::row_packed_avx2::<C>(entries, src, stride, out, border);
+        return;
+    }
+    let _ = simd;
+    kernels::row_packed::<C>(entries, src, stride, out, border);
+}
+
+fn validate_src<'a>(lut: &Lut, src: &SrcImage<'a>) -> Result<Src<'a>, RemapError> {
+    if src.width != lut.src_width || src.height != lut.src_height {
+        return Err(RemapError::SourceSize {
+            got_w: src.width,
+            got_h: src.height,
+            lut_w: lut.src_width,
+            lut_h: lut.src_height,
+        });
+    }
+    let [p0, p1] = src.planes;
+    let [s0, s1] = src.strides;
+    Ok(match src.format {
+        PixelFormat::Gray8 => Src::Packed {
+            data: p0,
+            stride: s0,
+            channels: 1,
+        },
+        PixelFormat::Rgb8 => Src::Packed {
+            data: p0,
+            stride: s0,
+            channels: 3,
+        },
+        PixelFormat::Rgba8 => Src::Packed {
+            data: p0,
+            stride: s0,
+            channels: 4,
+        },
+        PixelFormat::Yuyv => {
+            if src.width < 4 {
+                return Err(RemapError::Dimensions(
+                    "YUYV sources must be at least 4 pixels wide".into(),
+                ));
+            }
+            Src::Yuyv {
+                data: p0,
+                stride: s0,
+                cw: (src.width / 2) as u32,
+            }
+        }
+        PixelFormat::Nv12 => {
+            if src.width < 4 || src.height < 4 {
+                return Err(RemapError::Dimensions(
+                    "NV12 sources must be at least 4x4".into(),
+                ));
+            }
+            Src::Nv12 {
+                y: p0,
+                ys: s0,
+                uv: p1,
+                uvs: s1,
+                cw: (src.width / 2) as u32,
+                ch: (src.height / 2) as u32,
+            }
+        }
+    })
+}
+
+type BandFn<'f, T> = dyn Fn(Range<usize>, &mut [T]) + Sync + 'f;
+
+/// Splits `out` (`rows` rows of `stride` elements, the last possibly shorter) into contiguous
+/// bands and runs `f(rows, band)` on each, in parallel when a pool is given. No allocation.
+fn run_bands<T: Send>(
+    pool: Option<&Pool>,
+    threads: usize,
+    rows: usize,
+    stride: usize,
+    out: &mut [T],
+    f: &BandFn<'_, T>,
+) {
+    let n = threads.min(rows).clamp(1, MAX_THREADS);
+    let Some(pool) = pool.filter(|_| n > 1) else {
+        f(0..rows, out);
+        return;
+    };
+    let mut slots: [Mutex<(usize, usize, &mut [T])>; MAX_THREADS] =
+        std::array::from_fn(|_| Mutex::new((0, 0, Default::default())));
+    let mut rest = out;
+    for (b, slot) in slots.iter_mut().enumerate().take(n) {
+        let (r0, r1) = (rows * b / n, rows * (b + 1) / n);
+        let take = if b + 1 == n {
+            rest.len()
+        } else {
+            (r1 - r0) * stride
+        };
+        let (head, tail) = std::mem::take(&mut rest).split_at_mut(take);
+        *slot.get_mut().unwrap_or_else(PoisonError::into_inner) = (r0, r1, head);
+        rest = tail;
+    }
+    pool.run(n, &|b| {
+        let mut guard = slots[b].lock().unwrap_or_else(PoisonError::into_inner);
+        let (r0, r1, ref mut band) = *guard;
+        f(r0..r1, band);
+    });
+}
