@@ -62,7 +62,11 @@ use std::path::Path;
 
 pub use daemon::DaemonConfig;
 pub use error::{ConfigError, ErrorKind};
-pub use plugin::{DownscaleConfig, EventFrameConfig, PluginConfig, PluginKind};
+pub use plugin::{
+    AccumulatorConfig, ActivityConfig, BafConfig, DecayConfig, DownscaleConfig, EventFrameConfig,
+    HistogramConfig, PluginConfig, PluginKind, Schedule, TimeSurfaceConfig, VoxelConfig,
+    VoxelNormConfig,
+};
 pub use qos::{Overflow, Qos, QosConfig, QosTable};
 pub use source::{
     Pattern, ReplayConfig, SimEventsConfig, SimPanoramicConfig, SourceConfig, SourceKind,

@@ -207,7 +207,7 @@ const INVALID: &[(&str, &str)] = &[
     ),
     (
         "[[plugin]]\nname = \"x\"\nkind = \"sim-events\"\ninput = \"y\"\n",
-        "test.toml:3:8: plugin[0].kind: unknown plugin kind `sim-events` (`sim-events` is a source kind: declare it under [[source]]); known plugin kinds: downscale, event-frame",
+        "test.toml:3:8: plugin[0].kind: unknown plugin kind `sim-events` (`sim-events` is a source kind: declare it under [[source]]); known plugin kinds: downscale, event-frame, histogram, voxel, timesurface, accumulator, baf, activity",
     ),
     // QoS.
     (
@@ -300,6 +300,70 @@ const INVALID: &[(&str, &str)] = &[
         "[[source]]\nname = \"pano\"\nkind = \"sim-panoramic\"\nfps = 0\n[daemon]\nstatus_interval_ms = 1\n",
         "test.toml:4:7: source[0].fps: must be between 0.1 and 240 (got 0)",
     ),
+    (
+        "[[source]]\nname = \"dvs\"\nkind = \"sim-events\"\n[[plugin]]\nname = \"r\"\ninput = \"dvs\"\nkind = \"timesurface\"\nperiod_us = 1000\nper_packet = true\n",
+        "test.toml:9:14: plugin[0].per_packet: choose one output schedule: period_us, every_events or per_packet",
+    ),
+    (
+        "[[source]]\nname = \"dvs\"\nkind = \"sim-events\"\n[[plugin]]\nname = \"r\"\ninput = \"dvs\"\nkind = \"histogram\"\nevery_events = 100\nper_packet = true\n",
+        "test.toml:9:14: plugin[0].per_packet: choose one output schedule: period_us, every_events or per_packet",
+    ),
+    (
+        "[[source]]\nname = \"dvs\"\nkind = \"sim-events\"\n[[plugin]]\nname = \"r\"\ninput = \"dvs\"\nkind = \"histogram\"\nperiod_us = 99\n",
+        "test.toml:8:13: plugin[0].period_us: must be between 100 and 10000000 (got 99)",
+    ),
+    (
+        "[[source]]\nname = \"dvs\"\nkind = \"sim-events\"\n[[plugin]]\nname = \"r\"\ninput = \"dvs\"\nkind = \"voxel\"\nbins = 0\n",
+        "test.toml:8:8: plugin[0].bins: must be between 1 and 64 (got 0)",
+    ),
+    (
+        "[[source]]\nname = \"dvs\"\nkind = \"sim-events\"\n[[plugin]]\nname = \"r\"\ninput = \"dvs\"\nkind = \"voxel\"\nnorm = \"linear\"\n",
+        "test.toml:8:8: plugin[0].norm: unknown variant `linear`, expected `e2vid` or `tonic`",
+    ),
+    (
+        "[[source]]\nname = \"dvs\"\nkind = \"sim-events\"\n[[plugin]]\nname = \"r\"\ninput = \"dvs\"\nkind = \"voxel\"\nmax_window_events = 10\n",
+        "test.toml:8:21: plugin[0].max_window_events: must be between 1024 and 16777216 (got 10)",
+    ),
+    (
+        "[[source]]\nname = \"dvs\"\nkind = \"sim-events\"\n[[plugin]]\nname = \"r\"\ninput = \"dvs\"\nkind = \"timesurface\"\ntau_us = 0\n",
+        "test.toml:8:10: plugin[0].tau_us: must be between 1 and 3600000000 (got 0)",
+    ),
+    (
+        "[[source]]\nname = \"dvs\"\nkind = \"sim-events\"\n[[plugin]]\nname = \"r\"\ninput = \"dvs\"\nkind = \"accumulator\"\ndecay = \"cubic\"\n",
+        "test.toml:8:9: plugin[0].decay: unknown variant `cubic`, expected one of `none`, `linear`, `exponential`, `step`",
+    ),
+    (
+        "[[source]]\nname = \"dvs\"\nkind = \"sim-events\"\n[[plugin]]\nname = \"r\"\ninput = \"dvs\"\nkind = \"accumulator\"\ndecay_param = -1.0\n",
+        "test.toml:8:15: plugin[0].decay_param: must be a positive number (got -1)",
+    ),
+    (
+        "[[source]]\nname = \"dvs\"\nkind = \"sim-events\"\n[[plugin]]\nname = \"r\"\ninput = \"dvs\"\nkind = \"accumulator\"\nmin_potential = 2.0\n",
+        "test.toml:8:17: plugin[0].min_potential: must not exceed max_potential (2 > 1)",
+    ),
+    (
+        "[[source]]\nname = \"dvs\"\nkind = \"sim-events\"\n[[plugin]]\nname = \"r\"\ninput = \"dvs\"\nkind = \"accumulator\"\nneutral_potential = 0.5\nmax_potential = 0.4\n",
+        "test.toml:8:21: plugin[0].neutral_potential: must lie between min_potential and max_potential",
+    ),
+    (
+        "[[source]]\nname = \"dvs\"\nkind = \"sim-events\"\n[[plugin]]\nname = \"r\"\ninput = \"dvs\"\nkind = \"baf\"\nduration_us = 0\n",
+        "test.toml:8:15: plugin[0].duration_us: must be between 1 and 10000000 (got 0)",
+    ),
+    (
+        "[[source]]\nname = \"dvs\"\nkind = \"sim-events\"\n[[plugin]]\nname = \"r\"\ninput = \"dvs\"\nkind = \"baf\"\nperiod_us = 1000\n",
+        "test.toml:8:1: plugin[0].period_us: unknown key `period_us`; expected one of: name, kind, enabled, input, qos, duration_us",
+    ),
+    (
+        "[[source]]\nname = \"dvs\"\nkind = \"sim-events\"\n[[plugin]]\nname = \"r\"\ninput = \"dvs\"\nkind = \"activity\"\nperiod_us = 100\n",
+        "test.toml:8:13: plugin[0].period_us: must be between 10000 and 60000000 (got 100)",
+    ),
+    (
+        "[[source]]\nname = \"dvs\"\nkind = \"sim-events\"\n[[plugin]]\nname = \"r\"\ninput = \"dvs\"\nkind = \"activity\"\nhot_factor = 0.5\n",
+        "test.toml:8:14: plugin[0].hot_factor: must be between 1 and 1000000 (got 0.5)",
+    ),
+    (
+        "[[source]]\nname = \"dvs\"\nkind = \"sim-events\"\n[[plugin]]\nname = \"r\"\ninput = \"dvs\"\nkind = \"timesurface\"\nevery_events = 20000000\n",
+        "test.toml:8:16: plugin[0].every_events: must be between 1 and 16777216 (got 20000000)",
+    ),
 ];
 
 #[test]
@@ -334,7 +398,16 @@ fn builtin_default_is_the_documented_setup() {
     let names: Vec<&str> = config.sources.iter().map(|s| s.name.as_str()).collect();
     assert_eq!(names, ["pano", "dvs"]);
     let names: Vec<&str> = config.plugins.iter().map(|p| p.name.as_str()).collect();
-    assert_eq!(names, ["pano-preview", "dvs-frame"]);
+    assert_eq!(
+        names,
+        [
+            "pano-preview",
+            "dvs-frame",
+            "dvs-clean",
+            "dvs-ts",
+            "dvs-activity"
+        ]
+    );
 
     // The values the file spells out are the code's defaults, so the comments are the truth.
     let pano = config.source("pano").expect("pano");
@@ -486,7 +559,16 @@ fn registries_are_consistent() {
     );
     assert_eq!(
         PluginKind::known_kinds().collect::<Vec<_>>(),
-        ["downscale", "event-frame"]
+        [
+            "downscale",
+            "event-frame",
+            "histogram",
+            "voxel",
+            "timesurface",
+            "accumulator",
+            "baf",
+            "activity"
+        ]
     );
 }
 

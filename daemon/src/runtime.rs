@@ -72,6 +72,8 @@ struct NodeShared {
     streams: Mutex<Vec<(String, Stream, Arc<StreamStats>)>>,
     ctx: SourceContext,
     is_source: bool,
+    /// The latest activity statistics of an `activity` plugin.
+    activity: Mutex<Option<panoptes_client::ActivityStatus>>,
 }
 
 impl NodeShared {
@@ -235,6 +237,7 @@ impl Pipeline {
             restarts: AtomicU64::new(0),
             streams: Mutex::new(Vec::new()),
             ctx: SourceContext::new(Arc::clone(&self.stop)),
+            activity: Mutex::new(None),
         });
         let (tx, rx) = mpsc::channel::<Result<(), String>>();
         let thread_shared = Arc::clone(&shared);
@@ -474,6 +477,11 @@ fn run_plugin(
                 if let Err(e) = result {
                     return Exit::Failed(e.to_string());
                 }
+                if let Some(report) = plugin.take_activity()
+                    && let Ok(mut slot) = shared.activity.lock()
+                {
+                    *slot = Some(report);
+                }
                 outputs.update_connections();
                 shared.ctx.beat();
             }
@@ -621,6 +629,7 @@ impl StatusReporter {
                 restarts: n.restarts.load(Ordering::Relaxed),
                 input: n.input.clone(),
                 streams,
+                activity: n.activity.lock().ok().and_then(|a| *a),
             };
             if n.is_source {
                 sources.push(status);

@@ -128,6 +128,42 @@ name = "dvs-frame"
 kind = "event-frame"
 input = "dvs"
 period_us = 2000
+
+[[plugin]]
+name = "dvs-hist"
+kind = "histogram"
+input = "dvs"
+period_us = 2000
+
+[[plugin]]
+name = "dvs-voxel"
+kind = "voxel"
+input = "dvs"
+every_events = 3000
+max_window_events = 4096
+
+[[plugin]]
+name = "dvs-ts"
+kind = "timesurface"
+input = "dvs"
+per_packet = true
+
+[[plugin]]
+name = "dvs-acc"
+kind = "accumulator"
+input = "dvs"
+period_us = 1000
+
+[[plugin]]
+name = "dvs-clean"
+kind = "baf"
+input = "dvs"
+
+[[plugin]]
+name = "dvs-activity"
+kind = "activity"
+input = "dvs"
+period_us = 10000
 "#;
 
 enum Sub {
@@ -140,8 +176,8 @@ struct Node {
     source: Box<dyn Source>,
     outputs: Outputs,
     subscriber: Sub,
-    /// The plugin fed by this source, with its outputs.
-    plugin: Option<(Box<dyn Plugin>, Outputs)>,
+    /// The plugins fed by this source, with their outputs.
+    plugins: Vec<(Box<dyn Plugin>, Outputs)>,
 }
 
 /// Allocations of one bare iceoryx2 loan (+ send + notify), measured here rather than assumed.
@@ -213,22 +249,23 @@ fn steady_state_publishing_allocates_nothing_of_its_own() {
                 panoptes_client::subscribe_events(&node, &service, &options).expect("sub"),
             ),
         };
-        let plugin = config
+        let plugins = config
             .plugins
             .iter()
-            .find(|p| p.input == sc.name)
+            .filter(|p| p.input == sc.name)
             .map(|pc| {
                 let p = plugin::build(pc, &spec).expect("plugin");
                 let outs = Outputs::create(&node, &pc.name, &p.outputs(), &pc.qos)
                     .expect("plugin outputs");
                 (p, outs)
-            });
+            })
+            .collect();
         nodes.push(Node {
             name: sc.name.clone(),
             source: src,
             outputs,
             subscriber,
-            plugin,
+            plugins,
         });
     }
 
@@ -245,7 +282,7 @@ fn steady_state_publishing_allocates_nothing_of_its_own() {
             let (result, steps) = counted(|| n.source.step(&ctx, &mut n.outputs));
             result.expect("step");
             let step_samples = published(&n.outputs) - before;
-            let plugin_before = n.plugin.as_ref().map_or(0, |(_, o)| published(o));
+            let plugin_before: u64 = n.plugins.iter().map(|(_, o)| published(o)).sum();
             // Receive and feed the plugin: the consumer side must not allocate either.
             let (result, receives) = counted(|| -> Result<u64, String> {
                 let mut got = 0;
@@ -256,7 +293,7 @@ fn steady_state_publishing_allocates_nothing_of_its_own() {
                             .map_err(|e| e.to_string())?
                         {
                             got += 1;
-                            if let Some((p, outs)) = &mut n.plugin {
+                            for (p, outs) in &mut n.plugins {
                                 p.process(
                                     Input::Frame {
                                         header: f.header(),
@@ -274,7 +311,7 @@ fn steady_state_publishing_allocates_nothing_of_its_own() {
                     Sub::Events(sub) => {
                         while let Some(p) = sub.try_recv().map_err(|e| e.to_string())? {
                             got += 1;
-                            if let Some((pl, outs)) = &mut n.plugin {
+                            for (pl, outs) in &mut n.plugins {
                                 pl.process(
                                     Input::Events {
                                         header: p.header(),
@@ -290,7 +327,8 @@ fn steady_state_publishing_allocates_nothing_of_its_own() {
                 Ok(got)
             });
             let got = result.expect("receive");
-            let plugin_samples = n.plugin.as_ref().map_or(0, |(_, o)| published(o)) - plugin_before;
+            let plugin_samples =
+                n.plugins.iter().map(|(_, o)| published(o)).sum::<u64>() - plugin_before;
             if round >= warm_up {
                 received += got;
                 sent += step_samples + plugin_samples;
@@ -321,10 +359,10 @@ fn steady_state_publishing_allocates_nothing_of_its_own() {
     );
     // The plugins really published.
     for n in &nodes {
-        if let Some((_, outs)) = &n.plugin {
+        for (i, (_, outs)) in n.plugins.iter().enumerate() {
             let st = outs.stats();
             let sent = st[0].2.published.load(std::sync::atomic::Ordering::Relaxed);
-            assert!(sent > 0, "plugin on {} published nothing", n.name);
+            assert!(sent > 0, "plugin {i} on {} published nothing", n.name);
         }
     }
 }

@@ -196,7 +196,7 @@ impl HeaderJson for FrameHeader {
             "payload_len": self.payload_len, "dropped_before": self.dropped_before,
             "width": self.width, "height": self.height, "stride": self.stride,
             "pixel_format": self.pixel_format, "exposure_us": self.exposure_us,
-            "flags": self.flags,
+            "flags": self.flags, "planes": self.planes, "t_end_us": self.t_end_us,
         })
     }
 }

@@ -9,7 +9,7 @@ use anyhow::Context as _;
 use panoptes_codec::{Event, Geometry, Summary};
 use serde_json::json;
 
-use crate::{EventsCommand, RawFormat};
+use crate::{EventsCommand, RawFormat, ReprKind};
 
 fn output_format(format: RawFormat) -> panoptes_codec::OutputFormat {
     match format {
@@ -132,7 +132,312 @@ pub fn run(command: &EventsCommand, json: bool, out: &mut impl Write) -> anyhow:
             width,
             height,
         } => convert(input, output, *format, *width, *height, json, out),
+        EventsCommand::Render {
+            input,
+            repr,
+            out: path,
+            start_us,
+            end_us,
+            bins,
+            norm,
+            tau_us,
+            decay,
+            decay_param,
+            contribution,
+            width,
+            height,
+        } => {
+            let params = RenderParams {
+                repr: *repr,
+                start_us: start_us.unwrap_or(i64::MIN),
+                end_us: end_us.unwrap_or(i64::MAX),
+                explicit_end: end_us.is_some(),
+                bins: *bins,
+                norm: panoptes_repr::VoxelNorm::parse(norm).ok_or_else(|| {
+                    anyhow::anyhow!("--norm: expected `e2vid` or `tonic`, got `{norm}`")
+                })?,
+                tau_us: *tau_us,
+                accumulator: panoptes_repr::AccumulatorParams {
+                    decay: panoptes_repr::accumulator::Decay::parse(decay).ok_or_else(|| {
+                        anyhow::anyhow!(
+                            "--decay: expected exponential, linear, step or none, got `{decay}`"
+                        )
+                    })?,
+                    decay_param: *decay_param,
+                    contribution: *contribution,
+                    ..panoptes_repr::AccumulatorParams::default()
+                },
+            };
+            render(input, path, &params, *width, *height, json, out)
+        }
+        EventsCommand::Filter {
+            input,
+            output,
+            baf_us,
+            format,
+            width,
+            height,
+        } => filter(input, output, *baf_us, *format, *width, *height, json, out),
     }
+}
+
+/// The sensor size: `--width`/`--height` when given, else what the file declares.
+fn geometry_of(
+    input: &Path,
+    declared: Option<Geometry>,
+    width: Option<u32>,
+    height: Option<u32>,
+) -> anyhow::Result<Geometry> {
+    Ok(match (width, height, declared) {
+        (Some(width), Some(height), _) => Geometry { width, height },
+        (None, None, Some(g)) => g,
+        (w, h, g) => anyhow::bail!(
+            "{} does not declare its sensor size completely: pass --width and --height (have {:?})",
+            input.display(),
+            (w.or(g.map(|g| g.width)), h.or(g.map(|g| g.height)))
+        ),
+    })
+}
+
+/// Calls `f` with every chunk of events of `input` (bounded memory), with progress output.
+fn for_each_chunk(
+    input: &Path,
+    label: &'static str,
+    mut f: impl FnMut(&[Event]) -> anyhow::Result<()>,
+) -> anyhow::Result<panoptes_codec::Opened> {
+    let mut opened =
+        panoptes_codec::open(input).with_context(|| format!("opening {}", input.display()))?;
+    let mut buf: Vec<Event> = Vec::with_capacity(CHUNK);
+    let mut count = 0u64;
+    let mut progress = Progress::new(label, opened.file_len);
+    loop {
+        buf.clear();
+        let n = opened
+            .reader
+            .read(&mut buf, CHUNK)
+            .with_context(|| format!("reading {}", input.display()))?;
+        if n == 0 {
+            break;
+        }
+        f(&buf)?;
+        count += n as u64;
+        progress.update(count, opened.bytes_read());
+    }
+    progress.done();
+    Ok(opened)
+}
+
+/// What `panoptes events render` computes.
+#[derive(Debug)]
+struct RenderParams {
+    repr: ReprKind,
+    start_us: i64,
+    end_us: i64,
+    explicit_end: bool,
+    bins: u32,
+    norm: panoptes_repr::VoxelNorm,
+    tau_us: f64,
+    accumulator: panoptes_repr::AccumulatorParams,
+}
+
+/// The events of `chunk` inside [start, end) (files are time-ordered).
+fn in_window(chunk: &[Event], start: i64, end: i64) -> &[Event] {
+    let a = chunk.partition_point(|e| e.t < start);
+    let b = chunk.partition_point(|e| e.t < end);
+    &chunk[a..b.max(a)]
+}
+
+fn render(
+    input: &Path,
+    path: &Path,
+    p: &RenderParams,
+    width: Option<u32>,
+    height: Option<u32>,
+    json: bool,
+    out: &mut impl Write,
+) -> anyhow::Result<i32> {
+    let declared = panoptes_codec::open(input)
+        .with_context(|| format!("opening {}", input.display()))?
+        .reader
+        .geometry();
+    let g = geometry_of(input, declared, width, height)?;
+    let sensor = panoptes_repr::Sensor::new(g.width, g.height)
+        .map_err(|e| anyhow::anyhow!("{}: {e}", input.display()))?;
+    let (h, w) = (g.height as usize, g.width as usize);
+    let mut n_events = 0u64;
+    let mut first_last: Option<(i64, i64)> = None;
+    let (shape, array): (Vec<usize>, NpyData) = match p.repr {
+        ReprKind::Histogram => {
+            let hist = panoptes_repr::Histogram::new(sensor);
+            let mut counts = vec![0u32; hist.len()];
+            for_each_chunk(input, "rendering", |c| {
+                let win = in_window(c, p.start_us, p.end_us);
+                n_events += win.len() as u64;
+                Ok(hist.add(win, &mut counts)?)
+            })?;
+            (vec![2, h, w], NpyData::U32(counts))
+        }
+        ReprKind::Voxel => {
+            let grid = panoptes_repr::VoxelGrid::new(sensor, p.bins, p.norm)?;
+            // Pass 1: the window's first and last event times.
+            for_each_chunk(input, "scanning", |c| {
+                let win = in_window(c, p.start_us, p.end_us);
+                if let (Some(a), Some(b)) = (win.first(), win.last()) {
+                    let fl = first_last.get_or_insert((a.t, b.t));
+                    fl.1 = b.t;
+                }
+                Ok(())
+            })?;
+            let mut values = vec![0f32; grid.len()];
+            if let Some((t_first, t_last)) = first_last {
+                for_each_chunk(input, "rendering", |c| {
+                    let win = in_window(c, p.start_us, p.end_us);
+                    n_events += win.len() as u64;
+                    Ok(grid.accumulate(win, t_first, t_last, &mut values)?)
+                })?;
+            }
+            (vec![p.bins as usize, h, w], NpyData::F32(values))
+        }
+        ReprKind::Timesurface => {
+            let mut ts = panoptes_repr::TimeSurface::new(sensor);
+            let mut last_t = None;
+            for_each_chunk(input, "rendering", |c| {
+                let win = in_window(c, p.start_us, p.end_us);
+                n_events += win.len() as u64;
+                if let Some(e) = win.last() {
+                    last_t = Some(e.t);
+                }
+                ts.update(win);
+                Ok(())
+            })?;
+            let t_ref = if p.explicit_end {
+                p.end_us
+            } else {
+                last_t.unwrap_or(0)
+            };
+            let mut values = vec![0f32; ts.len()];
+            ts.render(t_ref, p.tau_us, &mut values)?;
+            (vec![2, h, w], NpyData::F32(values))
+        }
+        ReprKind::Accumulator => {
+            let mut acc = panoptes_repr::Accumulator::new(sensor, p.accumulator)?;
+            for_each_chunk(input, "rendering", |c| {
+                let win = in_window(c, p.start_us, p.end_us);
+                n_events += win.len() as u64;
+                acc.accumulate(win);
+                Ok(())
+            })?;
+            let mut values = vec![0f32; acc.len()];
+            acc.render(&mut values)?;
+            (vec![h, w], NpyData::F32(values))
+        }
+    };
+    write_npy(path, &shape, &array).with_context(|| format!("writing {}", path.display()))?;
+    let v = json!({"input": input, "out": path, "repr": format!("{:?}", p.repr).to_lowercase(),
+        "shape": shape, "events": n_events});
+    if json {
+        writeln!(out, "{v}")?;
+    } else {
+        writeln!(
+            out,
+            "wrote {:?} array of {n_events} events to {}",
+            shape,
+            path.display()
+        )?;
+    }
+    Ok(0)
+}
+
+/// An array for [`write_npy`].
+#[derive(Debug)]
+enum NpyData {
+    U32(Vec<u32>),
+    F32(Vec<f32>),
+}
+
+/// Writes a C-order numpy array (format 1.0, header padded to 64 bytes).
+fn write_npy(path: &Path, shape: &[usize], data: &NpyData) -> anyhow::Result<()> {
+    let descr = match data {
+        NpyData::U32(_) => "<u4",
+        NpyData::F32(_) => "<f4",
+    };
+    let dims: Vec<String> = shape.iter().map(ToString::to_string).collect();
+    let shape_str = if dims.len() == 1 {
+        format!("({},)", dims[0])
+    } else {
+        format!("({})", dims.join(", "))
+    };
+    let mut header =
+        format!("{{'descr': '{descr}', 'fortran_order': False, 'shape': {shape_str}, }}");
+    // magic (6) + version (2) + length (2) + header + '\n' is a multiple of 64.
+    while (10 + header.len() + 1) % 64 != 0 {
+        header.push(' ');
+    }
+    header.push('\n');
+    let mut bytes = Vec::with_capacity(10 + header.len() + shape.iter().product::<usize>() * 4);
+    bytes.extend_from_slice(b"\x93NUMPY\x01\x00");
+    bytes.extend_from_slice(&u16::try_from(header.len())?.to_le_bytes());
+    bytes.extend_from_slice(header.as_bytes());
+    match data {
+        NpyData::U32(v) => v
+            .iter()
+            .for_each(|x| bytes.extend_from_slice(&x.to_le_bytes())),
+        NpyData::F32(v) => v
+            .iter()
+            .for_each(|x| bytes.extend_from_slice(&x.to_le_bytes())),
+    }
+    std::fs::write(path, bytes)?;
+    Ok(())
+}
+
+#[allow(clippy::too_many_arguments)]
+fn filter(
+    input: &Path,
+    output: &Path,
+    baf_us: i64,
+    format: RawFormat,
+    width: Option<u32>,
+    height: Option<u32>,
+    json: bool,
+    out: &mut impl Write,
+) -> anyhow::Result<i32> {
+    let declared = panoptes_codec::open(input)
+        .with_context(|| format!("opening {}", input.display()))?
+        .reader
+        .geometry();
+    let g = geometry_of(input, declared, width, height)?;
+    let sensor = panoptes_repr::Sensor::new(g.width, g.height)
+        .map_err(|e| anyhow::anyhow!("{}: {e}", input.display()))?;
+    let mut baf = panoptes_repr::BackgroundActivityFilter::new(sensor, baf_us)
+        .map_err(|e| anyhow::anyhow!("--baf-us: {e}"))?;
+    let mut writer = panoptes_codec::create(output, output_format(format), g)
+        .with_context(|| format!("creating {}", output.display()))?;
+    let mut kept: Vec<Event> = Vec::with_capacity(CHUNK);
+    let (mut total, mut n_kept) = (0u64, 0u64);
+    for_each_chunk(input, "filtering", |c| {
+        kept.clear();
+        baf.filter(c, &mut kept);
+        total += c.len() as u64;
+        n_kept += kept.len() as u64;
+        writer
+            .write(&kept)
+            .with_context(|| format!("writing {}", output.display()))
+    })?;
+    writer
+        .finish()
+        .with_context(|| format!("finishing {}", output.display()))?;
+    let v = json!({"input": input, "output": output, "events": total, "kept": n_kept,
+        "removed": total - n_kept, "baf_us": baf_us});
+    if json {
+        writeln!(out, "{v}")?;
+    } else {
+        writeln!(
+            out,
+            "kept {n_kept} of {total} events, wrote {}",
+            output.display()
+        )?;
+    }
+    Ok(0)
 }
 
 /// Progress on stderr at most twice a second, only for runs long enough to need it.
@@ -182,24 +487,11 @@ impl Progress {
 }
 
 fn info(file: &Path, json: bool, out: &mut impl Write) -> anyhow::Result<i32> {
-    let mut opened =
-        panoptes_codec::open(file).with_context(|| format!("opening {}", file.display()))?;
     let mut summary = Summary::default();
-    let mut buf: Vec<Event> = Vec::with_capacity(CHUNK);
-    let mut progress = Progress::new("reading", opened.file_len);
-    loop {
-        buf.clear();
-        let n = opened
-            .reader
-            .read(&mut buf, CHUNK)
-            .with_context(|| format!("reading {}", file.display()))?;
-        if n == 0 {
-            break;
-        }
-        summary.add(&buf);
-        progress.update(summary.count, opened.bytes_read());
-    }
-    progress.done();
+    let opened = for_each_chunk(file, "reading", |c| {
+        summary.add(c);
+        Ok(())
+    })?;
     let geometry = opened.reader.geometry();
     let v = json!({
         "format": opened.format,
@@ -232,41 +524,23 @@ fn convert(
     json: bool,
     out: &mut impl Write,
 ) -> anyhow::Result<i32> {
-    let mut opened =
-        panoptes_codec::open(input).with_context(|| format!("opening {}", input.display()))?;
-    let geometry = match (width, height, opened.reader.geometry()) {
-        (Some(width), Some(height), _) => Geometry { width, height },
-        (None, None, Some(g)) => g,
-        (w, h, g) => anyhow::bail!(
-            "{} does not declare its sensor size completely: pass --width and --height (have {:?})",
-            input.display(),
-            (w.or(g.map(|g| g.width)), h.or(g.map(|g| g.height)))
-        ),
-    };
+    let declared = panoptes_codec::open(input)
+        .with_context(|| format!("opening {}", input.display()))?
+        .reader
+        .geometry();
+    let geometry = geometry_of(input, declared, width, height)?;
     let mut writer = panoptes_codec::create(output, output_format(format), geometry)
         .with_context(|| format!("creating {}", output.display()))?;
-    let mut buf: Vec<Event> = Vec::with_capacity(CHUNK);
     let mut count = 0u64;
-    let mut progress = Progress::new("converting", opened.file_len);
-    loop {
-        buf.clear();
-        let n = opened
-            .reader
-            .read(&mut buf, CHUNK)
-            .with_context(|| format!("reading {}", input.display()))?;
-        if n == 0 {
-            break;
-        }
+    for_each_chunk(input, "converting", |c| {
+        count += c.len() as u64;
         writer
-            .write(&buf)
-            .with_context(|| format!("writing {}", output.display()))?;
-        count += n as u64;
-        progress.update(count, opened.bytes_read());
-    }
+            .write(c)
+            .with_context(|| format!("writing {}", output.display()))
+    })?;
     writer
         .finish()
         .with_context(|| format!("finishing {}", output.display()))?;
-    progress.done();
     let v = json!({"input": input, "output": output, "events": count,
         "width": geometry.width, "height": geometry.height});
     if json {

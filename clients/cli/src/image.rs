@@ -169,34 +169,7 @@ pub fn frame_to_image(header: &FrameHeader, data: &[u8]) -> anyhow::Result<Image
                 .copied()
                 .collect(),
         },
-        pixel_format::F32 => {
-            let mut values = Vec::with_capacity(n);
-            for row in rows(data, height, stride, 4 * w)? {
-                values.extend(
-                    row.chunks_exact(4)
-                        .map(|p| f32::from_le_bytes([p[0], p[1], p[2], p[3]])),
-                );
-            }
-            let finite = values.iter().copied().filter(|v| v.is_finite());
-            let (lo, hi) = finite.fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), v| {
-                (lo.min(v), hi.max(v))
-            });
-            let scale = if hi > lo { 255.0 / (hi - lo) } else { 0.0 };
-            Image::Gray8 {
-                width,
-                height,
-                data: values
-                    .iter()
-                    .map(|&v| {
-                        if v.is_finite() {
-                            ((v - lo) * scale).round().clamp(0.0, 255.0) as u8
-                        } else {
-                            0
-                        }
-                    })
-                    .collect(),
-            }
-        }
+        pixel_format::F32 | pixel_format::U16 => planes_to_image(header, data)?,
         pixel_format::YUYV => {
             let mut out = Vec::with_capacity(3 * n);
             for row in rows(data, height, stride, 2 * w)? {
@@ -245,6 +218,93 @@ pub fn frame_to_image(header: &FrameHeader, data: &[u8]) -> anyhow::Result<Image
         ),
     };
     Ok(image)
+}
+
+/// Key colours of the sequential map (dark purple, red, orange, pale yellow): for values
+/// from 0 to the maximum.
+const SEQUENTIAL: [[f32; 3]; 5] = [
+    [0.0, 0.0, 4.0],
+    [87.0, 16.0, 110.0],
+    [188.0, 55.0, 84.0],
+    [249.0, 142.0, 9.0],
+    [252.0, 255.0, 164.0],
+];
+/// Key colours of the diverging map (blue, white, red): for signed values around 0.
+const DIVERGING: [[f32; 3]; 3] = [
+    [33.0, 102.0, 172.0],
+    [247.0, 247.0, 247.0],
+    [178.0, 24.0, 43.0],
+];
+
+/// Piecewise-linear colour map lookup, `u` in [0, 1].
+fn colour(keys: &[[f32; 3]], u: f32) -> [u8; 3] {
+    let u = if u.is_finite() {
+        u.clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    let pos = u * (keys.len() - 1) as f32;
+    let i = (pos as usize).min(keys.len() - 2);
+    let f = pos - i as f32;
+    let mix = |c: usize| (keys[i][c] + (keys[i + 1][c] - keys[i][c]) * f).round() as u8;
+    [mix(0), mix(1), mix(2)]
+}
+
+/// Renders a one- or multi-plane `f32` / `u16` frame (an event representation) as an RGB
+/// image with a colour map, planes side by side: a sequential map from 0 to the maximum for
+/// non-negative data (counts, time surfaces, potentials, rates), a diverging map centred on 0
+/// for signed data (voxel grids). Non-finite values are black.
+pub fn planes_to_image(header: &FrameHeader, data: &[u8]) -> anyhow::Result<Image> {
+    let (w, h) = (header.width as usize, header.height as usize);
+    let planes = header.plane_count() as usize;
+    let bytes = if header.pixel_format == pixel_format::U16 {
+        2
+    } else {
+        4
+    };
+    let stride = header.stride as usize;
+    let plane_len = stride * h;
+    if data.len() < plane_len * planes {
+        bail!(
+            "payload of {} bytes is smaller than {planes} planes of {h} rows of {stride} bytes",
+            data.len()
+        );
+    }
+    let mut values = vec![0f32; planes * w * h];
+    for p in 0..planes {
+        let plane = &data[p * plane_len..(p + 1) * plane_len];
+        for (y, row) in rows(plane, header.height, stride, bytes * w)?.enumerate() {
+            for x in 0..w {
+                let b = &row[x * bytes..];
+                values[(y * planes + p) * w + x] = if bytes == 2 {
+                    f32::from(u16::from_le_bytes([b[0], b[1]]))
+                } else {
+                    f32::from_le_bytes([b[0], b[1], b[2], b[3]])
+                };
+            }
+        }
+    }
+    let (lo, hi) = values
+        .iter()
+        .filter(|v| v.is_finite())
+        .fold((0f32, 0f32), |(lo, hi), &v| (lo.min(v), hi.max(v)));
+    let mut out = Vec::with_capacity(3 * values.len());
+    for &v in &values {
+        let rgb = if !v.is_finite() {
+            [0, 0, 0]
+        } else if lo < 0.0 {
+            let m = lo.abs().max(hi);
+            colour(&DIVERGING, 0.5 + 0.5 * v / m)
+        } else {
+            colour(&SEQUENTIAL, if hi > 0.0 { v / hi } else { 0.0 })
+        };
+        out.extend_from_slice(&rgb);
+    }
+    Ok(Image::Rgb8 {
+        width: (planes * w) as u32,
+        height: h as u32,
+        data: out,
+    })
 }
 
 /// Renders events on a `width` x `height` grey image: background 128, ON 255, OFF 0 (later

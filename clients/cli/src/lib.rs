@@ -119,6 +119,83 @@ pub enum EventsCommand {
         #[arg(long)]
         height: Option<u32>,
     },
+    /// Render the events of a window as an array (`.npy`): histogram (2, H, W) u32 counts
+    /// [OFF, ON]; voxel (bins, H, W) f32; timesurface (2, H, W) f32 [OFF, ON]; accumulator
+    /// (H, W) f32.
+    Render {
+        /// Input file.
+        input: PathBuf,
+        /// The representation.
+        #[arg(long = "repr", value_enum)]
+        repr: ReprKind,
+        /// Output `.npy` file.
+        #[arg(long)]
+        out: PathBuf,
+        /// Window start, microseconds (inclusive; default: the first event).
+        #[arg(long)]
+        start_us: Option<i64>,
+        /// Window end, microseconds (exclusive; default: after the last event). Also the time
+        /// surface's reference time (default: the last event's time).
+        #[arg(long)]
+        end_us: Option<i64>,
+        /// Voxel bins.
+        #[arg(long, default_value_t = 5)]
+        bins: u32,
+        /// Voxel time normalisation: `e2vid` ((bins - 1) * ...) or `tonic` (bins * ...).
+        #[arg(long, default_value = "e2vid")]
+        norm: String,
+        /// Time-surface decay constant, microseconds.
+        #[arg(long, default_value_t = 50_000.0)]
+        tau_us: f64,
+        /// Accumulator decay: `exponential`, `linear`, `step` or `none`.
+        #[arg(long, default_value = "exponential")]
+        decay: String,
+        /// Accumulator decay parameter (tau in us for exponential, slope per us for linear).
+        #[arg(long, default_value_t = 1.0e6)]
+        decay_param: f64,
+        /// Accumulator contribution per event.
+        #[arg(long, default_value_t = 0.15)]
+        contribution: f32,
+        /// Sensor width when the input does not declare it.
+        #[arg(long)]
+        width: Option<u32>,
+        /// Sensor height when the input does not declare it.
+        #[arg(long)]
+        height: Option<u32>,
+    },
+    /// Remove background-activity noise (dv-processing's BackgroundActivityNoiseFilter, event
+    /// for event) and write the kept events; formats follow the extensions.
+    Filter {
+        /// Input file.
+        input: PathBuf,
+        /// Output file.
+        output: PathBuf,
+        /// Support window: an event is kept when a neighbour fired less than this long before.
+        #[arg(long = "baf-us")]
+        baf_us: i64,
+        /// Word format of a `.raw` output.
+        #[arg(long, value_enum, default_value_t = RawFormat::Evt3)]
+        format: RawFormat,
+        /// Sensor width when the input does not declare it.
+        #[arg(long)]
+        width: Option<u32>,
+        /// Sensor height when the input does not declare it.
+        #[arg(long)]
+        height: Option<u32>,
+    },
+}
+
+/// Event representations `panoptes events render` makes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum ReprKind {
+    /// (2, H, W) u32 counts [OFF, ON].
+    Histogram,
+    /// (bins, H, W) f32 voxel grid (Zhu et al. 2019).
+    Voxel,
+    /// (2, H, W) f32 time surface [OFF, ON].
+    Timesurface,
+    /// (H, W) f32 dv-processing accumulator potentials.
+    Accumulator,
 }
 
 /// Word formats of Prophesee RAW output.

@@ -126,18 +126,54 @@ fn converts_packed_formats_with_stride() {
 }
 
 #[test]
-fn normalises_f32() {
+fn colour_maps_planes() {
+    // Non-negative f32: sequential map from 0 (dark) to the maximum (pale yellow); NaN black.
     let vals = [0.0f32, 5.0, 10.0, f32::NAN];
     let bytes: Vec<u8> = vals.iter().flat_map(|v| v.to_le_bytes()).collect();
     let img = frame_to_image(&header(pixel_format::F32, 4, 1, 16), &bytes).unwrap();
+    let Image::Rgb8 {
+        width: 4,
+        height: 1,
+        data,
+    } = img
+    else {
+        panic!("{img:?}")
+    };
+    assert_eq!(&data[0..3], [0, 0, 4]);
+    assert_eq!(&data[6..9], [252, 255, 164]);
+    assert_eq!(&data[9..12], [0, 0, 0]);
+    // Two u16 planes side by side.
+    let mut h = header(pixel_format::U16, 2, 1, 4);
+    h.planes = 2;
+    let bytes: Vec<u8> = [0u16, 1, 2, 4]
+        .iter()
+        .flat_map(|v| v.to_le_bytes())
+        .collect();
+    let img = frame_to_image(&h, &bytes).unwrap();
+    let Image::Rgb8 {
+        width: 4,
+        height: 1,
+        data,
+    } = img
+    else {
+        panic!("{img:?}")
+    };
     assert_eq!(
-        img,
-        Image::Gray8 {
-            width: 4,
-            height: 1,
-            data: vec![0, 128, 255, 0]
-        }
+        &data[9..12],
+        [252, 255, 164],
+        "the maximum is the last cell of plane 1"
     );
+    // Signed data: diverging map, 0 is white.
+    let vals = [-1.0f32, 0.0, 1.0];
+    let bytes: Vec<u8> = vals.iter().flat_map(|v| v.to_le_bytes()).collect();
+    let img = frame_to_image(&header(pixel_format::F32, 3, 1, 12), &bytes).unwrap();
+    let Image::Rgb8 { data, .. } = img else {
+        panic!()
+    };
+    assert_eq!(&data[3..6], [247, 247, 247]);
+    assert_eq!(&data[0..3], [33, 102, 172]);
+    // Too short for the planes it declares.
+    assert!(frame_to_image(&h, &bytes[..6]).is_err());
 }
 
 #[test]

@@ -36,7 +36,7 @@ pub mod time;
 
 pub use error::{ClientError, OpenError, RecvError, Result};
 pub use list::{ServiceInfo, list_services};
-pub use status::{NodeStatus, StatusReport, StreamStatus, fetch_status};
+pub use status::{ActivityStatus, NodeStatus, StatusReport, StreamStatus, fetch_status};
 pub use subscriber::{
     EventSubscriber, Events, EventsRef, FrameRef, FrameSubscriber, Frames, Imu, ImuRef,
     ImuSubscriber, Mux, MuxSource, Raw, RawRef, RawSubscriber, Ready, Received, SeqStats, Status,

@@ -72,6 +72,36 @@ pub struct NodeStatus {
     pub input: Option<String>,
     /// Its output streams.
     pub streams: Vec<StreamStatus>,
+    /// For `activity` plugins: the latest interval's event rate and per-pixel activity.
+    pub activity: Option<ActivityStatus>,
+}
+
+/// Event rate and per-pixel activity over one interval of sensor time (an `activity` plugin).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct ActivityStatus {
+    /// Sensor time covered, microseconds.
+    pub span_us: i64,
+    /// Events in the interval.
+    pub events: u64,
+    /// ON events in the interval.
+    pub on_events: u64,
+    /// Events per second of sensor time.
+    pub rate_ev_s: f64,
+    /// Pixels with at least one event.
+    pub active_pixels: u64,
+    /// Fraction of the sensor's pixels that were active.
+    pub active_fraction: f64,
+    /// Mean rate of the active pixels, events per second.
+    pub mean_active_rate_hz: f64,
+    /// The busiest pixel's rate, events per second.
+    pub max_pixel_rate_hz: f64,
+    /// The busiest pixel's column.
+    pub max_pixel_x: u32,
+    /// The busiest pixel's row.
+    pub max_pixel_y: u32,
+    /// Pixels whose rate is anomalously high.
+    pub hot_pixels: u64,
 }
 
 /// One published stream.

@@ -7,11 +7,16 @@
 
 mod downscale;
 mod event_frame;
+mod repr;
 
 use panoptes_proto::Stream;
 
 pub use downscale::DownscaleConfig;
 pub use event_frame::EventFrameConfig;
+pub use repr::{
+    AccumulatorConfig, ActivityConfig, BafConfig, DecayConfig, HistogramConfig, Schedule,
+    TimeSurfaceConfig, VoxelConfig, VoxelNormConfig,
+};
 
 use crate::parse::{KindMeta, Registered, register};
 use crate::qos::{Qos, QosTable};
@@ -20,6 +25,12 @@ use crate::qos::{Qos, QosTable};
 pub(crate) const PLUGIN_KINDS: &[Registered<PluginKind>] = &[
     register::<DownscaleConfig, PluginKind>(),
     register::<EventFrameConfig, PluginKind>(),
+    register::<HistogramConfig, PluginKind>(),
+    register::<VoxelConfig, PluginKind>(),
+    register::<TimeSurfaceConfig, PluginKind>(),
+    register::<AccumulatorConfig, PluginKind>(),
+    register::<BafConfig, PluginKind>(),
+    register::<ActivityConfig, PluginKind>(),
 ];
 
 /// One `[[plugin]]` table.
@@ -62,6 +73,18 @@ pub enum PluginKind {
     Downscale(DownscaleConfig),
     /// `event-frame`: events in, frames out (an image of the events of each period).
     EventFrame(EventFrameConfig),
+    /// `histogram`: events in, (2, H, W) u16 counts out.
+    Histogram(HistogramConfig),
+    /// `voxel`: events in, (bins, H, W) f32 voxel grids out.
+    Voxel(VoxelConfig),
+    /// `timesurface`: events in, (2, H, W) f32 time surfaces out.
+    TimeSurface(TimeSurfaceConfig),
+    /// `accumulator`: events in, (H, W) f32 potential surfaces out.
+    Accumulator(AccumulatorConfig),
+    /// `baf`: events in, the events the background-activity filter keeps out.
+    Baf(BafConfig),
+    /// `activity`: events in, a per-pixel rate map out, statistics in the status report.
+    Activity(ActivityConfig),
 }
 
 impl PluginKind {
@@ -93,6 +116,12 @@ impl PluginKind {
         match self {
             PluginKind::Downscale(_) => KindMeta::of::<DownscaleConfig>(),
             PluginKind::EventFrame(_) => KindMeta::of::<EventFrameConfig>(),
+            PluginKind::Histogram(_) => KindMeta::of::<HistogramConfig>(),
+            PluginKind::Voxel(_) => KindMeta::of::<VoxelConfig>(),
+            PluginKind::TimeSurface(_) => KindMeta::of::<TimeSurfaceConfig>(),
+            PluginKind::Accumulator(_) => KindMeta::of::<AccumulatorConfig>(),
+            PluginKind::Baf(_) => KindMeta::of::<BafConfig>(),
+            PluginKind::Activity(_) => KindMeta::of::<ActivityConfig>(),
         }
     }
 }

@@ -78,6 +78,7 @@ impl Plugin for Downscale {
             hdr.stride = self.out_w * self.bpp;
             hdr.pixel_format = self.pixel_format;
             hdr.exposure_us = header.exposure_us;
+            hdr.t_end_us = header.t_end_us;
             hdr.dropped_before = header.dropped_before;
         }
         // Dropping the loan on error returns it unsent.

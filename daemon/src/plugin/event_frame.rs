@@ -47,6 +47,8 @@ impl EventFrame {
         hdr.stride = self.width;
         hdr.pixel_format = pixel_format::GRAY8;
         hdr.exposure_us = self.period_us as u32;
+        hdr.t_end_us = t_us;
+        hdr.t_us = t_us - self.period_us;
         loan.payload_mut().copy_from_slice(&self.image);
         loan.send()?;
         self.image.fill(NEUTRAL);

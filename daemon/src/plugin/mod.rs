@@ -6,8 +6,10 @@
 //! plugin writes its results straight into loaned output samples. Stopping a plugin is dropping
 //! it. A plugin that panics is contained and rebuilt by the runtime's supervisor.
 
+pub mod baf;
 pub mod downscale;
 pub mod event_frame;
+pub mod repr;
 
 use panoptes_config::{PluginConfig, PluginKind};
 use panoptes_proto::{Event, EventPacketHeader, FrameHeader, Stream};
@@ -52,15 +54,17 @@ pub trait Plugin: Send {
 
     /// Processes one input sample, publishing zero or more outputs. Must not allocate.
     fn process(&mut self, input: Input<'_>, out: &mut Outputs) -> Result<(), PluginError>;
+
+    /// New activity statistics for the status report, if this plugin makes them.
+    fn take_activity(&mut self) -> Option<panoptes_client::ActivityStatus> {
+        None
+    }
 }
 
 /// The stream a plugin kind consumes.
 #[must_use]
 pub fn input_stream(kind: &PluginKind) -> Stream {
-    match kind {
-        PluginKind::Downscale(_) => Stream::Frames,
-        PluginKind::EventFrame(_) => Stream::Events,
-    }
+    kind.input_stream()
 }
 
 /// Builds the plugin a config entry describes, for an input described by `input`.
@@ -68,5 +72,11 @@ pub fn build(config: &PluginConfig, input: &StreamSpec) -> Result<Box<dyn Plugin
     Ok(match &config.kind {
         PluginKind::Downscale(c) => Box::new(downscale::Downscale::new(c, input)?),
         PluginKind::EventFrame(c) => Box::new(event_frame::EventFrame::new(c, input)?),
+        PluginKind::Histogram(c) => repr::histogram(c, input)?,
+        PluginKind::Voxel(c) => repr::voxel(c, input)?,
+        PluginKind::TimeSurface(c) => repr::timesurface(c, input)?,
+        PluginKind::Accumulator(c) => repr::accumulator(c, input)?,
+        PluginKind::Activity(c) => repr::activity(c, input)?,
+        PluginKind::Baf(c) => Box::new(baf::Baf::new(c, input)?),
     })
 }

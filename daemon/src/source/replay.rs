@@ -150,6 +150,9 @@ impl EventsInput {
     }
 }
 
+/// How far (file time) the AEDAT4 reader reads ahead of the window for a lagging events stream.
+const AEDAT_LOOKAHEAD_US: i64 = 500_000;
+
 /// An AEDAT4 file: events, frames, IMU samples and triggers, each stream in its own queue.
 struct AedatInput {
     reader: Aedat4Reader<BufReader<File>>,
@@ -159,6 +162,8 @@ struct AedatInput {
     triggers: VecDeque<Trigger>,
     /// Latest timestamp read from the file (packets of the streams interleave in time).
     cursor: i64,
+    /// Latest event timestamp read (the events stream may lag the others in the file).
+    events_cursor: i64,
     done: bool,
 }
 
@@ -172,6 +177,9 @@ impl AedatInput {
             Packet::Events { events, .. } => {
                 let t = events.iter().map(|e| e.t).max();
                 self.events.extend(events);
+                if let Some(t) = t {
+                    self.events_cursor = self.events_cursor.max(t);
+                }
                 t
             }
             Packet::Frame { frame, .. } => {
@@ -220,7 +228,14 @@ impl AedatInput {
     }
 
     fn advance(&mut self, until: i64, w: &mut Window) -> Result<bool, CodecError> {
-        while !self.done && self.cursor < until {
+        // Read until every stream reached the window end; the events stream, which writers
+        // often flush later than frames and IMU samples, gets up to AEDAT_LOOKAHEAD_US of
+        // read-ahead, so that its packets still land in their own windows (and an empty events
+        // packet never claims a time whose events are still to come).
+        while !self.done
+            && (self.cursor < until
+                || (self.events_cursor < until && self.cursor < until + AEDAT_LOOKAHEAD_US))
+        {
             self.read_packet()?;
         }
         // An item a stream wrote later in the file than the window end it belongs to plays in
@@ -516,6 +531,7 @@ fn open(path: &Path) -> Result<(Input, Option<Geometry>, Contents), SourceError>
             imu: VecDeque::new(),
             triggers: VecDeque::new(),
             cursor: i64::MIN,
+            events_cursor: i64::MIN,
             done: false,
         };
         return Ok((Input::Aedat(Box::new(input)), geometry, contents));
@@ -880,6 +896,7 @@ fn send_frame(publisher: &mut FramePublisher, f: &Frame, shift: i64) -> Result<(
     hdr.stride = f.width * f.format.bytes_per_pixel() as u32;
     hdr.pixel_format = code;
     hdr.exposure_us = u32::try_from((f.exposure_end - f.exposure_begin).max(0)).unwrap_or(u32::MAX);
+    hdr.t_end_us = hdr.t_us + i64::from(hdr.exposure_us);
     loan.send().map(drop)
 }
 

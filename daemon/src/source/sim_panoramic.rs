@@ -94,6 +94,7 @@ impl Source for SimPanoramic {
             hdr.stride = w * 3;
             hdr.pixel_format = pixel_format::RGB8;
             hdr.exposure_us = 1000;
+            hdr.t_end_us = t_us + 1000;
             if self.test_pattern {
                 hdr.flags |= flags::TEST_PATTERN;
             }

@@ -65,6 +65,7 @@ impl Source for TestFrames {
         {
             let hdr = loan.header_mut();
             hdr.t_us = t_us;
+            hdr.t_end_us = t_us;
             hdr.width = self.width;
             hdr.height = self.height;
             hdr.stride = self.width * self.bpp;

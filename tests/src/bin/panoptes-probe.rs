@@ -44,6 +44,34 @@ struct Args {
     /// For raw: write the concatenated payloads to this file.
     #[arg(long)]
     dump: Option<std::path::PathBuf>,
+    /// For frames: print one JSON line per frame with its header and, for `u16` / `f32`
+    /// frames (event representations), the sum, minimum, maximum and non-zero count of its
+    /// values.
+    #[arg(long)]
+    frames_json: bool,
+}
+
+/// Sum, min, max and non-zero count of a `u16` or `f32` payload.
+fn value_stats(format: u32, data: &[u8]) -> Option<(f64, f64, f64, u64)> {
+    let values: Box<dyn Iterator<Item = f64>> = match format {
+        panoptes_proto::pixel_format::U16 => Box::new(
+            data.chunks_exact(2)
+                .map(|b| f64::from(u16::from_le_bytes([b[0], b[1]]))),
+        ),
+        panoptes_proto::pixel_format::F32 => Box::new(
+            data.chunks_exact(4)
+                .map(|b| f64::from(f32::from_le_bytes([b[0], b[1], b[2], b[3]]))),
+        ),
+        _ => return None,
+    };
+    let mut s = (0.0, f64::INFINITY, f64::NEG_INFINITY, 0u64);
+    for v in values {
+        s.0 += v;
+        s.1 = s.1.min(v);
+        s.2 = s.2.max(v);
+        s.3 += u64::from(v != 0.0);
+    }
+    Some(s)
 }
 
 #[derive(Debug, Default)]
@@ -156,6 +184,20 @@ fn main() -> anyhow::Result<()> {
                         || pattern::check_frame(h.seq, f.data()).is_some())
                 {
                     t.mismatches += 1;
+                }
+                if args.frames_json {
+                    let stats = value_stats(h.pixel_format, f.data());
+                    println!(
+                        "{}",
+                        serde_json::json!({
+                            "seq": h.seq, "t_us": h.t_us, "t_end_us": h.t_end_us,
+                            "planes": h.planes, "pixel_format": h.pixel_format,
+                            "width": h.width, "height": h.height,
+                            "payload_len": h.payload_len,
+                            "sum": stats.map(|s| s.0), "min": stats.map(|s| s.1),
+                            "max": stats.map(|s| s.2), "nonzero": stats.map(|s| s.3),
+                        })
+                    );
                 }
                 t.elements += 1;
                 t.bytes += f.data().len() as u64;

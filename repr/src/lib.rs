@@ -1,0 +1,105 @@
+//! Event representations and noise filtering, shared by the daemon's plugins and
+//! `panoptes events render` / `panoptes events filter`.
+//!
+//! Every type here is built once for a sensor size (all memory is allocated then) and then
+//! fed time-ordered events; rendering writes into a caller-provided slice (in the daemon, a
+//! loaned shared-memory sample), so the steady state allocates nothing.
+//!
+//! | module | what | output layout |
+//! |---|---|---|
+//! | [`histogram`] | event counts per pixel and polarity | (2, H, W) counts, plane 0 OFF, plane 1 ON |
+//! | [`voxel`] | Zhu et al. 2019 voxel grid (rpg_e2vid), bilinear in time | (bins, H, W) f32 |
+//! | [`timesurface`] | exponentially decayed time of the last event per pixel and polarity | (2, H, W) f32 |
+//! | [`accumulator`] | dv-processing's `Accumulator` (defaults: exponential decay) | (H, W) f32 |
+//! | [`baf`] | dv-processing's `BackgroundActivityNoiseFilter` | a subset of the events |
+//! | [`activity`] | event rate and per-pixel activity statistics | numbers |
+//! | [`fastexp`] | the vectorisable `exp` the surfaces use | |
+//!
+//! Events outside the sensor (x >= W or y >= H) are ignored by every representation and
+//! removed by the filter; sensor time must not go backwards (a source restart resets state).
+
+pub mod accumulator;
+pub mod activity;
+pub mod baf;
+pub mod fastexp;
+pub mod histogram;
+pub mod timesurface;
+pub mod voxel;
+
+pub use accumulator::{Accumulator, AccumulatorParams};
+pub use activity::{Activity, ActivityReport};
+pub use baf::BackgroundActivityFilter;
+pub use histogram::Histogram;
+pub use panoptes_proto::Event;
+pub use timesurface::TimeSurface;
+pub use voxel::{VoxelGrid, VoxelNorm};
+
+/// A representation could not be built or rendered.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum ReprError {
+    /// The sensor size is zero or too large.
+    #[error("invalid sensor size {width}x{height}")]
+    Geometry {
+        /// Width in pixels.
+        width: u32,
+        /// Height in pixels.
+        height: u32,
+    },
+    /// A parameter is out of range.
+    #[error("{name}: {reason}")]
+    Parameter {
+        /// The parameter.
+        name: &'static str,
+        /// Why it is refused.
+        reason: String,
+    },
+    /// The output slice does not have the representation's size.
+    #[error("output has {got} elements, the representation needs {need}")]
+    OutputSize {
+        /// Elements needed.
+        need: usize,
+        /// Elements given.
+        got: usize,
+    },
+}
+
+/// A sensor size, checked once.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Sensor {
+    /// Width in pixels.
+    pub width: u32,
+    /// Height in pixels.
+    pub height: u32,
+}
+
+impl Sensor {
+    /// A sensor of `width` x `height` pixels (each 1..=65536).
+    pub fn new(width: u32, height: u32) -> Result<Sensor, ReprError> {
+        if width == 0 || height == 0 || width > 65536 || height > 65536 {
+            return Err(ReprError::Geometry { width, height });
+        }
+        Ok(Sensor { width, height })
+    }
+
+    /// Pixels in one plane.
+    #[must_use]
+    pub fn pixels(self) -> usize {
+        self.width as usize * self.height as usize
+    }
+
+    /// The pixel index of `e`, `None` when it lies outside the sensor.
+    #[inline]
+    #[must_use]
+    pub fn index(self, e: &Event) -> Option<usize> {
+        let (x, y) = (u32::from(e.x), u32::from(e.y));
+        (x < self.width && y < self.height).then(|| y as usize * self.width as usize + x as usize)
+    }
+}
+
+pub(crate) fn check_len(need: usize, got: usize) -> Result<(), ReprError> {
+    if need == got {
+        Ok(())
+    } else {
+        Err(ReprError::OutputSize { need, got })
+    }
+}

@@ -1,0 +1,175 @@
+//! Time surfaces: (2, H, W) f32 [OFF, ON], `exp(-(t_ref - t_last(p, y, x)) / tau)`, 0 where the
+//! pixel never fired with that polarity.
+//!
+//! The state (the last timestamp per pixel and polarity) lives across windows: [`update`]
+//! costs one store per event, [`render`] one [`crate::fastexp::exp`] per cell. Timestamps are
+//! kept as `i32` microseconds relative to a base that moves forward with time, so rendering is
+//! plain 32-bit vector arithmetic (a DAVIS346 surface, 180,000 cells, renders in well under
+//! 0.1 ms); ages saturate at 2^30 us (17.9 minutes), where `exp(-age / tau)` is below 1e-7 for
+//! any `tau` under one minute. Events later than `t_ref` give 1 (their age is taken as 0).
+//!
+//! [`update`]: TimeSurface::update
+//! [`render`]: TimeSurface::render
+
+use crate::fastexp;
+use crate::{Event, ReprError, Sensor, check_len};
+
+/// A cell that never fired.
+const NEVER: i32 = i32::MIN;
+/// Relative times stay within (-RANGE, RANGE]; the base moves when a time passes RANGE.
+const RANGE: i64 = 1 << 30;
+
+/// Latest timestamps per pixel and polarity.
+#[derive(Debug, Clone)]
+pub struct TimeSurface {
+    sensor: Sensor,
+    /// Absolute time of relative time 0, microseconds.
+    base_us: i64,
+    /// Plane 0 OFF, plane 1 ON: time of the last event relative to `base_us`, or [`NEVER`].
+    last: Vec<i32>,
+}
+
+impl TimeSurface {
+    /// A surface for `sensor` where no pixel has fired.
+    #[must_use]
+    pub fn new(sensor: Sensor) -> TimeSurface {
+        TimeSurface {
+            sensor,
+            base_us: 0,
+            last: vec![NEVER; 2 * sensor.pixels()],
+        }
+    }
+
+    /// Elements of a rendered surface: 2 x H x W.
+    #[must_use]
+    pub fn len(&self) -> usize {
+        self.last.len()
+    }
+
+    /// Always false.
+    #[must_use]
+    pub fn is_empty(&self) -> bool {
+        false
+    }
+
+    /// Forgets every event.
+    pub fn reset(&mut self) {
+        self.last.fill(NEVER);
+    }
+
+    /// The time of the last event of polarity `on` at (`x`, `y`), `None` if it never fired
+    /// (ages beyond 2^30 us are saturated).
+    #[must_use]
+    pub fn last_t(&self, on: bool, x: u32, y: u32) -> Option<i64> {
+        if x >= self.sensor.width || y >= self.sensor.height {
+            return None;
+        }
+        let i = usize::from(on) * self.sensor.pixels()
+            + y as usize * self.sensor.width as usize
+            + x as usize;
+        let v = self.last[i];
+        (v != NEVER).then(|| self.base_us + i64::from(v))
+    }
+
+    /// Moves the base so that `t_us` is representable.
+    fn rebase_for(&mut self, t_us: i64) {
+        if t_us - self.base_us <= RANGE && t_us - self.base_us > -RANGE {
+            return;
+        }
+        let new_base = t_us - RANGE / 2;
+        let delta = new_base - self.base_us;
+        for v in &mut self.last {
+            if *v != NEVER {
+                *v = (i64::from(*v) - delta).clamp(-RANGE + 1, RANGE) as i32;
+            }
+        }
+        self.base_us = new_base;
+    }
+
+    /// Records `events` (time-ordered).
+    #[inline]
+    pub fn update(&mut self, events: &[Event]) {
+        let Some(last) = events.last() else {
+            return;
+        };
+        self.rebase_for(last.t);
+        let plane = self.sensor.pixels();
+        let base = self.base_us;
+        for e in events {
+            if let Some(i) = self.sensor.index(e) {
+                self.last[usize::from(e.p != 0) * plane + i] =
+                    (e.t - base).clamp(-RANGE + 1, RANGE) as i32;
+            }
+        }
+    }
+
+    /// Writes the surface at reference time `t_ref_us` with decay constant `tau_us` into `out`.
+    pub fn render(&mut self, t_ref_us: i64, tau_us: f64, out: &mut [f32]) -> Result<(), ReprError> {
+        check_len(self.len(), out.len())?;
+        if !(tau_us > 0.0 && tau_us.is_finite()) {
+            return Err(ReprError::Parameter {
+                name: "tau_us",
+                reason: format!("must be a positive number (got {tau_us})"),
+            });
+        }
+        self.rebase_for(t_ref_us);
+        let t_rel = (t_ref_us - self.base_us) as i32;
+        let k = (-1.0 / tau_us) as f32;
+        for (o, &t) in out.iter_mut().zip(&self.last) {
+            // No overflow: t_rel <= RANGE and t >= -RANGE + 1 unless NEVER (masked below).
+            let age = t_rel.wrapping_sub(t).max(0) as f32;
+            let v = fastexp::exp(age * k);
+            *o = if t == NEVER { 0.0 } else { v };
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn decays_per_polarity_and_zero_where_never() {
+        let mut ts = TimeSurface::new(Sensor::new(2, 1).expect("sensor"));
+        ts.update(&[
+            Event::new(0, 0, 0, 1),
+            Event::new(500, 0, 0, 1),
+            Event::new(900, 1, 0, 0),
+        ]);
+        let mut out = vec![0.0; ts.len()];
+        ts.render(1000, 1000.0, &mut out).expect("render");
+        assert_eq!(out[0], 0.0);
+        assert!((out[1] - (-0.1f32).exp()).abs() < 1e-6);
+        assert!((out[2] - (-0.5f32).exp()).abs() < 1e-6);
+        assert_eq!(out[3], 0.0);
+        // Later than t_ref counts as age 0.
+        ts.render(400, 1000.0, &mut out).expect("render");
+        assert_eq!(out[2], 1.0);
+        assert!(ts.render(400, 0.0, &mut out).is_err());
+        assert_eq!(ts.last_t(true, 0, 0), Some(500));
+        assert_eq!(ts.last_t(false, 0, 0), None);
+        ts.reset();
+        ts.render(400, 10.0, &mut out).expect("render");
+        assert!(out.iter().all(|&v| v == 0.0));
+    }
+
+    #[test]
+    fn epoch_timestamps_and_rebasing_keep_exact_ages() {
+        let t0 = 1_589_163_147_368_868i64; // a DAVIS epoch timestamp
+        let mut ts = TimeSurface::new(Sensor::new(2, 1).expect("sensor"));
+        ts.update(&[Event::new(t0, 0, 0, 1)]);
+        let later = t0 + 3 * RANGE + 12_345;
+        ts.update(&[Event::new(later, 1, 0, 1)]);
+        assert_eq!(ts.last_t(true, 1, 0), Some(later));
+        // The old event's age saturates (far beyond any useful tau).
+        let mut out = vec![0.0; ts.len()];
+        ts.render(later + 1000, 1000.0, &mut out).expect("render");
+        assert!((out[3] - (-1.0f32).exp()).abs() < 1e-6);
+        assert_eq!(out[2], 0.0);
+        // Rendering far in the future without new events rebases too.
+        ts.render(later + 5 * RANGE, 1e12, &mut out)
+            .expect("render");
+        assert!(out[3] > 0.99 && out[3] < 1.0);
+    }
+}

@@ -1,0 +1,16 @@
+#!/usr/bin/env bash
+# Representation and filter speed, ours and the peers', in the same run, pinned to CPU 0.
+# Needs the peers' virtualenv (.ci/run makes it in target/peers-venv) or PANOPTES_PEERS_PYTHON.
+# Output: one JSON line per measurement (see BENCHMARKS.md, "Event representations").
+set -euo pipefail
+cd "$(dirname "$0")/../.."
+PY="${PANOPTES_PEERS_PYTHON:-target/peers-venv/bin/python}"
+FIX="${PANOPTES_FIXTURES:-$(cd .. && pwd)/shared/fixtures}"
+TARGET="${CARGO_TARGET_DIR:-target}"
+cargo build --release -q -p panoptes-repr --example repr_speed
+for round in 1 2; do
+    echo "# round $round" >&2
+    taskset -c 0 "$TARGET/release/examples/repr_speed" "$FIX/events/moving_edges.npy"
+    taskset -c 0 "$PY" tests/peers/bench_repr.py "$FIX/events/moving_edges.npy" \
+        "$FIX/events/moving_edges_dv.aedat4" 5
+done
