@@ -31,6 +31,12 @@ pub fn run(cli: &Cli) -> anyhow::Result<i32> {
         // Offline: no iceoryx2 node.
         return crate::events::run(command, cli.json, &mut std::io::stdout().lock());
     }
+    if matches!(cli.command, Command::Devices) {
+        return crate::devices::run(cli.json, &mut std::io::stdout().lock());
+    }
+    if matches!(cli.command, Command::Optics { .. } | Command::Dewarp { .. }) {
+        return crate::optics::run(&cli.command, cli.json, &mut std::io::stdout().lock());
+    }
     let node = ipc::node("panoptes-cli")?;
     let mut out = std::io::stdout().lock();
     match &cli.command {
@@ -76,7 +82,12 @@ pub fn run(cli: &Cli) -> anyhow::Result<i32> {
             timeout,
             &mut out,
         ),
-        Command::Events { .. } => unreachable!("handled above"),
+        Command::Events { .. }
+        | Command::Optics { .. }
+        | Command::Dewarp { .. }
+        | Command::Devices => {
+            unreachable!("handled above")
+        }
     }
 }
 

@@ -9,6 +9,7 @@ use anyhow::Context as _;
 use panoptes_codec::{Event, Geometry, Summary};
 use serde_json::json;
 
+use crate::npy::NpyData;
 use crate::{EventsCommand, RawFormat, ReprKind};
 
 fn output_format(format: RawFormat) -> panoptes_codec::OutputFormat {
@@ -278,7 +279,7 @@ fn render(
             (vec![2, h, w], NpyData::U32(counts))
         }
         ReprKind::Voxel => {
-            let grid = panoptes_repr::VoxelGrid::new(sensor, p.bins, p.norm)?;
+            let mut grid = panoptes_repr::VoxelGrid::new(sensor, p.bins, p.norm)?;
             // Pass 1: the window's first and last event times.
             for_each_chunk(input, "scanning", |c| {
                 let win = in_window(c, p.start_us, p.end_us);
@@ -289,13 +290,16 @@ fn render(
                 Ok(())
             })?;
             let mut values = vec![0f32; grid.len()];
+            grid.begin();
             if let Some((t_first, t_last)) = first_last {
                 for_each_chunk(input, "rendering", |c| {
                     let win = in_window(c, p.start_us, p.end_us);
                     n_events += win.len() as u64;
-                    Ok(grid.accumulate(win, t_first, t_last, &mut values)?)
+                    grid.add(win, t_first, t_last);
+                    Ok(())
                 })?;
             }
+            grid.finish(&mut values)?;
             (vec![p.bins as usize, h, w], NpyData::F32(values))
         }
         ReprKind::Timesurface => {
@@ -332,7 +336,7 @@ fn render(
             (vec![h, w], NpyData::F32(values))
         }
     };
-    write_npy(path, &shape, &array).with_context(|| format!("writing {}", path.display()))?;
+    crate::npy::write(path, &shape, &array)?;
     let v = json!({"input": input, "out": path, "repr": format!("{:?}", p.repr).to_lowercase(),
         "shape": shape, "events": n_events});
     if json {
@@ -346,48 +350,6 @@ fn render(
         )?;
     }
     Ok(0)
-}
-
-/// An array for [`write_npy`].
-#[derive(Debug)]
-enum NpyData {
-    U32(Vec<u32>),
-    F32(Vec<f32>),
-}
-
-/// Writes a C-order numpy array (format 1.0, header padded to 64 bytes).
-fn write_npy(path: &Path, shape: &[usize], data: &NpyData) -> anyhow::Result<()> {
-    let descr = match data {
-        NpyData::U32(_) => "<u4",
-        NpyData::F32(_) => "<f4",
-    };
-    let dims: Vec<String> = shape.iter().map(ToString::to_string).collect();
-    let shape_str = if dims.len() == 1 {
-        format!("({},)", dims[0])
-    } else {
-        format!("({})", dims.join(", "))
-    };
-    let mut header =
-        format!("{{'descr': '{descr}', 'fortran_order': False, 'shape': {shape_str}, }}");
-    // magic (6) + version (2) + length (2) + header + '\n' is a multiple of 64.
-    while (10 + header.len() + 1) % 64 != 0 {
-        header.push(' ');
-    }
-    header.push('\n');
-    let mut bytes = Vec::with_capacity(10 + header.len() + shape.iter().product::<usize>() * 4);
-    bytes.extend_from_slice(b"\x93NUMPY\x01\x00");
-    bytes.extend_from_slice(&u16::try_from(header.len())?.to_le_bytes());
-    bytes.extend_from_slice(header.as_bytes());
-    match data {
-        NpyData::U32(v) => v
-            .iter()
-            .for_each(|x| bytes.extend_from_slice(&x.to_le_bytes())),
-        NpyData::F32(v) => v
-            .iter()
-            .for_each(|x| bytes.extend_from_slice(&x.to_le_bytes())),
-    }
-    std::fs::write(path, bytes)?;
-    Ok(())
 }
 
 #[allow(clippy::too_many_arguments)]

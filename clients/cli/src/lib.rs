@@ -10,12 +10,16 @@
 //! ```
 
 pub mod commands;
+pub mod devices;
 pub mod events;
 pub mod image;
+pub mod npy;
+pub mod optics;
 
 use std::path::PathBuf;
 
 use clap::{Parser, Subcommand};
+use panoptes_optics::View;
 
 /// Command-line client of the panoptes daemon.
 #[derive(Debug, Parser)]
@@ -37,6 +41,10 @@ pub struct Cli {
 pub enum Command {
     /// List the panoptes services of the domain.
     List,
+    /// List the cameras attached to this machine: USB event and panoramic cameras panoptes
+    /// drives (by vendor and product id) and video4linux devices (no daemon needed). An empty
+    /// list when there are none or the machine has no USB.
+    Devices,
     /// Show the daemon's status: sources, plugins, rates, drops, subscribers.
     Status,
     /// Print received headers.
@@ -92,6 +100,80 @@ pub enum Command {
         /// What to do.
         #[command(subcommand)]
         command: EventsCommand,
+    },
+    /// Camera models offline: lookup maps for views, projection of points (no daemon needed).
+    Optics {
+        /// What to do.
+        #[command(subcommand)]
+        command: OpticsCommand,
+    },
+    /// Unwarp a PNG/JPEG/PPM/PGM image into a view (no daemon needed). The output format
+    /// follows the extension (`.png`, `.jpg`/`.jpeg`, `.ppm`/`.pgm`); grey input stays grey,
+    /// RGBA keeps its alpha (except in JPEG).
+    Dewarp {
+        /// Calibration file (own TOML, Kalibr YAML, Basalt JSON, OpenCV YAML/JSON, OCamCalib txt).
+        #[arg(long)]
+        calib: PathBuf,
+        /// The view: `pinhole:fx=..,fy=..,cx=..,cy=..,width=..,height=..[,yaw=..,pitch=..,roll=..]`
+        /// (degrees) or `equirect:width=..,height=..`, in the calibration's reference frame.
+        #[arg(long)]
+        view: View,
+        /// Input image; its size must be the calibration's resolution.
+        #[arg(long = "in", value_name = "IMG")]
+        input: PathBuf,
+        /// Output image.
+        #[arg(long, value_name = "IMG")]
+        out: PathBuf,
+        /// Camera of a multi-camera calibration (default: the first).
+        #[arg(long)]
+        camera: Option<String>,
+        /// JPEG output quality (1..=100).
+        #[arg(long, default_value_t = 90, value_parser = clap::value_parser!(u8).range(1..=100))]
+        quality: u8,
+        /// Border colour where nothing maps, `R,G,B[,A]` (default black, transparent for RGBA).
+        #[arg(long)]
+        border: Option<String>,
+    },
+}
+
+/// `panoptes optics ...`.
+#[derive(Debug, Subcommand)]
+pub enum OpticsCommand {
+    /// Write the lookup map of a view: float32 (H, W, 2) `.npy`, for each output pixel the
+    /// (x, y) source pixel (OpenCV convention, pixel centres at integers), NaN where nothing maps.
+    Map {
+        /// Calibration file.
+        #[arg(long)]
+        calib: PathBuf,
+        /// The view (see `panoptes dewarp --help`).
+        #[arg(long)]
+        view: View,
+        /// Output `.npy` file.
+        #[arg(long)]
+        out: PathBuf,
+        /// Camera of a multi-camera calibration (default: the first).
+        #[arg(long)]
+        camera: Option<String>,
+        /// Keep sources that fall off the sensor (as cv2.fisheye.initUndistortRectifyMap does);
+        /// by default they are NaN.
+        #[arg(long)]
+        no_clip: bool,
+    },
+    /// Project camera-frame points: (N, 3) float64 or float32 `.npy` in, (N, 2) float64 pixels
+    /// out, NaN where a point is not visible.
+    Project {
+        /// Calibration file.
+        #[arg(long)]
+        calib: PathBuf,
+        /// Input `.npy`, shape (N, 3), camera frame (x right, y down, z forward).
+        #[arg(long)]
+        points: PathBuf,
+        /// Output `.npy`, shape (N, 2).
+        #[arg(long)]
+        out: PathBuf,
+        /// Camera of a multi-camera calibration (default: the first).
+        #[arg(long)]
+        camera: Option<String>,
     },
 }
 
