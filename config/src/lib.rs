@@ -63,8 +63,9 @@ use std::path::Path;
 pub use daemon::DaemonConfig;
 pub use error::{ConfigError, ErrorKind};
 pub use plugin::{
-    AccumulatorConfig, ActivityConfig, BafConfig, DecayConfig, DownscaleConfig, EventFrameConfig,
-    HistogramConfig, PluginConfig, PluginKind, Schedule, TimeSurfaceConfig, VoxelConfig,
+    AccumulatorConfig, ActivityConfig, BafConfig, DecayConfig, DewarpConfig, DownscaleConfig,
+    DualFisheyeConfig, EquirectConfig, EventFrameConfig, Half, HistogramConfig, PluginConfig,
+    PluginKind, SIM_CALIB, Schedule, TimeSurfaceConfig, ViewSpec, ViewTable, VoxelConfig,
     VoxelNormConfig,
 };
 pub use qos::{Overflow, Qos, QosConfig, QosTable};

@@ -347,6 +347,15 @@ pub(crate) fn parse(text: &str, origin: &str) -> Result<Config, Vec<ConfigError>
 
     graph::check(&mut parser, &nodes);
 
+    // Relative file names in plugin tables (calibrations) are taken from the file's directory.
+    if origin != crate::BUILTIN_ORIGIN
+        && let Some(base) = std::path::Path::new(origin).parent()
+    {
+        for plugin in &mut plugins {
+            plugin.kind.resolve_paths(base);
+        }
+    }
+
     if parser.errors.is_empty() && complete {
         Ok(Config {
             daemon,

@@ -207,7 +207,7 @@ const INVALID: &[(&str, &str)] = &[
     ),
     (
         "[[plugin]]\nname = \"x\"\nkind = \"sim-events\"\ninput = \"y\"\n",
-        "test.toml:3:8: plugin[0].kind: unknown plugin kind `sim-events` (`sim-events` is a source kind: declare it under [[source]]); known plugin kinds: downscale, event-frame, histogram, voxel, timesurface, accumulator, baf, activity",
+        "test.toml:3:8: plugin[0].kind: unknown plugin kind `sim-events` (`sim-events` is a source kind: declare it under [[source]]); known plugin kinds: downscale, event-frame, histogram, voxel, timesurface, accumulator, baf, activity, dewarp, equirect, dual-fisheye",
     ),
     // QoS.
     (
@@ -363,6 +363,99 @@ const INVALID: &[(&str, &str)] = &[
     (
         "[[source]]\nname = \"dvs\"\nkind = \"sim-events\"\n[[plugin]]\nname = \"r\"\ninput = \"dvs\"\nkind = \"timesurface\"\nevery_events = 20000000\n",
         "test.toml:8:16: plugin[0].every_events: must be between 1 and 16777216 (got 20000000)",
+    ),
+    // Fisheye plugins.
+    (
+        "[[source]]\nname = \"pano\"\nkind = \"sim-panoramic\"\n[[plugin]]\nname = \"p\"\ninput = \"pano\"\nkind = \"dewarp\"\ncalib = \"\"\n",
+        "test.toml:8:9: plugin[0].calib: must name a calibration file or \"sim\" (the sim-panoramic lenses)",
+    ),
+    (
+        "[[source]]\nname = \"pano\"\nkind = \"sim-panoramic\"\n[[plugin]]\nname = \"p\"\ninput = \"pano\"\nkind = \"dewarp\"\nfov_deg = 30.0\n",
+        "test.toml:8:11: plugin[0].fov_deg: must be between 90 and 360 (got 30)",
+    ),
+    (
+        "[[source]]\nname = \"pano\"\nkind = \"sim-panoramic\"\n[[plugin]]\nname = \"p\"\ninput = \"pano\"\nkind = \"dewarp\"\nthreads = 0\n",
+        "test.toml:8:11: plugin[0].threads: must be between 1 and 16 (got 0)",
+    ),
+    (
+        "[[source]]\nname = \"pano\"\nkind = \"sim-panoramic\"\n[[plugin]]\nname = \"p\"\ninput = \"pano\"\nkind = \"dewarp\"\nhalf = \"top\"\n",
+        "test.toml:8:8: plugin[0].half: unknown variant `top`, expected one of `auto`, `full`, `left`, `right`",
+    ),
+    (
+        "[[source]]\nname = \"pano\"\nkind = \"sim-panoramic\"\n[[plugin]]\nname = \"p\"\ninput = \"pano\"\nkind = \"dewarp\"\nviews = []\n",
+        "test.toml:8:9: plugin[0].views: give at least one view",
+    ),
+    (
+        "[[source]]\nname = \"pano\"\nkind = \"sim-panoramic\"\n[[plugin]]\nname = \"p\"\ninput = \"pano\"\nkind = \"dewarp\"\nviews = [\"pinhole:fx=100,width=64\"]\n",
+        "test.toml:8:9: plugin[0].views: view 0: pinhole: missing key `height`",
+    ),
+    (
+        "[[source]]\nname = \"pano\"\nkind = \"sim-panoramic\"\n[[plugin]]\nname = \"p\"\ninput = \"pano\"\nkind = \"dewarp\"\nviews = [\"equirect:width=64,height=32\"]\n",
+        "test.toml:8:9: plugin[0].views: view 0: dewarp views are pinhole views (use kind = \"equirect\" for a panorama)",
+    ),
+    (
+        "[[source]]\nname = \"pano\"\nkind = \"sim-panoramic\"\n[[plugin]]\nname = \"p\"\ninput = \"pano\"\nkind = \"dewarp\"\nviews = [{ fov = 200.0 }]\n",
+        "test.toml:8:9: plugin[0].views: view 0: fov must be between 1 and 179 (got 200)",
+    ),
+    (
+        "[[source]]\nname = \"pano\"\nkind = \"sim-panoramic\"\n[[plugin]]\nname = \"p\"\ninput = \"pano\"\nkind = \"dewarp\"\nviews = [{ hfov = 90.0 }]\n",
+        "test.toml:8:10: plugin[0].views: view table: unknown field `hfov`, expected one of `yaw`, `pitch`, `roll`, `fov`, `width`, `height`",
+    ),
+    (
+        "[[source]]\nname = \"pano\"\nkind = \"sim-panoramic\"\n[[plugin]]\nname = \"p\"\ninput = \"pano\"\nkind = \"dewarp\"\nviews = [3]\n",
+        "test.toml:8:10: plugin[0].views: invalid type: integer `3`, expected a view string (\"pinhole:...\") or a table { yaw, pitch, roll, fov, width, height }",
+    ),
+    (
+        "[[source]]\nname = \"pano\"\nkind = \"sim-panoramic\"\n[[plugin]]\nname = \"p\"\ninput = \"pano\"\nkind = \"dewarp\"\nviews = [{ width = 640, height = 480 }, \"pinhole:fx=300,width=320,height=240\"]\n",
+        "test.toml:8:9: plugin[0].views: view 1 is 320x240, view 0 640x480: the views of one output are planes of one frame and need one size",
+    ),
+    (
+        "[[source]]\nname = \"pano\"\nkind = \"sim-panoramic\"\n[[plugin]]\nname = \"p\"\ninput = \"pano\"\nkind = \"dewarp\"\ncamera = 1\n",
+        "test.toml:8:10: plugin[0].camera: invalid type: integer `1`, expected a string",
+    ),
+    (
+        "[[source]]\nname = \"pano\"\nkind = \"sim-panoramic\"\n[[plugin]]\nname = \"p\"\ninput = \"pano\"\nkind = \"equirect\"\nwidth = 1\n",
+        "test.toml:8:9: plugin[0].width: must be between 2 and 16384 (got 1)",
+    ),
+    (
+        "[[source]]\nname = \"pano\"\nkind = \"sim-panoramic\"\n[[plugin]]\nname = \"p\"\ninput = \"pano\"\nkind = \"equirect\"\nheight = 9000\n",
+        "test.toml:8:10: plugin[0].height: must be between 1 and 8192 (got 9000)",
+    ),
+    (
+        "[[source]]\nname = \"pano\"\nkind = \"sim-panoramic\"\n[[plugin]]\nname = \"p\"\ninput = \"pano\"\nkind = \"equirect\"\nwidth = 16384\nheight = 8192\n",
+        "test.toml:8:9: plugin[0].width: a 16384x8192 panorama is 536870912 bytes, more than the 268435456 allowed",
+    ),
+    (
+        "[[source]]\nname = \"pano\"\nkind = \"sim-panoramic\"\n[[plugin]]\nname = \"p\"\ninput = \"pano\"\nkind = \"equirect\"\nyaw = nan\n",
+        "test.toml:8:7: plugin[0].yaw: must be a finite number",
+    ),
+    (
+        "[[source]]\nname = \"pano\"\nkind = \"sim-panoramic\"\n[[plugin]]\nname = \"p\"\ninput = \"pano\"\nkind = \"equirect\"\nviews = []\n",
+        "test.toml:8:1: plugin[0].views: unknown key `views`; expected one of: name, kind, enabled, input, qos, calib, fov_deg, camera, half, width, height, yaw, pitch, roll, threads",
+    ),
+    (
+        "[[source]]\nname = \"pano\"\nkind = \"sim-panoramic\"\n[[plugin]]\nname = \"p\"\ninput = \"pano\"\nkind = \"dual-fisheye\"\ncameras = [\"front\"]\n",
+        "test.toml:8:11: plugin[0].cameras: name two cameras (left half, right half) or none for the calibration's first two (got 1)",
+    ),
+    (
+        "[[source]]\nname = \"pano\"\nkind = \"sim-panoramic\"\n[[plugin]]\nname = \"p\"\ninput = \"pano\"\nkind = \"dual-fisheye\"\nblend_deg = -1.0\n",
+        "test.toml:8:13: plugin[0].blend_deg: must be between 0 and 180 (got -1)",
+    ),
+    (
+        "[[source]]\nname = \"pano\"\nkind = \"sim-panoramic\"\n[[plugin]]\nname = \"p\"\ninput = \"pano\"\nkind = \"dual-fisheye\"\ngain_smoothing = 1.0\n",
+        "test.toml:8:18: plugin[0].gain_smoothing: must be between 0 and 0.999 (got 1)",
+    ),
+    (
+        "[[source]]\nname = \"pano\"\nkind = \"sim-panoramic\"\n[[plugin]]\nname = \"p\"\ninput = \"pano\"\nkind = \"dual-fisheye\"\ngain_max = 0.5\n",
+        "test.toml:8:12: plugin[0].gain_max: must be between 1 and 4 (got 0.5)",
+    ),
+    (
+        "[[source]]\nname = \"pano\"\nkind = \"sim-panoramic\"\n[[plugin]]\nname = \"p\"\ninput = \"pano\"\nkind = \"dual-fisheye\"\ngain = 1\n",
+        "test.toml:8:8: plugin[0].gain: invalid type: integer `1`, expected a boolean",
+    ),
+    (
+        "[[source]]\nname = \"pano\"\nkind = \"sim-panoramic\"\n[[plugin]]\nname = \"p\"\ninput = \"pano\"\nkind = \"dual-fisheye\"\ncamera = \"front\"\n",
+        "test.toml:8:1: plugin[0].camera: unknown key `camera`; expected one of: name, kind, enabled, input, qos, calib, fov_deg, cameras, width, height, yaw, pitch, roll, blend_deg, gain, gain_smoothing, gain_max, threads",
     ),
 ];
 
@@ -567,7 +660,10 @@ fn registries_are_consistent() {
             "timesurface",
             "accumulator",
             "baf",
-            "activity"
+            "activity",
+            "dewarp",
+            "equirect",
+            "dual-fisheye"
         ]
     );
 }

@@ -130,6 +130,29 @@ input = "dvs"
 period_us = 2000
 
 [[plugin]]
+name = "pano-views"
+kind = "dewarp"
+input = "pano"
+calib = "sim"
+views = ["pinhole:fx=40,width=64,height=48", "pinhole:fx=40,width=64,height=48,yaw=60"]
+
+[[plugin]]
+name = "pano-front"
+kind = "equirect"
+input = "pano"
+calib = "sim"
+width = 128
+height = 64
+
+[[plugin]]
+name = "pano-360"
+kind = "dual-fisheye"
+input = "pano"
+calib = "sim"
+width = 128
+height = 64
+
+[[plugin]]
 name = "dvs-hist"
 kind = "histogram"
 input = "dvs"

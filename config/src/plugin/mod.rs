@@ -7,12 +7,16 @@
 
 mod downscale;
 mod event_frame;
+mod lens;
 mod repr;
 
 use panoptes_proto::Stream;
 
 pub use downscale::DownscaleConfig;
 pub use event_frame::EventFrameConfig;
+pub use lens::{
+    DewarpConfig, DualFisheyeConfig, EquirectConfig, Half, SIM_CALIB, ViewSpec, ViewTable,
+};
 pub use repr::{
     AccumulatorConfig, ActivityConfig, BafConfig, DecayConfig, HistogramConfig, Schedule,
     TimeSurfaceConfig, VoxelConfig, VoxelNormConfig,
@@ -31,6 +35,9 @@ pub(crate) const PLUGIN_KINDS: &[Registered<PluginKind>] = &[
     register::<AccumulatorConfig, PluginKind>(),
     register::<BafConfig, PluginKind>(),
     register::<ActivityConfig, PluginKind>(),
+    register::<DewarpConfig, PluginKind>(),
+    register::<EquirectConfig, PluginKind>(),
+    register::<DualFisheyeConfig, PluginKind>(),
 ];
 
 /// One `[[plugin]]` table.
@@ -85,6 +92,12 @@ pub enum PluginKind {
     Baf(BafConfig),
     /// `activity`: events in, a per-pixel rate map out, statistics in the status report.
     Activity(ActivityConfig),
+    /// `dewarp`: fisheye frames in, one plane per virtual pinhole view out.
+    Dewarp(DewarpConfig),
+    /// `equirect`: fisheye frames in, an equirectangular panorama out.
+    Equirect(EquirectConfig),
+    /// `dual-fisheye`: side-by-side dual-fisheye frames in, a stitched panorama out.
+    DualFisheye(DualFisheyeConfig),
 }
 
 impl PluginKind {
@@ -112,6 +125,18 @@ impl PluginKind {
         PLUGIN_KINDS.iter().map(|r| r.meta.kind)
     }
 
+    /// Takes relative file names (a fisheye plugin's `calib`) from `base`, the config file's
+    /// directory.
+    pub(crate) fn resolve_paths(&mut self, base: &std::path::Path) {
+        let calib = match self {
+            PluginKind::Dewarp(c) => &mut c.calib,
+            PluginKind::Equirect(c) => &mut c.calib,
+            PluginKind::DualFisheye(c) => &mut c.calib,
+            _ => return,
+        };
+        lens::resolve(calib, base);
+    }
+
     fn meta(&self) -> KindMeta {
         match self {
             PluginKind::Downscale(_) => KindMeta::of::<DownscaleConfig>(),
@@ -122,6 +147,9 @@ impl PluginKind {
             PluginKind::Accumulator(_) => KindMeta::of::<AccumulatorConfig>(),
             PluginKind::Baf(_) => KindMeta::of::<BafConfig>(),
             PluginKind::Activity(_) => KindMeta::of::<ActivityConfig>(),
+            PluginKind::Dewarp(_) => KindMeta::of::<DewarpConfig>(),
+            PluginKind::Equirect(_) => KindMeta::of::<EquirectConfig>(),
+            PluginKind::DualFisheye(_) => KindMeta::of::<DualFisheyeConfig>(),
         }
     }
 }

@@ -7,8 +7,11 @@
 //! it. A plugin that panics is contained and rebuilt by the runtime's supervisor.
 
 pub mod baf;
+pub mod dewarp;
 pub mod downscale;
+pub mod dual_fisheye;
 pub mod event_frame;
+pub mod lens;
 pub mod repr;
 
 use panoptes_config::{PluginConfig, PluginKind};
@@ -78,5 +81,8 @@ pub fn build(config: &PluginConfig, input: &StreamSpec) -> Result<Box<dyn Plugin
         PluginKind::Accumulator(c) => repr::accumulator(c, input)?,
         PluginKind::Activity(c) => repr::activity(c, input)?,
         PluginKind::Baf(c) => Box::new(baf::Baf::new(c, input)?),
+        PluginKind::Dewarp(c) => Box::new(dewarp::LensRemap::dewarp(c, input)?),
+        PluginKind::Equirect(c) => Box::new(dewarp::LensRemap::equirect(c, input)?),
+        PluginKind::DualFisheye(c) => Box::new(dual_fisheye::Stitcher::new(c, input)?),
     })
 }

@@ -41,7 +41,8 @@ struct Args {
     /// For raw: keep receiving until this many payload bytes arrived.
     #[arg(long)]
     until_bytes: Option<u64>,
-    /// For raw: write the concatenated payloads to this file.
+    /// For raw: write the concatenated payloads to this file. For frames: write the last
+    /// frame's payload (its `t_us` is `last_t_us` in the summary).
     #[arg(long)]
     dump: Option<std::path::PathBuf>,
     /// For frames: print one JSON line per frame with its header and, for `u16` / `f32`
@@ -93,6 +94,8 @@ struct Tally {
     /// Element timestamps that went backwards (imu, triggers).
     unordered: u64,
     last_t: Option<i64>,
+    /// `t_us` of the last frame.
+    last_frame_t_us: Option<i64>,
 }
 
 impl Tally {
@@ -199,6 +202,12 @@ fn main() -> anyhow::Result<()> {
                         })
                     );
                 }
+                if let Some(path) = &args.dump {
+                    let len = (h.payload_len as usize).min(f.data().len());
+                    std::fs::write(path, &f.data()[..len])
+                        .with_context(|| format!("{}", path.display()))?;
+                }
+                t.last_frame_t_us = Some(h.t_us);
                 t.elements += 1;
                 t.bytes += f.data().len() as u64;
                 t.geometry = Some((h.width, h.height));
@@ -308,6 +317,7 @@ fn main() -> anyhow::Result<()> {
             "pixel_format": t.pixel_format.map(panoptes_proto::pixel_format::name),
             "raw_format": t.raw_format.map(panoptes_proto::raw_format::name),
             "unordered": t.unordered,
+            "last_t_us": t.last_frame_t_us,
         })
     );
     if let Some(n) = until_elements {

@@ -1,0 +1,341 @@
+//! `dewarp` (one fisheye lens to one or more virtual pinhole views, one plane each) and
+//! `equirect` (one fisheye lens to an equirectangular panorama): lookup tables built once in
+//! the constructor, each frame remapped straight into the loaned output.
+
+use panoptes_config::{DewarpConfig, EquirectConfig};
+use panoptes_optics::View;
+use panoptes_optics::nalgebra::Rotation3;
+use panoptes_optics::view_rotation;
+use panoptes_proto::{FrameHeader, Stream};
+use panoptes_remap::{Lut, Remapper};
+use tracing::info;
+
+use super::lens::{self, Formats};
+use super::{Input, Plugin, PluginError};
+use crate::publish::StreamSpec;
+use crate::source::Outputs;
+
+/// One lens remapped through one or more tables of one output size.
+#[derive(Debug)]
+pub struct LensRemap {
+    luts: Vec<Lut>,
+    remapper: Remapper,
+    formats: Formats,
+    in_w: u32,
+    in_h: u32,
+    out_w: u32,
+    out_h: u32,
+}
+
+impl LensRemap {
+    /// A `dewarp` plugin for frames like `input`.
+    pub fn dewarp(c: &DewarpConfig, input: &StreamSpec) -> Result<Self, PluginError> {
+        let views = c.parsed_views().map_err(PluginError::Input)?;
+        Self::build(
+            "dewarp",
+            (&c.calib, c.fov_deg, &c.camera, c.half),
+            &views,
+            &Rotation3::identity(),
+            c.threads,
+            input,
+        )
+    }
+
+    /// An `equirect` plugin for frames like `input`.
+    pub fn equirect(c: &EquirectConfig, input: &StreamSpec) -> Result<Self, PluginError> {
+        let view = View::Equirect {
+            width: c.width,
+            height: c.height,
+        };
+        Self::build(
+            "equirect",
+            (&c.calib, c.fov_deg, &c.camera, c.half),
+            &[view],
+            &view_rotation(c.yaw, c.pitch, c.roll),
+            c.threads,
+            input,
+        )
+    }
+
+    fn build(
+        kind: &str,
+        (calib, fov_deg, camera, half): (&str, Option<f64>, &str, panoptes_config::Half),
+        views: &[View],
+        ref_from_view: &Rotation3<f64>,
+        threads: u32,
+        input: &StreamSpec,
+    ) -> Result<Self, PluginError> {
+        let formats = Formats::of(input.pixel_format, kind)?;
+        let cal = lens::calibration(calib, fov_deg, input)?;
+        let lens = lens::select(&cal, camera, half, input)?;
+        let Some(first) = views.first() else {
+            return Err(PluginError::Input("no views".into()));
+        };
+        let (out_w, out_h) = (first.width(), first.height());
+        let started = std::time::Instant::now();
+        let mut luts = Vec::with_capacity(views.len());
+        for view in views {
+            if (view.width(), view.height()) != (out_w, out_h) {
+                return Err(PluginError::Input("the views differ in size".into()));
+            }
+            let map = lens::frame_map(&lens, view, ref_from_view, threads as usize, kind);
+            let lut = Lut::from_map(
+                &map,
+                out_w as usize,
+                out_h as usize,
+                input.width as usize,
+                input.height as usize,
+            )
+            .map_err(lens::remap_error)?;
+            luts.push(lut);
+        }
+        info!(
+            kind,
+            lens = %lens.name,
+            views = luts.len(),
+            width = out_w,
+            height = out_h,
+            ms = started.elapsed().as_millis() as u64,
+            "lookup tables built"
+        );
+        Ok(LensRemap {
+            luts,
+            remapper: lens::remapper(threads)?,
+            formats,
+            in_w: input.width,
+            in_h: input.height,
+            out_w,
+            out_h,
+        })
+    }
+
+    /// Bytes of one plane (one view).
+    fn plane_len(&self) -> usize {
+        self.out_w as usize * self.out_h as usize * self.formats.out_bpp
+    }
+
+    /// Output bytes of one frame (all planes).
+    #[must_use]
+    pub fn frame_len(&self) -> usize {
+        self.plane_len() * self.luts.len()
+    }
+
+    /// Number of planes (views) per output frame.
+    #[must_use]
+    pub fn planes(&self) -> u32 {
+        self.luts.len() as u32
+    }
+
+    /// Remaps the frame `data` (described by `header`) into `out` ([`Self::frame_len`]
+    /// bytes, every byte written). No allocation.
+    pub fn remap_into(
+        &mut self,
+        header: &FrameHeader,
+        data: &[u8],
+        out: &mut [u8],
+    ) -> Result<(), PluginError> {
+        let src = self.formats.source(header, data, self.in_w, self.in_h)?;
+        let plane = self.plane_len();
+        if out.len() != self.frame_len() {
+            return Err(PluginError::Input("output size mismatch".into()));
+        }
+        let stride = self.out_w as usize * self.formats.out_bpp;
+        for (lut, o) in self.luts.iter().zip(out.chunks_exact_mut(plane)) {
+            self.remapper
+                .remap(lut, &src, o, stride)
+                .map_err(lens::remap_error)?;
+        }
+        Ok(())
+    }
+}
+
+impl Plugin for LensRemap {
+    fn outputs(&self) -> Vec<StreamSpec> {
+        vec![StreamSpec {
+            stream: Stream::Frames,
+            max_len: self.frame_len() as u64,
+            width: self.out_w,
+            height: self.out_h,
+            pixel_format: self.formats.output,
+        }]
+    }
+
+    fn process(&mut self, input: Input<'_>, out: &mut Outputs) -> Result<(), PluginError> {
+        let Input::Frame { header, data } = input else {
+            return Ok(());
+        };
+        let mut loan = out.frames().loan(self.frame_len())?;
+        {
+            let hdr = loan.header_mut();
+            hdr.t_us = header.t_us;
+            hdr.t_end_us = header.t_end_us;
+            hdr.width = self.out_w;
+            hdr.height = self.out_h;
+            hdr.stride = self.out_w * self.formats.out_bpp as u32;
+            hdr.pixel_format = self.formats.output;
+            hdr.planes = self.planes();
+            hdr.exposure_us = header.exposure_us;
+            hdr.dropped_before = header.dropped_before;
+        }
+        // Dropping the loan on error returns it unsent.
+        self.remap_into(header, data, loan.payload_mut())?;
+        loan.send()?;
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used, reason = "tests fail loudly")]
+mod tests {
+    use super::*;
+    use panoptes_config::{Half, ViewSpec, ViewTable};
+    use panoptes_proto::pixel_format;
+    use panoptes_sim::{DualFisheyeParams, DualFisheyeRenderer, PanoramaScene};
+
+    use crate::plugin::lens::testing::{header, spec};
+
+    /// A sim frame and its scene.
+    fn sim_frame(h: u32) -> (PanoramaScene, Vec<u8>) {
+        let scene = PanoramaScene::new(3, 1024, 512).unwrap();
+        let r = DualFisheyeRenderer::new(
+            DualFisheyeParams {
+                width: 2 * h,
+                height: h,
+                fov_deg: 195.0,
+            },
+            scene.texture_size(),
+        )
+        .unwrap();
+        let mut frame = vec![0; r.frame_len()];
+        r.render(&scene, &mut frame).unwrap();
+        (scene, frame)
+    }
+
+    #[test]
+    fn dewarp_views_are_planes() {
+        let (w, h) = (256, 128);
+        let (_, frame) = sim_frame(h);
+        let c = DewarpConfig {
+            views: vec![
+                ViewSpec::Table(ViewTable {
+                    width: 64,
+                    height: 48,
+                    ..ViewTable::default()
+                }),
+                ViewSpec::Text("pinhole:fx=32,width=64,height=48,yaw=180".into()),
+            ],
+            threads: 1,
+            ..DewarpConfig::default()
+        };
+        // The second view looks backwards: outside the front lens (195 degrees) at its centre.
+        let mut p = LensRemap::dewarp(&c, &spec(w, h, pixel_format::RGB8)).unwrap();
+        assert_eq!((p.planes(), p.frame_len()), (2, 2 * 64 * 48 * 3));
+        let mut out = vec![7u8; p.frame_len()];
+        p.remap_into(&header(w, h, pixel_format::RGB8, w * 3), &frame, &mut out)
+            .unwrap();
+        let centre = |out: &[u8], plane: usize| {
+            let i = plane * 64 * 48 * 3 + (24 * 64 + 32) * 3;
+            [out[i], out[i + 1], out[i + 2]]
+        };
+        assert_eq!(centre(&out, 1), [0, 0, 0], "border colour");
+        assert_ne!(centre(&out, 0), [0, 0, 0]);
+        // The same view through the back lens sees its centre.
+        let back = DewarpConfig {
+            camera: "back".into(),
+            ..c.clone()
+        };
+        let mut p = LensRemap::dewarp(&back, &spec(w, h, pixel_format::RGB8)).unwrap();
+        p.remap_into(&header(w, h, pixel_format::RGB8, w * 3), &frame, &mut out)
+            .unwrap();
+        assert_eq!(centre(&out, 0), [0, 0, 0]);
+        assert_ne!(centre(&out, 1), [0, 0, 0]);
+        // Geometry checks.
+        assert!(
+            p.remap_into(&header(w, h, pixel_format::GRAY8, w), &frame, &mut out)
+                .is_err()
+        );
+        let bad = DewarpConfig {
+            camera: "side".into(),
+            ..c.clone()
+        };
+        let e = LensRemap::dewarp(&bad, &spec(w, h, pixel_format::RGB8)).unwrap_err();
+        assert!(e.to_string().contains("cameras: front, back"), "{e}");
+        let e = LensRemap::dewarp(&c, &spec(w, w, pixel_format::RGB8)).unwrap_err();
+        assert!(e.to_string().contains("width = 2 * height"), "{e}");
+        let e = LensRemap::dewarp(&c, &spec(w, h, pixel_format::U16)).unwrap_err();
+        assert!(e.to_string().contains("not u16"), "{e}");
+        let full = DewarpConfig {
+            half: Half::Full,
+            ..c
+        };
+        assert!(LensRemap::dewarp(&full, &spec(w, h, pixel_format::RGB8)).is_err());
+    }
+
+    #[test]
+    fn equirect_of_the_front_lens_matches_the_scene() {
+        // Texture 1024x512, fisheye 554 px: about one fisheye pixel per texel at the centre.
+        let (w, h) = (1108, 554);
+        let (scene, frame) = sim_frame(h);
+        let c = EquirectConfig {
+            width: 1024,
+            height: 512,
+            threads: 2,
+            ..EquirectConfig::default()
+        };
+        let mut p = LensRemap::equirect(&c, &spec(w, h, pixel_format::RGB8)).unwrap();
+        let mut out = vec![0u8; p.frame_len()];
+        p.remap_into(&header(w, h, pixel_format::RGB8, w * 3), &frame, &mut out)
+            .unwrap();
+        let truth = scene.texture();
+        // Within 80 degrees of the front axis (columns 284..740 at the equator band).
+        let (mut se, mut n) = (0.0f64, 0u64);
+        for row in 150..362 {
+            for col in 300..724 {
+                let i = (row * 1024 + col) * 3;
+                for c in 0..3 {
+                    let d = f64::from(out[i + c]) - f64::from(truth[i + c]);
+                    se += d * d;
+                    n += 1;
+                }
+            }
+        }
+        let psnr = 10.0 * (255.0f64 * 255.0 / (se / n as f64)).log10();
+        assert!(psnr > 20.0, "PSNR {psnr:.1} dB");
+        // Behind the lens: black.
+        let i = (256 * 1024 + 5) * 3;
+        assert_eq!(&out[i..i + 3], &[0, 0, 0]);
+    }
+
+    #[test]
+    fn yuv_inputs_come_out_rgb() {
+        let (w, h) = (64, 32);
+        let c = EquirectConfig {
+            width: 64,
+            height: 32,
+            threads: 1,
+            ..EquirectConfig::default()
+        };
+        // NV12 of a uniform grey (Y 126 = RGB 128 in limited range BT.601).
+        let mut nv12 = vec![126u8; (w * h) as usize];
+        nv12.extend(std::iter::repeat_n(128u8, (w * h / 2) as usize));
+        let mut p = LensRemap::equirect(&c, &spec(w, h, pixel_format::NV12)).unwrap();
+        assert_eq!(p.outputs()[0].pixel_format, pixel_format::RGB8);
+        let mut out = vec![0u8; p.frame_len()];
+        p.remap_into(&header(w, h, pixel_format::NV12, w), &nv12, &mut out)
+            .unwrap();
+        let i = (16 * 64 + 32) * 3;
+        assert!(
+            out[i..i + 3].iter().all(|&v| v.abs_diff(128) <= 1),
+            "{:?}",
+            &out[i..i + 3]
+        );
+        let mut yuyv = Vec::new();
+        for _ in 0..w * h / 2 {
+            yuyv.extend_from_slice(&[126, 128, 126, 128]);
+        }
+        let mut p = LensRemap::equirect(&c, &spec(w, h, pixel_format::YUYV)).unwrap();
+        p.remap_into(&header(w, h, pixel_format::YUYV, w * 2), &yuyv, &mut out)
+            .unwrap();
+        assert!(out[i..i + 3].iter().all(|&v| v.abs_diff(128) <= 1));
+    }
+}

@@ -1,0 +1,293 @@
+//! What the fisheye plugins (`dewarp`, `equirect`, `dual-fisheye`) share: the calibration
+//! (a file or the built-in `sim-panoramic` lenses), picking a lens and where its image lies in
+//! the frame, building float maps with progress in the log, and the input formats.
+
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+use panoptes_config::{Half, SIM_CALIB};
+use panoptes_optics::nalgebra::{Isometry3, Rotation3, Translation3, UnitQuaternion, Vector3};
+use panoptes_optics::{
+    Calibration, Camera, CameraModel, Intrinsics, MapOptions, Projection, View, build_map_with,
+};
+use panoptes_proto::{FrameHeader, pixel_format};
+use panoptes_remap::{PixelFormat, RemapOptions, Remapper, SrcImage};
+use tracing::info;
+
+use super::PluginError;
+use crate::publish::StreamSpec;
+
+/// The calibration a plugin's `calib` names, for frames like `input`.
+///
+/// `"sim"`: the lenses of `sim-panoramic` for this frame size (`width = 2 * height`): cameras
+/// `front` (left half, the reference frame itself) and `back` (right half, turned by pi about
+/// the vertical axis), ideal equidistant, `f = (height / 2) / (fov / 2)`,
+/// `cx = cy = (height - 1) / 2`, field of view `fov_deg` (default 195). Otherwise a file;
+/// `fov_deg`, when given, limits every camera's field of view.
+pub fn calibration(
+    calib: &str,
+    fov_deg: Option<f64>,
+    input: &StreamSpec,
+) -> Result<Calibration, PluginError> {
+    if calib == SIM_CALIB {
+        return sim_calibration(input.width, input.height, fov_deg.unwrap_or(195.0));
+    }
+    let mut cal = panoptes_optics::load(calib)
+        .map_err(|e| PluginError::Input(format!("calibration: {e}")))?;
+    if let Some(fov) = fov_deg {
+        for cam in &mut cal.cameras {
+            cam.model = cam
+                .model
+                .clone()
+                .with_fov_deg(fov)
+                .map_err(|e| PluginError::Input(format!("camera {}: {e}", cam.name)))?;
+        }
+    }
+    if cal.cameras.is_empty() {
+        return Err(PluginError::Input(format!("{calib}: no cameras")));
+    }
+    Ok(cal)
+}
+
+/// The two lenses of a `sim-panoramic` frame of `width x height` (see [`calibration`]).
+pub fn sim_calibration(width: u32, height: u32, fov_deg: f64) -> Result<Calibration, PluginError> {
+    if width != 2 * height || height < 4 {
+        return Err(PluginError::Input(format!(
+            "calib = \"sim\" needs a sim-panoramic frame (two square lenses side by side, width = 2 * height), not {width}x{height}"
+        )));
+    }
+    let f = f64::from(height) / 2.0 / (fov_deg.to_radians() / 2.0);
+    let c = (f64::from(height) - 1.0) / 2.0;
+    let model = CameraModel::new(
+        height,
+        height,
+        Projection::Equidistant {
+            k: Intrinsics::new(f, f, c, c),
+        },
+    )
+    .and_then(|m| m.with_fov_deg(fov_deg))
+    .map_err(|e| PluginError::Input(format!("sim lens: {e}")))?;
+    let back = UnitQuaternion::from_axis_angle(&Vector3::y_axis(), std::f64::consts::PI);
+    Ok(Calibration {
+        reference: "front".to_owned(),
+        cameras: vec![
+            Camera {
+                name: "front".to_owned(),
+                model: model.clone(),
+                t_cam_ref: Isometry3::identity(),
+            },
+            Camera {
+                name: "back".to_owned(),
+                model,
+                t_cam_ref: Isometry3::from_parts(Translation3::identity(), back),
+            },
+        ],
+    })
+}
+
+/// One lens, placed in the input frame.
+#[derive(Debug, Clone)]
+pub struct Lens {
+    /// The camera's name in the calibration.
+    pub name: String,
+    /// Its model (pixels of its own image).
+    pub model: CameraModel,
+    /// Reference frame to camera frame.
+    pub cam_from_ref: Rotation3<f64>,
+    /// Frame column of the camera image's column 0.
+    pub x_offset: u32,
+}
+
+/// The camera `camera` (a name, an index, or `""` for the first) of `cal`, placed in frames
+/// like `input` according to `half`.
+pub fn select(
+    cal: &Calibration,
+    camera: &str,
+    half: Half,
+    input: &StreamSpec,
+) -> Result<Lens, PluginError> {
+    let index = if camera.is_empty() {
+        0
+    } else if let Some(i) = cal.cameras.iter().position(|c| c.name == camera) {
+        i
+    } else {
+        match camera.parse::<usize>() {
+            Ok(i) if i < cal.cameras.len() => i,
+            _ => {
+                let names: Vec<&str> = cal.cameras.iter().map(|c| c.name.as_str()).collect();
+                return Err(PluginError::Input(format!(
+                    "no camera `{camera}` in the calibration (cameras: {})",
+                    names.join(", ")
+                )));
+            }
+        }
+    };
+    let cam = &cal.cameras[index];
+    let (w, h) = (cam.model.width(), cam.model.height());
+    let (fw, fh) = (input.width, input.height);
+    let full = (w, h) == (fw, fh);
+    let side_by_side = fw == 2 * w && fh == h;
+    let x_offset = match half {
+        Half::Full if full => 0,
+        Half::Left if side_by_side => 0,
+        Half::Right if side_by_side => w,
+        Half::Auto if full => 0,
+        Half::Auto if side_by_side && index < 2 => w * index as u32,
+        _ => {
+            return Err(PluginError::Input(format!(
+                "camera {} is {w}x{h}: it does not fit the {fw}x{fh} input as half = {half:?} \
+                 (a camera fills the frame, or is one half of a frame twice as wide)",
+                cam.name
+            )));
+        }
+    };
+    Ok(Lens {
+        name: cam.name.clone(),
+        model: cam.model.clone(),
+        cam_from_ref: cam.t_cam_ref.rotation.to_rotation_matrix(),
+        x_offset,
+    })
+}
+
+/// The float map from `view` (turned by `ref_from_view`) to frame pixels of `lens`, NaN where
+/// the lens does not see; logs progress for large views.
+pub fn frame_map(
+    lens: &Lens,
+    view: &View,
+    ref_from_view: &Rotation3<f64>,
+    threads: usize,
+    what: &str,
+) -> Vec<[f32; 2]> {
+    let rows = view.height() as usize;
+    let logged = AtomicUsize::new(0);
+    let big = u64::from(view.width()) * u64::from(view.height()) >= 1 << 21;
+    let progress = |done: usize| {
+        let quarter = done * 4 / rows.max(1);
+        if big && quarter > logged.fetch_max(quarter, Ordering::Relaxed) {
+            info!(
+                "{what}: lookup table for lens {} {}% built",
+                lens.name,
+                quarter * 25
+            );
+        }
+    };
+    let options = MapOptions {
+        threads,
+        clip_to_sensor: true,
+        progress: Some(&progress),
+    };
+    let rotation = lens.cam_from_ref * ref_from_view;
+    let mut map = build_map_with(&lens.model, view, &rotation, &options);
+    let dx = lens.x_offset as f32;
+    if dx != 0.0 {
+        for p in &mut map.data {
+            p[0] += dx;
+        }
+    }
+    map.data
+}
+
+/// How a plugin reads frames of one pixel format: the remap source format and the output
+/// format.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Formats {
+    /// The input's code.
+    pub input: u32,
+    /// What the remap engine reads.
+    pub src: PixelFormat,
+    /// The output's code (YUV inputs come out RGB8, the others keep their format).
+    pub output: u32,
+    /// Bytes per output pixel.
+    pub out_bpp: usize,
+}
+
+impl Formats {
+    /// The formats for input pixel format `code`.
+    pub fn of(code: u32, kind: &str) -> Result<Formats, PluginError> {
+        let (src, output) = match code {
+            pixel_format::GRAY8 => (PixelFormat::Gray8, pixel_format::GRAY8),
+            pixel_format::RGB8 => (PixelFormat::Rgb8, pixel_format::RGB8),
+            // Channel order does not matter to the remap.
+            pixel_format::BGR8 => (PixelFormat::Rgb8, pixel_format::BGR8),
+            pixel_format::RGBA8 => (PixelFormat::Rgba8, pixel_format::RGBA8),
+            pixel_format::YUYV => (PixelFormat::Yuyv, pixel_format::RGB8),
+            pixel_format::NV12 => (PixelFormat::Nv12, pixel_format::RGB8),
+            other => {
+                return Err(PluginError::Input(format!(
+                    "{kind} takes gray8, rgb8, bgr8, rgba8, yuyv or nv12 frames, not {}",
+                    pixel_format::name(other)
+                )));
+            }
+        };
+        Ok(Formats {
+            input: code,
+            src,
+            output,
+            out_bpp: src.output_bytes_per_pixel(),
+        })
+    }
+
+    /// The input frame as a remap source, checked against the configured geometry.
+    pub fn source<'a>(
+        &self,
+        header: &FrameHeader,
+        data: &'a [u8],
+        width: u32,
+        height: u32,
+    ) -> Result<SrcImage<'a>, PluginError> {
+        if header.pixel_format != self.input || header.width != width || header.height != height {
+            return Err(PluginError::Input(
+                "input frame geometry changed since configure".into(),
+            ));
+        }
+        let (w, h, stride) = (width as usize, height as usize, header.stride as usize);
+        let image = match self.src {
+            PixelFormat::Nv12 => SrcImage::nv12_contiguous(data, w, h, stride),
+            f => SrcImage::packed(f, data, w, h, stride),
+        };
+        image.map_err(|e| PluginError::Input(format!("input frame: {e}")))
+    }
+}
+
+/// A remapper with `threads` threads and a black border.
+pub fn remapper(threads: u32) -> Result<Remapper, PluginError> {
+    Remapper::new(RemapOptions {
+        threads: threads.clamp(1, 16) as usize,
+        ..RemapOptions::default()
+    })
+    .map_err(|e| PluginError::Input(format!("remapper: {e}")))
+}
+
+/// A remap error as a plugin error.
+pub fn remap_error(e: panoptes_remap::RemapError) -> PluginError {
+    PluginError::Input(format!("remap: {e}"))
+}
+
+/// Stream and frame descriptions for the lens plugins' unit tests.
+#[cfg(test)]
+pub(crate) mod testing {
+    use panoptes_proto::{FrameHeader, Stream};
+
+    use crate::publish::StreamSpec;
+
+    /// A frames stream of `w` x `h` pixels of format `pf`.
+    pub(crate) fn spec(w: u32, h: u32, pf: u32) -> StreamSpec {
+        StreamSpec {
+            stream: Stream::Frames,
+            max_len: 0,
+            width: w,
+            height: h,
+            pixel_format: pf,
+        }
+    }
+
+    /// A frame header of `w` x `h` pixels of format `pf` with `stride` bytes per row.
+    pub(crate) fn header(w: u32, h: u32, pf: u32, stride: u32) -> FrameHeader {
+        FrameHeader {
+            width: w,
+            height: h,
+            stride,
+            pixel_format: pf,
+            ..FrameHeader::default()
+        }
+    }
+}

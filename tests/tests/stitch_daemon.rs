@@ -1,0 +1,212 @@
+//! The fisheye plugins inside the daemon on `sim-panoramic`, received in another process: the
+//! dual-fisheye panorama against the simulator's ground-truth texture for the frame's time
+//! (PSNR away from and across the seam), and dewarp / equirect outputs of the right size.
+
+use std::time::Duration;
+
+use panoptes_sim::PanoramaScene;
+use panoptes_tests::{Daemon, bin, finish, json_lines};
+
+const SEED: u64 = 1;
+const FOV_DEG: f64 = 195.0;
+
+/// The texture width `sim-panoramic` picks for a lens height (daemon/src/source/sim_panoramic.rs).
+fn texture_width(height: u32) -> u32 {
+    let f = f64::from(height) / 2.0 / (FOV_DEG.to_radians() / 2.0);
+    ((f * std::f64::consts::TAU).ceil() as u32)
+        .next_power_of_two()
+        .clamp(512, 8192)
+}
+
+/// Receives `count` frames of `service`; the last one's payload and summary.
+fn last_frame(d: &Daemon, service: &str, count: u32) -> (Vec<u8>, serde_json::Value) {
+    let dump = d.scratch_path(&format!("{}.bin", service.replace('/', "_")));
+    let probe = d.spawn_in_domain(
+        &bin("panoptes-probe"),
+        &[
+            service,
+            "--count",
+            &count.to_string(),
+            "--frames-json",
+            "--dump",
+            dump.to_str().expect("utf-8 path"),
+            "--timeout-s",
+            "60",
+        ],
+    );
+    let (ok, stdout, stderr) = finish(probe, Duration::from_secs(90));
+    assert!(ok, "probe of {service} failed: {stderr}");
+    let lines = json_lines(&stdout);
+    let frames: Vec<_> = lines.iter().filter(|l| l.get("planes").is_some()).collect();
+    assert_eq!(frames.len(), count as usize, "{stdout}");
+    let summary = lines.last().cloned().expect("summary");
+    assert_eq!(summary["last_t_us"], frames[frames.len() - 1]["t_us"]);
+    let last = frames[frames.len() - 1].clone();
+    (std::fs::read(&dump).expect("dump"), last)
+}
+
+/// PSNR over the pixels `keep` selects (by output pixel index).
+fn psnr(a: &[u8], b: &[u8], keep: impl Fn(usize) -> bool) -> (f64, usize) {
+    let (mut se, mut n) = (0.0f64, 0usize);
+    for (p, (x, y)) in a.chunks_exact(3).zip(b.chunks_exact(3)).enumerate() {
+        if keep(p) {
+            for c in 0..3 {
+                let d = f64::from(x[c]) - f64::from(y[c]);
+                se += d * d;
+            }
+            n += 1;
+        }
+    }
+    let mse = se / (3 * n.max(1)) as f64;
+    (10.0 * (255.0f64 * 255.0 / mse.max(1e-12)).log10(), n)
+}
+
+/// Angle in degrees between the direction of equirect pixel `p` (of `w x h`) and the front
+/// lens's axis (world +x, the panorama's centre).
+fn angle_from_front(p: usize, w: usize, h: usize) -> f64 {
+    let (u, v) = ((p % w) as f64, (p / w) as f64);
+    let lon = ((u + 0.5) / w as f64 * 2.0 - 1.0) * std::f64::consts::PI;
+    let lat = (0.5 - (v + 0.5) / h as f64) * std::f64::consts::PI;
+    (lat.cos() * lon.cos()).clamp(-1.0, 1.0).acos().to_degrees()
+}
+
+/// PSNR away from and across the seam of both images box-filtered by 4x4.
+fn psnr_box4(a: &[u8], b: &[u8], w: usize, h: usize, half_overlap: f64) -> (f64, f64) {
+    let (w4, h4) = (w / 4, h / 4);
+    let box4 = |img: &[u8]| {
+        let mut out = vec![0u8; w4 * h4 * 3];
+        for y in 0..h4 {
+            for x in 0..w4 {
+                for c in 0..3 {
+                    let mut s = 0u32;
+                    for k in 0..16 {
+                        s += u32::from(img[((4 * y + k / 4) * w + 4 * x + k % 4) * 3 + c]);
+                    }
+                    out[(y * w4 + x) * 3 + c] = ((s + 8) / 16) as u8;
+                }
+            }
+        }
+        out
+    };
+    let (a4, b4) = (box4(a), box4(b));
+    let seam = |p: usize| {
+        // A block is in the seam band when its centre is.
+        let (x, y) = (p % w4, p / w4);
+        (angle_from_front((4 * y + 2) * w + 4 * x + 2, w, h) - 90.0).abs() < half_overlap
+    };
+    (psnr(&a4, &b4, |p| !seam(p)).0, psnr(&a4, &b4, seam).0)
+}
+
+/// The stitched panorama of sim-panoramic `2h x h` at `w x w/2` against the truth.
+fn check_stitch(d: &Daemon, name: &str, lens_h: u32) -> (f64, f64) {
+    let w = texture_width(lens_h) as usize;
+    let h = w / 2;
+    let (data, header) = last_frame(d, &format!("panoptes/{name}/frames"), 3);
+    assert_eq!(
+        (
+            header["width"].as_u64(),
+            header["height"].as_u64(),
+            header["pixel_format"].as_u64(),
+            header["payload_len"].as_u64()
+        ),
+        (
+            Some(w as u64),
+            Some(h as u64),
+            Some(2),
+            Some((w * h * 3) as u64)
+        ),
+        "{header}"
+    );
+    let t_us = header["t_us"].as_i64().expect("t_us");
+    let scene = PanoramaScene::new(SEED, w as u32, h as u32).expect("scene");
+    let truth = scene.truth_texture_at(t_us);
+    // The lenses overlap where a direction is within fov/2 of both axes: 90 +- 7.5 degrees.
+    let half_overlap = FOV_DEG / 2.0 - 90.0;
+    let seam = |p: usize| (angle_from_front(p, w, h) - 90.0).abs() < half_overlap;
+    let (away, n_away) = psnr(&data, &truth, |p| !seam(p));
+    let (across, n_seam) = psnr(&data, &truth, seam);
+    // The same at a quarter of the resolution (4x4 box filter of both): sub-texel edge
+    // positions, which nearest-sampled lenses cannot keep, average out.
+    let (away4, across4) = psnr_box4(&data, &truth, w, h, half_overlap);
+    eprintln!("{name}: 4x4-box-filtered: away {away4:.2} dB, across {across4:.2} dB");
+    eprintln!(
+        "{name}: sim-panoramic {}x{lens_h} -> {w}x{h} at t_us {t_us}: PSNR away from the seam \
+         {away:.2} dB ({n_away} px), across the seam {across:.2} dB ({n_seam} px)",
+        2 * lens_h
+    );
+    (away, across)
+}
+
+#[test]
+fn fisheye_plugins_on_sim_panoramic() {
+    // Lens height 554: the scene texture is 1024x512 and the fisheye has about one pixel per
+    // texel at the lens centre; lens height 1024: texture 2048x1024, 0.92 pixels per texel.
+    let mut toml = String::new();
+    for (name, h) in [("pano", 554u32), ("pano-big", 1024)] {
+        toml += &format!(
+            "[[source]]\nname = \"{name}\"\nkind = \"sim-panoramic\"\nwidth = {}\nheight = {h}\n\
+             fps = 4.0\nfov_deg = {FOV_DEG}\nseed = {SEED}\npattern = \"scene\"\n\
+             [[plugin]]\nname = \"{name}-360\"\nkind = \"dual-fisheye\"\ninput = \"{name}\"\n\
+             calib = \"sim\"\nfov_deg = {FOV_DEG}\nwidth = {tw}\nheight = {th}\n",
+            2 * h,
+            tw = texture_width(h),
+            th = texture_width(h) / 2,
+        );
+    }
+    toml += "[[plugin]]\nname = \"views\"\nkind = \"dewarp\"\ninput = \"pano\"\ncamera = \"back\"\n\
+             views = [{ yaw = 180.0, fov = 100.0, width = 320, height = 240 }, \
+             \"pinhole:fx=200,width=320,height=240,yaw=150,pitch=20\", \
+             { yaw = -150.0, pitch = -30.0, roll = 10.0, fov = 80.0, width = 320, height = 240 }]\n\
+             [[plugin]]\nname = \"front\"\nkind = \"equirect\"\ninput = \"pano\"\n\
+             width = 512\nheight = 256\nyaw = 30.0\n";
+    let d = Daemon::start(&toml);
+
+    // Full resolution: bounded by the scene's 255-contrast lines and checkers, nearest-sampled
+    // by the simulated lenses. The seam band (lens edges, the +-90 degree meridians) is a little
+    // worse for either lens alone; blending does better than either.
+    for (name, h) in [("pano-360", 554), ("pano-big-360", 1024)] {
+        let (away, across) = check_stitch(&d, name, h);
+        assert!(away >= 20.0, "{name}: PSNR away from the seam {away:.2} dB");
+        assert!(
+            across >= 17.0,
+            "{name}: PSNR across the seam {across:.2} dB"
+        );
+    }
+
+    // Dewarp: three views, three planes of 320x240 RGB8 in one frame.
+    let (data, header) = last_frame(&d, "panoptes/views/frames", 2);
+    assert_eq!(
+        (
+            header["width"].as_u64(),
+            header["height"].as_u64(),
+            header["planes"].as_u64(),
+            header["payload_len"].as_u64()
+        ),
+        (Some(320), Some(240), Some(3), Some(3 * 320 * 240 * 3)),
+        "{header}"
+    );
+    // Each view looks into the back lens: no plane is mostly border.
+    for plane in data.chunks_exact(320 * 240 * 3) {
+        let black = plane.chunks_exact(3).filter(|p| p == &[0, 0, 0]).count();
+        assert!(black < 320 * 240 / 10, "{black} black pixels");
+    }
+
+    // Equirect of the front lens: 512x256, one plane, black behind the lens.
+    let (data, header) = last_frame(&d, "panoptes/front/frames", 2);
+    assert_eq!(
+        (
+            header["width"].as_u64(),
+            header["height"].as_u64(),
+            header["planes"].as_u64(),
+            header["payload_len"].as_u64()
+        ),
+        (Some(512), Some(256), Some(1), Some(512 * 256 * 3)),
+        "{header}"
+    );
+    // yaw = 30: the panorama's centre looks 30 degrees right; its left edge (lon -180, i.e.
+    // world lon -150) is behind the front lens.
+    let i = (128 * 512 + 2) * 3;
+    assert_eq!(&data[i..i + 3], &[0, 0, 0]);
+    let i = (128 * 512 + 256) * 3;
+    assert_ne!(&data[i..i + 3], &[0, 0, 0]);
+}
