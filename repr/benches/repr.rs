@@ -48,7 +48,7 @@ fn bench(c: &mut Criterion) {
             hist.add(&ev, &mut counts).expect("histogram");
         });
     });
-    let voxel = VoxelGrid::new(sensor, 5, VoxelNorm::E2vid).expect("voxel");
+    let mut voxel = VoxelGrid::new(sensor, 5, VoxelNorm::E2vid).expect("voxel");
     let mut grid = vec![0f32; voxel.len()];
     g.bench_function("voxel_5_bins", |b| {
         b.iter(|| voxel.render(&ev, &mut grid).expect("voxel"))

@@ -42,9 +42,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         });
     let sensor = Sensor::new(g.width, g.height)?;
     let n = events.len() as f64;
+    let file = path.rsplit('/').next().unwrap_or(&path).to_owned();
     let report = |name: &str, secs: f64| {
         println!(
-            "{{\"impl\":\"panoptes\",\"what\":\"{name}\",\"events\":{n},\"seconds\":{secs:.6},\"mev_s\":{:.1}}}",
+            "{{\"impl\":\"panoptes\",\"file\":\"{file}\",\"what\":\"{name}\",\"events\":{n},\"seconds\":{secs:.6},\"mev_s\":{:.1}}}",
             n / secs / 1e6
         );
     };
@@ -59,7 +60,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             hist.add(&events, &mut counts).expect("histogram");
         }),
     );
-    let voxel = VoxelGrid::new(sensor, 5, VoxelNorm::E2vid)?;
+    let mut voxel = VoxelGrid::new(sensor, 5, VoxelNorm::E2vid)?;
     let mut grid = vec![0f32; voxel.len()];
     report(
         "voxel_5_bins",
@@ -73,7 +74,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         ts.render(t_end, 50_000.0, &mut surface).expect("render");
     });
     println!(
-        "{{\"impl\":\"panoptes\",\"what\":\"timesurface_render\",\"cells\":{},\"seconds\":{render:.6}}}",
+        "{{\"impl\":\"panoptes\",\"file\":\"{file}\",\"what\":\"timesurface_render\",\"cells\":{},\"seconds\":{render:.6}}}",
         surface.len()
     );
     let mut acc = Accumulator::new(sensor, AccumulatorParams::default())?;

@@ -75,14 +75,58 @@ impl Default for AccumulatorParams {
     }
 }
 
+/// One pixel's state, kept together so that an event touches one cache line.
+#[derive(Debug, Clone, Copy)]
+struct Cell {
+    /// Time of the last decay, microseconds.
+    t: i64,
+    /// Potential.
+    v: f32,
+}
+
+/// `exp(-dt / tau)` for integer `dt` below 2^24 us as the product of two table entries
+/// (`dt = hi * 4096 + lo`): two L1-resident loads and a multiply per event instead of a
+/// polynomial, within 2 ulp of the exact value.
+#[derive(Debug, Clone)]
+struct DecayTable {
+    lo: Vec<f32>,
+    hi: Vec<f32>,
+}
+
+const TABLE_BITS: u32 = 12;
+const TABLE_LEN: usize = 1 << TABLE_BITS;
+
+impl DecayTable {
+    fn new(tau_us: f64) -> DecayTable {
+        let entry = |dt: f64| (-dt / tau_us).exp() as f32;
+        DecayTable {
+            lo: (0..TABLE_LEN).map(|i| entry(i as f64)).collect(),
+            hi: (0..TABLE_LEN)
+                .map(|i| entry((i * TABLE_LEN) as f64))
+                .collect(),
+        }
+    }
+
+    #[inline]
+    fn factor(&self, dt: i64, tau_us: f32) -> f32 {
+        let d = dt.max(0) as u64;
+        if d < 1 << (2 * TABLE_BITS) {
+            let d = d as usize;
+            self.hi[d >> TABLE_BITS] * self.lo[d & (TABLE_LEN - 1)]
+        } else {
+            fastexp::exp(-(dt as f32) / tau_us)
+        }
+    }
+}
+
 /// The accumulator state.
 #[derive(Debug, Clone)]
 pub struct Accumulator {
     sensor: Sensor,
     params: AccumulatorParams,
-    potential: Vec<f32>,
-    last_t: Vec<i64>,
+    cells: Vec<Cell>,
     highest_t: i64,
+    table: Option<DecayTable>,
 }
 
 impl Accumulator {
@@ -106,9 +150,16 @@ impl Accumulator {
         Ok(Accumulator {
             sensor,
             params,
-            potential: vec![params.neutral; sensor.pixels()],
-            last_t: vec![0; sensor.pixels()],
+            cells: vec![
+                Cell {
+                    t: 0,
+                    v: params.neutral
+                };
+                sensor.pixels()
+            ],
             highest_t: 0,
+            table: (params.decay == Decay::Exponential)
+                .then(|| DecayTable::new(params.decay_param)),
         })
     }
 
@@ -121,7 +172,7 @@ impl Accumulator {
     /// Elements of a rendered frame: H x W.
     #[must_use]
     pub fn len(&self) -> usize {
-        self.potential.len()
+        self.cells.len()
     }
 
     /// Always false.
@@ -132,18 +183,30 @@ impl Accumulator {
 
     /// Resets every potential to neutral and every update time to 0.
     pub fn reset(&mut self) {
-        self.potential.fill(self.params.neutral);
-        self.last_t.fill(0);
+        self.cells.fill(Cell {
+            t: 0,
+            v: self.params.neutral,
+        });
         self.highest_t = 0;
     }
 
     #[inline]
-    fn decay_to(params: &AccumulatorParams, v: f32, from: i64, to: i64) -> f32 {
+    fn decay_to(
+        params: &AccumulatorParams,
+        table: Option<&DecayTable>,
+        v: f32,
+        from: i64,
+        to: i64,
+    ) -> f32 {
         let dt = to - from;
         match params.decay {
             Decay::Exponential => {
-                (v - params.neutral) * fastexp::exp(-(dt as f32) / params.decay_param as f32)
-                    + params.neutral
+                let tau = params.decay_param as f32;
+                let f = match table {
+                    Some(t) => t.factor(dt, tau),
+                    None => fastexp::exp(-(dt as f32) / tau),
+                };
+                (v - params.neutral) * f + params.neutral
             }
             Decay::Linear => {
                 let d = (dt as f64 * params.decay_param) as f32;
@@ -161,21 +224,29 @@ impl Accumulator {
     pub fn accumulate(&mut self, events: &[Event]) {
         let p = self.params;
         let decays = matches!(p.decay, Decay::Exponential | Decay::Linear);
+        let table = self.table.as_ref();
         for e in events {
             let Some(i) = self.sensor.index(e) else {
                 continue;
             };
-            let mut v = self.potential[i];
+            let cell = &mut self.cells[i];
+            let mut v = cell.v;
             if decays {
-                v = Self::decay_to(&p, v, self.last_t[i], e.t);
-                self.last_t[i] = e.t;
+                v = Self::decay_to(&p, table, v, cell.t, e.t);
+                cell.t = e.t;
             }
-            let c = if p.ignore_polarity || e.p != 0 {
-                p.contribution
+            // Branch-free sign (polarity is unpredictable).
+            let sign = i32::from(p.ignore_polarity || e.p != 0) * 2 - 1;
+            let c = p.contribution * sign as f32;
+            let v = v + c;
+            // Comparisons rather than f32::max/min: no NaN fix-ups on the hot path.
+            cell.v = if v > p.max {
+                p.max
+            } else if v < p.min {
+                p.min
             } else {
-                -p.contribution
+                v
             };
-            self.potential[i] = (v + c).max(p.min).min(p.max);
         }
         if let Some(last) = events.last() {
             self.highest_t = last.t;
@@ -189,14 +260,18 @@ impl Accumulator {
         let p = self.params;
         if p.synchronous_decay && matches!(p.decay, Decay::Exponential | Decay::Linear) {
             let to = self.highest_t;
-            for (v, t) in self.potential.iter_mut().zip(self.last_t.iter_mut()) {
-                *v = Self::decay_to(&p, *v, *t, to);
-                *t = to;
+            for cell in &mut self.cells {
+                cell.v = Self::decay_to(&p, self.table.as_ref(), cell.v, cell.t, to);
+                cell.t = to;
             }
         }
-        out.copy_from_slice(&self.potential);
+        for (o, cell) in out.iter_mut().zip(&self.cells) {
+            *o = cell.v;
+        }
         if p.decay == Decay::Step {
-            self.potential.fill(p.neutral);
+            for cell in &mut self.cells {
+                cell.v = p.neutral;
+            }
         }
         Ok(())
     }

@@ -16,14 +16,13 @@ const ROUND: f32 = 12_582_912.0;
 const MIN_X: f32 = -87.3;
 const MAX_X: f32 = 88.0;
 
-/// `e^x`, within 2 ulp for `x` in [-87.3, 88]; 0 below, `e^88` above (clamped); NaN stays NaN
-/// only in the sense that it gives some finite value: callers pass finite numbers.
+/// `e^x`, within 2 ulp for `x` in [-87.3, 88]; 0 below, `e^88` above (clamped); NaN for NaN.
 #[inline]
 #[must_use]
 pub fn exp(x: f32) -> f32 {
-    // max/min rather than clamp: two vector instructions, and NaN becomes a finite value.
-    #[allow(clippy::manual_clamp)]
-    let xc = x.max(MIN_X).min(MAX_X);
+    // f32::clamp is two comparisons (single min/max instructions; f32::max/min would add NaN
+    // fix-ups that cost more than the polynomial); NaN stays NaN.
+    let xc = x.clamp(MIN_X, MAX_X);
     let big = xc * LOG2_E + ROUND;
     let n = big - ROUND;
     // The low mantissa bits of `big` hold n: no float-to-int conversion needed.
@@ -39,8 +38,15 @@ pub fn exp(x: f32) -> f32 {
         1.0 / 720.0,
         1.0 / 5040.0,
     ];
-    let p = C[0]
-        + r * (C[1] + r * (C[2] + r * (C[3] + r * (C[4] + r * (C[5] + r * (C[6] + r * C[7]))))));
+    // Estrin's scheme: the same polynomial with a short dependency chain (no FMA on the
+    // baseline x86-64 target, so Horner's 7 dependent multiply-adds would dominate).
+    let r2 = r * r;
+    let r4 = r2 * r2;
+    let p01 = C[0] + C[1] * r;
+    let p23 = C[2] + C[3] * r;
+    let p45 = C[4] + C[5] * r;
+    let p67 = C[6] + C[7] * r;
+    let p = (p01 + p23 * r2) + (p45 + p67 * r2) * r4;
     // n is in [-126, 127] after the clamp, so the biased exponent is in [1, 254].
     let scale = f32::from_bits(((n_int + 127) as u32) << 23);
     if x < MIN_X { 0.0 } else { p * scale }

@@ -95,10 +95,28 @@ impl TimeSurface {
         self.rebase_for(last.t);
         let plane = self.sensor.pixels();
         let base = self.base_us;
-        for e in events {
-            if let Some(i) = self.sensor.index(e) {
-                self.last[usize::from(e.p != 0) * plane + i] =
-                    (e.t - base).clamp(-RANGE + 1, RANGE) as i32;
+        let (w, h) = (self.sensor.width, self.sensor.height);
+        let (off, on) = self.last.split_at_mut(plane);
+        if events[0].t - base > -RANGE {
+            // Every time is representable (time-ordered, the last one is after the rebase):
+            // no clamp; the two planes are separate slices so the store is a select, not a
+            // polarity branch.
+            for e in events {
+                let (x, y) = (u32::from(e.x), u32::from(e.y));
+                if x < w && y < h {
+                    let i = y as usize * w as usize + x as usize;
+                    let plane = if e.p != 0 { &mut *on } else { &mut *off };
+                    if let Some(cell) = plane.get_mut(i) {
+                        *cell = (e.t - base) as i32;
+                    }
+                }
+            }
+        } else {
+            for e in events {
+                if let Some(i) = self.sensor.index(e) {
+                    let plane = if e.p != 0 { &mut *on } else { &mut *off };
+                    plane[i] = (e.t - base).clamp(-RANGE + 1, RANGE) as i32;
+                }
             }
         }
     }

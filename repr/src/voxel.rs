@@ -35,11 +35,17 @@ impl VoxelNorm {
 }
 
 /// Builds voxel grids of `bins` temporal bins.
-#[derive(Debug, Clone, Copy)]
+///
+/// Accumulation goes to a pixel-major scratch grid (the `bins` values of a pixel side by side,
+/// so an event's two bins share a cache line), transposed into the (bins, H, W) output at the
+/// end.
+#[derive(Debug, Clone)]
 pub struct VoxelGrid {
     sensor: Sensor,
     bins: u32,
     norm: VoxelNorm,
+    /// (H, W, bins).
+    scratch: Vec<f32>,
 }
 
 impl VoxelGrid {
@@ -51,7 +57,12 @@ impl VoxelGrid {
                 reason: format!("must be between 1 and 1024 (got {bins})"),
             });
         }
-        Ok(VoxelGrid { sensor, bins, norm })
+        Ok(VoxelGrid {
+            sensor,
+            bins,
+            norm,
+            scratch: vec![0.0; bins as usize * sensor.pixels()],
+        })
     }
 
     /// Number of bins.
@@ -63,7 +74,7 @@ impl VoxelGrid {
     /// Elements of the output: bins x H x W.
     #[must_use]
     pub fn len(&self) -> usize {
-        self.bins as usize * self.sensor.pixels()
+        self.scratch.len()
     }
 
     /// Always false.
@@ -73,48 +84,65 @@ impl VoxelGrid {
     }
 
     /// Writes the grid of `events` (one window, time-ordered) into `out`, overwriting it.
-    pub fn render(&self, events: &[Event], out: &mut [f32]) -> Result<(), ReprError> {
+    pub fn render(&mut self, events: &[Event], out: &mut [f32]) -> Result<(), ReprError> {
         check_len(self.len(), out.len())?;
-        out.fill(0.0);
-        let (Some(first), Some(last)) = (events.first(), events.last()) else {
-            return Ok(());
-        };
-        self.accumulate(events, first.t, last.t, out)
+        self.begin();
+        if let (Some(first), Some(last)) = (events.first(), events.last()) {
+            self.add(events, first.t, last.t);
+        }
+        self.finish(out)
     }
 
-    /// Adds `events` to `out` for a window whose first and last events are at `t_first` and
-    /// `t_last` (for windows too large to hold in memory: a first pass finds the two times,
-    /// a second pass accumulates chunk by chunk).
-    pub fn accumulate(
-        &self,
-        events: &[Event],
-        t_first: i64,
-        t_last: i64,
-        out: &mut [f32],
-    ) -> Result<(), ReprError> {
-        check_len(self.len(), out.len())?;
+    /// Starts a window (for windows too large to hold in memory: a first pass finds the
+    /// window's first and last event times, a second pass [`add`]s chunk by chunk, then
+    /// [`finish`]).
+    ///
+    /// [`add`]: VoxelGrid::add
+    /// [`finish`]: VoxelGrid::finish
+    pub fn begin(&mut self) {
+        self.scratch.fill(0.0);
+    }
+
+    /// Adds `events` of a window whose first and last events are at `t_first` and `t_last`.
+    pub fn add(&mut self, events: &[Event], t_first: i64, t_last: i64) {
         let span = t_last - t_first;
         let span = if span == 0 { 1.0 } else { span as f64 };
         let scale = match self.norm {
             VoxelNorm::E2vid => f64::from(self.bins - 1),
             VoxelNorm::Tonic => f64::from(self.bins),
         } / span;
-        let t0 = t_first;
-        let plane = self.sensor.pixels();
         let bins = self.bins as usize;
+        let grid = &mut self.scratch;
         for e in events {
             let Some(i) = self.sensor.index(e) else {
                 continue;
             };
-            let ts = (e.t - t0) as f64 * scale;
+            let ts = (e.t - t_first) as f64 * scale;
             let bin = ts as usize;
             let frac = ts - bin as f64;
             let p = f64::from(i32::from(e.p != 0) * 2 - 1);
+            let cell = i * bins + bin;
             if bin + 1 < bins {
-                out[bin * plane + i] += (p * (1.0 - frac)) as f32;
-                out[(bin + 1) * plane + i] += (p * frac) as f32;
+                grid[cell] += (p * (1.0 - frac)) as f32;
+                grid[cell + 1] += (p * frac) as f32;
             } else if bin < bins {
-                out[bin * plane + i] += (p * (1.0 - frac)) as f32;
+                grid[cell] += (p * (1.0 - frac)) as f32;
+            }
+        }
+    }
+
+    /// Writes the window's grid into `out` as (bins, H, W).
+    pub fn finish(&self, out: &mut [f32]) -> Result<(), ReprError> {
+        check_len(self.len(), out.len())?;
+        let bins = self.bins as usize;
+        if bins == 1 {
+            out.copy_from_slice(&self.scratch);
+            return Ok(());
+        }
+        let plane = self.sensor.pixels();
+        for (b, dst) in out.chunks_exact_mut(plane).enumerate() {
+            for (d, px) in dst.iter_mut().zip(self.scratch.chunks_exact(bins)) {
+                *d = px[b];
             }
         }
         Ok(())
@@ -131,7 +159,7 @@ mod tests {
 
     #[test]
     fn single_event_window_goes_to_bin_zero() {
-        let g = grid(4, VoxelNorm::E2vid);
+        let mut g = grid(4, VoxelNorm::E2vid);
         let mut out = vec![9.0; g.len()];
         g.render(&[Event::new(100, 2, 1, 0)], &mut out)
             .expect("render");
@@ -141,7 +169,7 @@ mod tests {
 
     #[test]
     fn empty_window_is_zero() {
-        let g = grid(2, VoxelNorm::E2vid);
+        let mut g = grid(2, VoxelNorm::E2vid);
         let mut out = vec![1.0; g.len()];
         g.render(&[], &mut out).expect("render");
         assert!(out.iter().all(|&v| v == 0.0));
@@ -150,7 +178,7 @@ mod tests {
     #[test]
     fn bilinear_in_time_and_total_weight() {
         // Three events at 0, 25, 100 over 5 bins (e2vid): ts = 0, 1, 4.
-        let g = grid(5, VoxelNorm::E2vid);
+        let mut g = grid(5, VoxelNorm::E2vid);
         let mut out = vec![0.0; g.len()];
         let ev = [
             Event::new(0, 0, 0, 1),
@@ -180,7 +208,7 @@ mod tests {
 
     #[test]
     fn tonic_norm_drops_the_last_event() {
-        let g = grid(2, VoxelNorm::Tonic);
+        let mut g = grid(2, VoxelNorm::Tonic);
         let mut out = vec![0.0; g.len()];
         g.render(&[Event::new(0, 0, 0, 1), Event::new(10, 1, 0, 1)], &mut out)
             .expect("render");

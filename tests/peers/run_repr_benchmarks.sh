@@ -10,7 +10,10 @@ TARGET="${CARGO_TARGET_DIR:-target}"
 cargo build --release -q -p panoptes-repr --example repr_speed
 for round in 1 2; do
     echo "# round $round" >&2
+    # A DAVIS-class sensor (320x240, 473 k events) and a 1280x720 one (2.34 M events).
+    taskset -c 0 "$TARGET/release/examples/repr_speed" "$FIX/events/dvs.csv"
+    taskset -c 0 "$PY" tests/peers/bench_repr.py "$FIX/events/dvs.csv" 320 240 5
     taskset -c 0 "$TARGET/release/examples/repr_speed" "$FIX/events/moving_edges.npy"
-    taskset -c 0 "$PY" tests/peers/bench_repr.py "$FIX/events/moving_edges.npy" \
+    taskset -c 0 "$PY" tests/peers/bench_repr.py "$FIX/events/moving_edges.npy" 1280 720 \
         "$FIX/events/moving_edges_dv.aedat4" 5
 done

@@ -346,7 +346,7 @@ impl Repr for VoxelRepr {
         self.events.extend_from_slice(events);
     }
     fn render(&mut self, _: Window, payload: &mut [u8]) -> Result<(), PluginError> {
-        let (grid, events) = (&self.grid, &self.events);
+        let (grid, events) = (&mut self.grid, &self.events);
         with_typed(payload, &mut self.scratch, |o: &mut [f32]| {
             grid.render(events, o).map_err(repr_err)
         })?;
