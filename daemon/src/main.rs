@@ -89,9 +89,12 @@ fn init_logging(filter: &str) {
             tracing_subscriber::EnvFilter::try_new(format!("{filter},iceoryx2_bb_loggers=error"))
         })
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    // Colour only on a terminal: journald and log files get plain text.
+    let ansi = std::io::IsTerminal::is_terminal(&std::io::stderr());
     tracing_subscriber::fmt()
         .with_env_filter(filter)
         .with_writer(std::io::stderr)
+        .with_ansi(ansi)
         .with_thread_names(true)
         .init();
 }
@@ -141,6 +144,7 @@ fn run(mut config: Config, path: Option<PathBuf>) -> anyhow::Result<()> {
     let node = create_node("panoptesd")?;
     let mut status = status_publisher(&node)?;
     let mut pipeline = Pipeline::start(&config)?;
+    check_segment_permissions()?;
     let mut reporter = StatusReporter::default();
 
     let watchdog_usec = watchdog_usec();
@@ -195,11 +199,11 @@ fn run(mut config: Config, path: Option<PathBuf>) -> anyhow::Result<()> {
             }
         }
         if sig.reload.swap(false, Ordering::Relaxed) {
-            let (next, replaced) = reload(config, path.as_ref(), &mut pipeline);
+            let (next, reloading) = reload(config, path.as_ref(), &mut pipeline);
             config = next;
-            if replaced {
-                // New nodes, new counters; READY=1 again once every new source publishes.
-                reporter = StatusReporter::default();
+            if reloading {
+                // RELOADING=1 was sent: READY=1 again once every source (kept ones already
+                // are) publishes.
                 ready_sent = false;
             }
         }
@@ -211,10 +215,44 @@ fn run(mut config: Config, path: Option<PathBuf>) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// SIGHUP: re-reads the config file. An invalid file is rejected and the running pipeline
-/// kept. A valid one replaces the pipeline; if the new pipeline cannot start (for example a
-/// QoS change that live subscribers' services cannot take), the previous configuration is
-/// started again. Returns the configuration now running and whether the pipeline was replaced.
+/// Refuses to run when this domain's shared-memory segments are open to other users: samples
+/// of cameras must not be readable or writable by every local account (iceoryx2 creates them
+/// owner-only; a build with its `dev_permissions` feature, or an ACL on /dev/shm, would open
+/// them). Checks the payload and service segments (`*.data`, `*.dynamic`) of the daemon's own
+/// prefix; iceoryx2's 16-byte node-id counter (`*.global_mgmt`) is world-writable by design
+/// and holds no data.
+fn check_segment_permissions() -> anyhow::Result<()> {
+    use std::os::unix::fs::MetadataExt as _;
+    let config = panoptes_client::ipc::iceoryx_config().context("iceoryx2 configuration")?;
+    let prefix = config.global.prefix.as_str().to_owned();
+    let Ok(entries) = std::fs::read_dir("/dev/shm") else {
+        return Ok(());
+    };
+    let uid = rustix::process::geteuid().as_raw();
+    for entry in entries.flatten() {
+        let name = entry.file_name().to_string_lossy().into_owned();
+        if !name.starts_with(&prefix) || !(name.ends_with(".data") || name.ends_with(".dynamic")) {
+            continue;
+        }
+        let Ok(meta) = entry.metadata() else { continue };
+        if meta.uid() == uid && meta.mode() & 0o077 != 0 {
+            anyhow::bail!(
+                "shared-memory segment /dev/shm/{name} has mode {:o}: other users could read or \
+                 write camera data; refusing to run (iceoryx2 built with `dev_permissions`, or \
+                 a default ACL on /dev/shm?)",
+                meta.mode() & 0o777
+            );
+        }
+    }
+    Ok(())
+}
+
+/// SIGHUP: re-reads the config file and applies only the difference. An invalid file is
+/// rejected and the running pipeline kept. For a valid one, unchanged sources and plugins keep
+/// running without a gap; changed, removed and new ones are stopped or started (with the
+/// plugins downstream of a changed node). If the new nodes cannot start, the previous
+/// configuration is applied again. Returns the configuration now running and whether
+/// RELOADING=1 was sent and READY=1 is still owed.
 fn reload(current: Config, path: Option<&PathBuf>, pipeline: &mut Pipeline) -> (Config, bool) {
     let Some(path) = path else {
         info!("SIGHUP: running the built-in configuration, nothing to reload");
@@ -233,18 +271,20 @@ fn reload(current: Config, path: Option<&PathBuf>, pipeline: &mut Pipeline) -> (
         }
     };
     info!("SIGHUP: applying {}", path.display());
-    // Stop the old nodes first: the new ones take over the same services.
-    drop(std::mem::replace(pipeline, Pipeline::start_empty()));
-    match Pipeline::start(&next) {
-        Ok(p) => {
-            *pipeline = p;
+    match pipeline.apply(&next) {
+        Ok(summary) => {
+            info!(
+                kept = ?summary.kept,
+                stopped = ?summary.stopped,
+                started = ?summary.started,
+                "SIGHUP: applied"
+            );
             (next, true)
         }
         Err(e) => {
             error!("SIGHUP: the new configuration did not start ({e}); restoring the previous one");
-            match Pipeline::start(&current) {
-                Ok(p) => *pipeline = p,
-                Err(e) => error!("restoring the previous configuration failed too: {e}"),
+            if let Err(e) = pipeline.apply(&current) {
+                error!("restoring the previous configuration failed too: {e}");
             }
             (current, true)
         }

@@ -71,6 +71,8 @@ struct NodeShared {
     restarts: AtomicU64,
     streams: Mutex<Vec<(String, Stream, Arc<StreamStats>)>>,
     ctx: SourceContext,
+    /// This node's own stop flag (the context observes it).
+    stop: Arc<AtomicBool>,
     is_source: bool,
     /// The latest activity statistics of an `activity` plugin.
     activity: Mutex<Option<panoptes_client::ActivityStatus>>,
@@ -84,12 +86,51 @@ impl NodeShared {
     }
 }
 
+/// What a running node was built from (to tell, on reload, whether it changed).
+#[derive(Debug, Clone, PartialEq)]
+enum NodeDef {
+    /// A source and the directory its relative paths are taken from.
+    Source(SourceConfig, Option<std::path::PathBuf>),
+    /// A plugin.
+    Plugin(PluginConfig),
+}
+
+/// One running node: its shared state, its thread, its definition and its output streams.
+#[derive(Debug)]
+struct Running {
+    shared: Arc<NodeShared>,
+    thread: Option<JoinHandle<()>>,
+    def: NodeDef,
+    specs: Vec<StreamSpec>,
+}
+
+impl Running {
+    /// Asks the node to stop and joins its thread.
+    fn stop(&mut self) {
+        self.shared.stop.store(true, Ordering::Relaxed);
+        if let Some(t) = self.thread.take()
+            && t.join().is_err()
+        {
+            warn!(node = %self.shared.name, "a node thread ended by panic during shutdown");
+        }
+    }
+}
+
+/// What a reload changed.
+#[derive(Debug, Default, Clone, PartialEq, Eq)]
+pub struct ReloadSummary {
+    /// Nodes left running untouched.
+    pub kept: Vec<String>,
+    /// Nodes stopped (removed, changed, or downstream of a changed node).
+    pub stopped: Vec<String>,
+    /// Nodes started.
+    pub started: Vec<String>,
+}
+
 /// A running pipeline.
 #[derive(Debug)]
 pub struct Pipeline {
-    stop: Arc<AtomicBool>,
-    nodes: Vec<Arc<NodeShared>>,
-    threads: Vec<JoinHandle<()>>,
+    nodes: Vec<Running>,
 }
 
 /// How long a failed node waits before it is restarted (doubling up to the maximum).
@@ -107,13 +148,17 @@ impl Pipeline {
     /// Starts every enabled source, then every enabled plugin in dependency order. Returns
     /// once all streams exist (so a subscriber can open them right away).
     pub fn start(config: &Config) -> Result<Pipeline, StartError> {
-        let stop = Arc::new(AtomicBool::new(false));
-        let mut pipeline = Pipeline {
-            stop: Arc::clone(&stop),
-            nodes: Vec::new(),
-            threads: Vec::new(),
-        };
-        let mut specs: HashMap<String, Vec<StreamSpec>> = HashMap::new();
+        let mut pipeline = Pipeline::start_empty();
+        pipeline.apply(config)?;
+        Ok(pipeline)
+    }
+
+    /// Makes the running pipeline that of `config`, touching only what differs: a node whose
+    /// definition is unchanged (and whose input, transitively, is unchanged) keeps running
+    /// without a gap; removed and changed nodes, and the plugins downstream of them, are
+    /// stopped; new and changed ones are started. On an error the nodes started so far keep
+    /// running (call `apply` with the previous configuration to restore it).
+    pub fn apply(&mut self, config: &Config) -> Result<ReloadSummary, StartError> {
         // Relative paths in the file (recordings) are taken from the file's directory.
         let base = (config.origin != panoptes_config::BUILTIN_ORIGIN)
             .then(|| {
@@ -122,12 +167,70 @@ impl Pipeline {
                     .map(std::path::Path::to_path_buf)
             })
             .flatten();
+        let wanted: Vec<NodeDef> = config
+            .sources
+            .iter()
+            .filter(|s| s.enabled)
+            .map(|s| NodeDef::Source(s.clone(), base.clone()))
+            .chain(
+                config
+                    .plugins
+                    .iter()
+                    .filter(|p| p.enabled)
+                    .map(|p| NodeDef::Plugin(p.clone())),
+            )
+            .collect();
+        // Kept: the same definition, and (plugins) an input that is kept too.
+        let mut kept: Vec<String> = Vec::new();
+        loop {
+            let before = kept.len();
+            for r in &self.nodes {
+                let name = &r.shared.name;
+                if kept.contains(name) || !wanted.contains(&r.def) {
+                    continue;
+                }
+                let input_ok = match &r.def {
+                    NodeDef::Source(..) => true,
+                    NodeDef::Plugin(pc) => kept.contains(&pc.input),
+                };
+                if input_ok {
+                    kept.push(name.clone());
+                }
+            }
+            if kept.len() == before {
+                break;
+            }
+        }
+        let mut summary = ReloadSummary::default();
+        // Stop the others, consumers before producers (the reverse of start order).
+        for r in self.nodes.iter_mut().rev() {
+            if !kept.contains(&r.shared.name) {
+                r.stop();
+                summary.stopped.push(r.shared.name.clone());
+            }
+        }
+        self.nodes.retain(|r| r.thread.is_some());
+        summary.kept.clone_from(&kept);
+
+        let mut specs: HashMap<String, Vec<StreamSpec>> = self
+            .nodes
+            .iter()
+            .map(|r| (r.shared.name.clone(), r.specs.clone()))
+            .collect();
         for sc in config.sources.iter().filter(|s| s.enabled) {
-            let streams = pipeline.start_source(sc, base.clone())?;
+            if kept.contains(&sc.name) {
+                continue;
+            }
+            let streams = self.start_source(sc, base.clone())?;
             specs.insert(sc.name.clone(), streams);
+            summary.started.push(sc.name.clone());
         }
         // Plugins may consume plugins: start each once its input exists.
-        let mut pending: Vec<&PluginConfig> = config.plugins.iter().filter(|p| p.enabled).collect();
+        let mut pending: Vec<&PluginConfig> = config
+            .plugins
+            .iter()
+            .filter(|p| p.enabled && !kept.contains(&p.name))
+            .collect();
         while !pending.is_empty() {
             let before = pending.len();
             let mut i = 0;
@@ -143,8 +246,9 @@ impl Pipeline {
                             name: pc.name.clone(),
                             reason: format!("input {} publishes no {want} stream", pc.input),
                         })?;
-                    let outs = pipeline.start_plugin(pc, spec)?;
+                    let outs = self.start_plugin(pc, spec)?;
                     specs.insert(pc.name.clone(), outs);
+                    summary.started.push(pc.name.clone());
                     pending.remove(i);
                 } else {
                     i += 1;
@@ -158,7 +262,7 @@ impl Pipeline {
                 });
             }
         }
-        Ok(pipeline)
+        Ok(summary)
     }
 
     fn start_source(
@@ -173,22 +277,17 @@ impl Pipeline {
         let src = source::build(sc, base.as_deref()).map_err(|e| err(e.to_string()))?;
         let specs = src.streams();
         let (config, thread_specs) = (sc.clone(), specs.clone());
-        self.spawn_node(
-            &sc.name,
-            sc.kind.kind_name(),
-            None,
-            format!("src-{}", sc.name),
-            move |shared, started| {
-                run_source(
-                    &config,
-                    base.as_deref(),
-                    src,
-                    &thread_specs,
-                    shared,
-                    started,
-                );
-            },
-        )
+        let def = NodeDef::Source(sc.clone(), base.clone());
+        self.spawn_node(def, specs.clone(), move |shared, started| {
+            run_source(
+                &config,
+                base.as_deref(),
+                src,
+                &thread_specs,
+                shared,
+                started,
+            );
+        })
         .map_err(err)?;
         Ok(specs)
     }
@@ -206,28 +305,39 @@ impl Pipeline {
         let specs = plugin.outputs();
         let (config, thread_specs) = (pc.clone(), specs.clone());
         self.spawn_node(
-            &pc.name,
-            pc.kind.kind_name(),
-            Some(pc.input.clone()),
-            format!("plg-{}", pc.name),
+            NodeDef::Plugin(pc.clone()),
+            specs.clone(),
             move |shared, started| {
-                run_plugin(&config, &input, plugin, &thread_specs, shared, started)
+                run_plugin(&config, &input, plugin, &thread_specs, shared, started);
             },
         )
         .map_err(err)?;
         Ok(specs)
     }
 
-    /// Starts `body` on a thread named `thread_name` and waits until it reports that its
-    /// streams exist (or why they could not be created).
+    /// Starts `body` on a thread named `src-<name>` or `plg-<name>` and waits until it
+    /// reports that its streams exist (or why they could not be created).
     fn spawn_node(
         &mut self,
-        name: &str,
-        kind: &'static str,
-        input: Option<String>,
-        thread_name: String,
+        def: NodeDef,
+        specs: Vec<StreamSpec>,
         body: impl FnOnce(&NodeShared, &mpsc::Sender<Result<(), String>>) + Send + 'static,
     ) -> Result<(), String> {
+        let (name, kind, input, thread_name) = match &def {
+            NodeDef::Source(sc, _) => (
+                sc.name.as_str(),
+                sc.kind.kind_name(),
+                None,
+                format!("src-{}", sc.name),
+            ),
+            NodeDef::Plugin(pc) => (
+                pc.name.as_str(),
+                pc.kind.kind_name(),
+                Some(pc.input.clone()),
+                format!("plg-{}", pc.name),
+            ),
+        };
+        let stop = Arc::new(AtomicBool::new(false));
         let shared = Arc::new(NodeShared {
             name: name.to_owned(),
             kind,
@@ -236,7 +346,8 @@ impl Pipeline {
             state: Mutex::new(("starting", None)),
             restarts: AtomicU64::new(0),
             streams: Mutex::new(Vec::new()),
-            ctx: SourceContext::new(Arc::clone(&self.stop)),
+            ctx: SourceContext::new(Arc::clone(&stop)),
+            stop,
             activity: Mutex::new(None),
         });
         let (tx, rx) = mpsc::channel::<Result<(), String>>();
@@ -245,8 +356,12 @@ impl Pipeline {
             .name(thread_name)
             .spawn(move || body(&thread_shared, &tx))
             .map_err(|e| format!("cannot spawn thread: {e}"))?;
-        self.threads.push(handle);
-        self.nodes.push(shared);
+        self.nodes.push(Running {
+            shared,
+            thread: Some(handle),
+            def,
+            specs,
+        });
         match rx.recv() {
             Ok(result) => result,
             Err(_) => Err("the node's thread ended during start".into()),
@@ -256,11 +371,13 @@ impl Pipeline {
     /// A pipeline with no nodes (a placeholder while one is replaced).
     #[must_use]
     pub fn start_empty() -> Pipeline {
-        Pipeline {
-            stop: Arc::new(AtomicBool::new(false)),
-            nodes: Vec::new(),
-            threads: Vec::new(),
-        }
+        Pipeline { nodes: Vec::new() }
+    }
+
+    /// The names of the running nodes, in start order.
+    #[must_use]
+    pub fn node_names(&self) -> Vec<String> {
+        self.nodes.iter().map(|r| r.shared.name.clone()).collect()
     }
 
     /// True once every source has published at least once.
@@ -268,6 +385,7 @@ impl Pipeline {
     pub fn sources_ready(&self) -> bool {
         self.nodes
             .iter()
+            .map(|r| &r.shared)
             .filter(|n| n.is_source)
             .all(|n| n.ctx.last_beat_ns() != 0)
     }
@@ -275,7 +393,7 @@ impl Pipeline {
     /// Health: every source made progress within `max_silence`, and no node is failed.
     #[must_use]
     pub fn healthy(&self, now_ns: u64, max_silence: Duration) -> bool {
-        self.nodes.iter().all(|n| {
+        self.nodes.iter().map(|r| &r.shared).all(|n| {
             let state_ok = n.state.lock().map(|s| s.0 != "failed").unwrap_or(false);
             let beat = n.ctx.last_beat_ns();
             let fresh = !n.is_source
@@ -292,11 +410,12 @@ impl Pipeline {
 
 impl Drop for Pipeline {
     fn drop(&mut self) {
-        self.stop.store(true, Ordering::Relaxed);
-        for t in self.threads.drain(..) {
-            if t.join().is_err() {
-                warn!("a node thread ended by panic during shutdown");
-            }
+        // Everyone stops at once, then the threads are joined.
+        for r in &self.nodes {
+            r.shared.stop.store(true, Ordering::Relaxed);
+        }
+        for r in self.nodes.iter_mut().rev() {
+            r.stop();
         }
     }
 }
@@ -577,7 +696,7 @@ impl StatusReporter {
         let now = Instant::now();
         let mut sources = Vec::new();
         let mut plugins = Vec::new();
-        for n in &pipeline.nodes {
+        for n in pipeline.nodes.iter().map(|r| &r.shared) {
             let (state, error) = n
                 .state
                 .lock()

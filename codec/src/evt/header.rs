@@ -1,6 +1,6 @@
 //! The ASCII header of Prophesee RAW files: `% key value` lines.
 
-use std::io::Write;
+use std::io::{Read, Write};
 
 use crate::{CodecError, Geometry};
 
@@ -116,6 +116,21 @@ impl RawHeader {
                 offset: bytes.len() as u64,
                 reason: "truncated RAW header".into(),
             }),
+        }
+    }
+
+    /// Reads the header from a stream that cannot seek (a FIFO, a pipe, a socket): reads
+    /// chunks until the header's end is known, and returns the header with the bytes read past
+    /// it (the start of the event words).
+    pub fn read_from<R: Read>(reader: &mut R) -> Result<(RawHeader, Vec<u8>), CodecError> {
+        let mut bytes = Vec::new();
+        let mut chunk = [0u8; 4096];
+        loop {
+            let n = reader.read(&mut chunk)?;
+            bytes.extend_from_slice(&chunk[..n]);
+            if let Scan::Done(header, len) = Self::scan(&bytes, n == 0)? {
+                return Ok((header, bytes.split_off(len)));
+            }
         }
     }
 
@@ -359,6 +374,26 @@ mod tests {
             })
         );
         assert_eq!(h.entries().len(), 3);
+    }
+
+    #[test]
+    fn reads_from_a_stream_in_small_pieces() {
+        /// Hands out at most 3 bytes per read, like a slow pipe.
+        struct Trickle<'a>(&'a [u8]);
+        impl Read for Trickle<'_> {
+            fn read(&mut self, out: &mut [u8]) -> std::io::Result<usize> {
+                let n = out.len().min(3).min(self.0.len());
+                out[..n].copy_from_slice(&self.0[..n]);
+                self.0 = &self.0[n..];
+                Ok(n)
+            }
+        }
+        let bytes = b"% evt 2.0\n% format EVT2;width=64;height=32\n% end\nWORDS";
+        let (h, rest) = RawHeader::read_from(&mut Trickle(bytes)).expect("header");
+        assert_eq!(h.format().expect("format"), EvtFormat::Evt2);
+        assert!(b"WORDS".starts_with(&rest), "{rest:?}");
+        let (h, rest) = RawHeader::read_from(&mut Trickle(b"% evt 3.0\n")).expect("eof header");
+        assert_eq!((h.entries().len(), rest.len()), (1, 0));
     }
 
     #[test]

@@ -26,13 +26,13 @@
 
 use std::collections::VecDeque;
 use std::fs::File;
-use std::io::{BufReader, Read, Seek, SeekFrom};
+use std::io::{BufReader, Read};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
 use panoptes_codec::aedat::{Aedat4Reader, Frame, FrameFormat, Packet, StreamKind};
-use panoptes_codec::evt::{EvtFormat, RawDecoder, RawReader};
+use panoptes_codec::evt::{EvtFormat, RawDecoder, RawHeader};
 use panoptes_codec::{CodecError, Event, EventReader, Geometry};
 use panoptes_config::ReplayConfig;
 use panoptes_proto::{EventPacketHeader, ImuSample, Stream, Trigger, pixel_format, raw_format};
@@ -462,11 +462,13 @@ fn is_ext(path: &Path, ext: &str) -> bool {
 fn open(path: &Path) -> Result<(Input, Option<Geometry>, Contents), SourceError> {
     let err = |e: CodecError| device_error(path, e);
     if is_ext(path, "raw") {
-        let file = File::open(path).map_err(|e| device_error(path, e))?;
-        let header = RawReader::new(BufReader::new(file)).map_err(err)?;
-        let format = header.format();
+        // One open, read sequentially: a FIFO or a character device (a capture tool writing
+        // into a pipe) works as well as a file.
+        let mut file = File::open(path).map_err(|e| device_error(path, e))?;
+        let (header, leftover) = RawHeader::read_from(&mut file).map_err(err)?;
+        let format = header.format().map_err(err)?;
         let geometry = header.geometry();
-        let t_offset_us = match header.header().get(RAW_T_OFFSET_KEY) {
+        let t_offset_us = match header.get(RAW_T_OFFSET_KEY) {
             None => 0,
             Some(v) => v.trim().parse::<i64>().map_err(|_| {
                 device_error(
@@ -475,23 +477,22 @@ fn open(path: &Path) -> Result<(Input, Option<Geometry>, Contents), SourceError>
                 )
             })?,
         };
-        let mut file = File::open(path).map_err(|e| device_error(path, e))?;
-        file.seek(SeekFrom::Start(header.header_len() as u64))
-            .map_err(|e| device_error(path, e))?;
         let (code, word) = match format {
             EvtFormat::Evt3 => (raw_format::EVT3, 2),
             EvtFormat::Evt2 => (raw_format::EVT2, 4),
             EvtFormat::Evt21 => (raw_format::EVT21, 8),
             EvtFormat::Evt21Legacy => (raw_format::EVT21_LEGACY, 8),
         };
+        let mut buf = vec![0; (2 * RAW_READ).max(leftover.len())].into_boxed_slice();
+        buf[..leftover.len()].copy_from_slice(&leftover);
         let input = RawInput {
             file,
             word,
             decoder: RawDecoder::new(format, geometry),
             t_offset_us,
-            buf: vec![0; 2 * RAW_READ].into_boxed_slice(),
+            buf,
             start: 0,
-            end: 0,
+            end: leftover.len(),
             eof: false,
             scratch: Vec::with_capacity(RAW_GROUP * 12),
             scratch_triggers: Vec::new(),
