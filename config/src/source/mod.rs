@@ -5,6 +5,7 @@
 //! `From<_> for SourceKind`), a variant of [`SourceKind`] with its arm in
 //! [`SourceKind::meta`], and one line in [`SOURCE_KINDS`].
 
+mod davis346;
 mod replay;
 mod sim_events;
 mod sim_panoramic;
@@ -13,6 +14,7 @@ mod test_frames;
 use panoptes_proto::Stream;
 use serde::Deserialize;
 
+pub use davis346::Davis346Config;
 pub use replay::ReplayConfig;
 pub use sim_events::SimEventsConfig;
 pub use sim_panoramic::SimPanoramicConfig;
@@ -27,6 +29,7 @@ pub(crate) const SOURCE_KINDS: &[Registered<SourceKind>] = &[
     register::<SimEventsConfig, SourceKind>(),
     register::<TestFramesConfig, SourceKind>(),
     register::<ReplayConfig, SourceKind>(),
+    register::<Davis346Config, SourceKind>(),
 ];
 
 /// One `[[source]]` table.
@@ -70,6 +73,8 @@ pub enum SourceKind {
     TestFrames(TestFramesConfig),
     /// `replay`: an event file played as a live camera.
     Replay(ReplayConfig),
+    /// `davis346`: an iniVation DAVIS346 event camera over USB (or its emulator).
+    Davis346(Davis346Config),
 }
 
 impl SourceKind {
@@ -96,6 +101,7 @@ impl SourceKind {
             SourceKind::SimEvents(_) => KindMeta::of::<SimEventsConfig>(),
             SourceKind::TestFrames(_) => KindMeta::of::<TestFramesConfig>(),
             SourceKind::Replay(_) => KindMeta::of::<ReplayConfig>(),
+            SourceKind::Davis346(_) => KindMeta::of::<Davis346Config>(),
         }
     }
 }

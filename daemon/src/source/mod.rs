@@ -5,6 +5,7 @@
 //! own named thread. A step waits until data is due (a simulated sensor paces itself by the
 //! wall clock; a USB driver waits for transfers), then writes it straight into loaned samples.
 
+pub mod davis346;
 pub mod replay;
 pub mod sim_events;
 pub mod sim_panoramic;
@@ -62,6 +63,7 @@ pub fn build(
         SourceKind::SimEvents(c) => Box::new(sim_events::SimEvents::new(c)?),
         SourceKind::TestFrames(c) => Box::new(test_frames::TestFrames::new(c)),
         SourceKind::Replay(c) => Box::new(replay::Replay::new(c, base)?),
+        SourceKind::Davis346(c) => Box::new(davis346::Davis346Source::new(c)?),
     })
 }
 
