@@ -64,14 +64,14 @@ pub use daemon::DaemonConfig;
 pub use error::{ConfigError, ErrorKind};
 pub use plugin::{
     AccumulatorConfig, ActivityConfig, BafConfig, DecayConfig, DewarpConfig, DownscaleConfig,
-    DualFisheyeConfig, EquirectConfig, EventFrameConfig, Half, HistogramConfig, PluginConfig,
-    PluginKind, SIM_CALIB, Schedule, TimeSurfaceConfig, ViewSpec, ViewTable, VoxelConfig,
-    VoxelNormConfig,
+    DualFisheyeConfig, EquirectConfig, EventFrameConfig, EventRemapConfig, Half, HistogramConfig,
+    PluginConfig, PluginKind, SIM_CALIB, Schedule, TimeSurfaceConfig, ViewSpec, ViewTable,
+    VoxelConfig, VoxelNormConfig,
 };
 pub use qos::{Overflow, Qos, QosConfig, QosTable};
 pub use source::{
-    Pattern, ReplayConfig, SimEventsConfig, SimPanoramicConfig, SourceConfig, SourceKind,
-    TestFrameFormat, TestFramesConfig,
+    Davis346Config, Pattern, ReplayConfig, SimEventsConfig, SimPanoramicConfig, SourceConfig,
+    SourceKind, TestFrameFormat, TestFramesConfig,
 };
 
 /// The built-in default configuration, commented as the reference of every key

@@ -81,15 +81,15 @@ const INVALID: &[(&str, &str)] = &[
     ),
     (
         "[[source]]\nname = \"pano\"\n",
-        "test.toml:1:1: source[0]: missing key `kind` (one of: sim-panoramic, sim-events, test-frames, replay)",
+        "test.toml:1:1: source[0]: missing key `kind` (one of: sim-panoramic, sim-events, test-frames, replay, davis346)",
     ),
     (
         "[[source]]\nname = \"pano\"\nkind = \"webcam\"\n",
-        "test.toml:3:8: source[0].kind: unknown source kind `webcam`; known source kinds: sim-panoramic, sim-events, test-frames, replay",
+        "test.toml:3:8: source[0].kind: unknown source kind `webcam`; known source kinds: sim-panoramic, sim-events, test-frames, replay, davis346",
     ),
     (
         "[[source]]\nname = \"pano\"\nkind = \"downscale\"\n",
-        "test.toml:3:8: source[0].kind: unknown source kind `downscale` (`downscale` is a plugin kind: declare it under [[plugin]]); known source kinds: sim-panoramic, sim-events, test-frames, replay",
+        "test.toml:3:8: source[0].kind: unknown source kind `downscale` (`downscale` is a plugin kind: declare it under [[plugin]]); known source kinds: sim-panoramic, sim-events, test-frames, replay, davis346",
     ),
     (
         "[[source]]\nname = \"pano\"\nkind = 3\n",
@@ -207,7 +207,7 @@ const INVALID: &[(&str, &str)] = &[
     ),
     (
         "[[plugin]]\nname = \"x\"\nkind = \"sim-events\"\ninput = \"y\"\n",
-        "test.toml:3:8: plugin[0].kind: unknown plugin kind `sim-events` (`sim-events` is a source kind: declare it under [[source]]); known plugin kinds: downscale, event-frame, histogram, voxel, timesurface, accumulator, baf, activity, dewarp, equirect, dual-fisheye",
+        "test.toml:3:8: plugin[0].kind: unknown plugin kind `sim-events` (`sim-events` is a source kind: declare it under [[source]]); known plugin kinds: downscale, event-frame, histogram, voxel, timesurface, accumulator, baf, activity, dewarp, equirect, dual-fisheye, event-remap",
     ),
     // QoS.
     (
@@ -457,6 +457,43 @@ const INVALID: &[(&str, &str)] = &[
         "[[source]]\nname = \"pano\"\nkind = \"sim-panoramic\"\n[[plugin]]\nname = \"p\"\ninput = \"pano\"\nkind = \"dual-fisheye\"\ncamera = \"front\"\n",
         "test.toml:8:1: plugin[0].camera: unknown key `camera`; expected one of: name, kind, enabled, input, qos, calib, fov_deg, cameras, width, height, yaw, pitch, roll, blend_deg, gain, gain_smoothing, gain_max, threads",
     ),
+    // davis346.
+    (
+        "[[source]]\nname = \"cam\"\nkind = \"davis346\"\nemulate_rate_mev_s = 50.0\n",
+        "test.toml:4:22: source[0].emulate_rate_mev_s: must be between 0.1 and 20 (got 50)",
+    ),
+    (
+        "[[source]]\nname = \"cam\"\nkind = \"davis346\"\nexposure_us = 50000\n",
+        "test.toml:4:15: source[0].exposure_us: must be shorter than frame_interval_us = 40000 (got 50000)",
+    ),
+    (
+        "[[source]]\nname = \"cam\"\nkind = \"davis346\"\nserial = \"my cam\"\n",
+        "test.toml:4:10: source[0].serial: invalid serial number \"my cam\": at most 64 printable ASCII characters without spaces",
+    ),
+    (
+        "[[source]]\nname = \"cam\"\nkind = \"davis346\"\nemulate = \"yes\"\n",
+        "test.toml:4:11: source[0].emulate: invalid type: string \"yes\", expected a boolean",
+    ),
+    (
+        "[[source]]\nname = \"cam\"\nkind = \"davis346\"\nbias = 1\n",
+        "test.toml:4:1: source[0].bias: unknown key `bias`; expected one of: name, kind, enabled, qos, serial, emulate, emulate_rate_mev_s, dvs, aps, imu, exposure_us, frame_interval_us, packet_us, max_packet_events",
+    ),
+    (
+        "[[source]]\nname = \"dvs\"\nkind = \"sim-events\"\n[[plugin]]\nname = \"r\"\ninput = \"dvs\"\nkind = \"event-remap\"\n",
+        "test.toml:4:1: plugin[0].calib: must name the event camera's calibration file",
+    ),
+    (
+        "[[source]]\nname = \"dvs\"\nkind = \"sim-events\"\n[[plugin]]\nname = \"r\"\ninput = \"dvs\"\nkind = \"event-remap\"\ncalib = \"sim\"\n",
+        "test.toml:8:9: plugin[0].calib: must name the event camera's calibration file",
+    ),
+    (
+        "[[source]]\nname = \"dvs\"\nkind = \"sim-events\"\n[[plugin]]\nname = \"r\"\ninput = \"dvs\"\nkind = \"event-remap\"\ncalib = \"c.toml\"\nview = \"pinhole:fx=100,width=0,height=10\"\n",
+        "test.toml:9:8: plugin[0].view: pinhole: width: bad value `0`: must be > 0",
+    ),
+    (
+        "[[source]]\nname = \"dvs\"\nkind = \"sim-events\"\n[[plugin]]\nname = \"r\"\ninput = \"dvs\"\nkind = \"event-remap\"\ncalib = \"c.toml\"\nfov_deg = 5.0\n",
+        "test.toml:9:11: plugin[0].fov_deg: must be between 10 and 360 (got 5)",
+    ),
 ];
 
 #[test]
@@ -648,7 +685,13 @@ fn registries_are_consistent() {
     );
     assert_eq!(
         SourceKind::known_kinds().collect::<Vec<_>>(),
-        ["sim-panoramic", "sim-events", "test-frames", "replay"]
+        [
+            "sim-panoramic",
+            "sim-events",
+            "test-frames",
+            "replay",
+            "davis346"
+        ]
     );
     assert_eq!(
         PluginKind::known_kinds().collect::<Vec<_>>(),
@@ -663,7 +706,8 @@ fn registries_are_consistent() {
             "activity",
             "dewarp",
             "equirect",
-            "dual-fisheye"
+            "dual-fisheye",
+            "event-remap"
         ]
     );
 }

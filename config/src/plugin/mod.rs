@@ -7,6 +7,7 @@
 
 mod downscale;
 mod event_frame;
+mod event_remap;
 mod lens;
 mod repr;
 
@@ -14,6 +15,7 @@ use panoptes_proto::Stream;
 
 pub use downscale::DownscaleConfig;
 pub use event_frame::EventFrameConfig;
+pub use event_remap::EventRemapConfig;
 pub use lens::{
     DewarpConfig, DualFisheyeConfig, EquirectConfig, Half, SIM_CALIB, ViewSpec, ViewTable,
 };
@@ -38,6 +40,7 @@ pub(crate) const PLUGIN_KINDS: &[Registered<PluginKind>] = &[
     register::<DewarpConfig, PluginKind>(),
     register::<EquirectConfig, PluginKind>(),
     register::<DualFisheyeConfig, PluginKind>(),
+    register::<EventRemapConfig, PluginKind>(),
 ];
 
 /// One `[[plugin]]` table.
@@ -98,6 +101,9 @@ pub enum PluginKind {
     Equirect(EquirectConfig),
     /// `dual-fisheye`: side-by-side dual-fisheye frames in, a stitched panorama out.
     DualFisheye(DualFisheyeConfig),
+    /// `event-remap`: events in, events in a virtual view's pixel grid out, plus the
+    /// sensor's per-pixel bearing vectors (frames, published once).
+    EventRemap(EventRemapConfig),
 }
 
 impl PluginKind {
@@ -132,6 +138,7 @@ impl PluginKind {
             PluginKind::Dewarp(c) => &mut c.calib,
             PluginKind::Equirect(c) => &mut c.calib,
             PluginKind::DualFisheye(c) => &mut c.calib,
+            PluginKind::EventRemap(c) => &mut c.calib,
             _ => return,
         };
         lens::resolve(calib, base);
@@ -150,6 +157,7 @@ impl PluginKind {
             PluginKind::Dewarp(_) => KindMeta::of::<DewarpConfig>(),
             PluginKind::Equirect(_) => KindMeta::of::<EquirectConfig>(),
             PluginKind::DualFisheye(_) => KindMeta::of::<DualFisheyeConfig>(),
+            PluginKind::EventRemap(_) => KindMeta::of::<EventRemapConfig>(),
         }
     }
 }

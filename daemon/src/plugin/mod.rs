@@ -11,6 +11,7 @@ pub mod dewarp;
 pub mod downscale;
 pub mod dual_fisheye;
 pub mod event_frame;
+pub mod event_remap;
 pub mod lens;
 pub mod repr;
 
@@ -84,5 +85,6 @@ pub fn build(config: &PluginConfig, input: &StreamSpec) -> Result<Box<dyn Plugin
         PluginKind::Dewarp(c) => Box::new(dewarp::LensRemap::dewarp(c, input)?),
         PluginKind::Equirect(c) => Box::new(dewarp::LensRemap::equirect(c, input)?),
         PluginKind::DualFisheye(c) => Box::new(dual_fisheye::Stitcher::new(c, input)?),
+        PluginKind::EventRemap(c) => Box::new(event_remap::EventRemap::new(c, input)?),
     })
 }

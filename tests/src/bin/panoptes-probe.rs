@@ -94,6 +94,8 @@ struct Tally {
     /// Element timestamps that went backwards (imu, triggers).
     unordered: u64,
     last_t: Option<i64>,
+    /// Largest event column and row seen.
+    max_xy: Option<(u16, u16)>,
     /// `t_us` of the last frame.
     last_frame_t_us: Option<i64>,
 }
@@ -246,6 +248,10 @@ fn main() -> anyhow::Result<()> {
                 }
                 t.elements += ev.len() as u64;
                 t.summary.add(ev);
+                for e in ev {
+                    let m = t.max_xy.get_or_insert((0, 0));
+                    *m = (m.0.max(e.x), m.1.max(e.y));
+                }
                 t.geometry = Some((h.width, h.height));
                 t.received += 1;
                 if args.progress {
@@ -317,6 +323,8 @@ fn main() -> anyhow::Result<()> {
             "pixel_format": t.pixel_format.map(panoptes_proto::pixel_format::name),
             "raw_format": t.raw_format.map(panoptes_proto::raw_format::name),
             "unordered": t.unordered,
+            "max_x": t.max_xy.map(|m| m.0),
+            "max_y": t.max_xy.map(|m| m.1),
             "last_t_us": t.last_frame_t_us,
         })
     );
