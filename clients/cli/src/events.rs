@@ -200,6 +200,22 @@ fn geometry_of(
     })
 }
 
+/// The sensor of an event file: `--width`/`--height`, else what the file declares.
+fn sensor_of(
+    input: &Path,
+    width: Option<u32>,
+    height: Option<u32>,
+) -> anyhow::Result<(Geometry, panoptes_repr::Sensor)> {
+    let declared = panoptes_codec::open(input)
+        .with_context(|| format!("opening {}", input.display()))?
+        .reader
+        .geometry();
+    let g = geometry_of(input, declared, width, height)?;
+    let sensor = panoptes_repr::Sensor::new(g.width, g.height)
+        .map_err(|e| anyhow::anyhow!("{}: {e}", input.display()))?;
+    Ok((g, sensor))
+}
+
 /// Calls `f` with every chunk of events of `input` (bounded memory), with progress output.
 fn for_each_chunk(
     input: &Path,
@@ -257,13 +273,7 @@ fn render(
     json: bool,
     out: &mut impl Write,
 ) -> anyhow::Result<i32> {
-    let declared = panoptes_codec::open(input)
-        .with_context(|| format!("opening {}", input.display()))?
-        .reader
-        .geometry();
-    let g = geometry_of(input, declared, width, height)?;
-    let sensor = panoptes_repr::Sensor::new(g.width, g.height)
-        .map_err(|e| anyhow::anyhow!("{}: {e}", input.display()))?;
+    let (g, sensor) = sensor_of(input, width, height)?;
     let (h, w) = (g.height as usize, g.width as usize);
     let mut n_events = 0u64;
     let mut first_last: Option<(i64, i64)> = None;
@@ -363,13 +373,7 @@ fn filter(
     json: bool,
     out: &mut impl Write,
 ) -> anyhow::Result<i32> {
-    let declared = panoptes_codec::open(input)
-        .with_context(|| format!("opening {}", input.display()))?
-        .reader
-        .geometry();
-    let g = geometry_of(input, declared, width, height)?;
-    let sensor = panoptes_repr::Sensor::new(g.width, g.height)
-        .map_err(|e| anyhow::anyhow!("{}: {e}", input.display()))?;
+    let (g, sensor) = sensor_of(input, width, height)?;
     let mut baf = panoptes_repr::BackgroundActivityFilter::new(sensor, baf_us)
         .map_err(|e| anyhow::anyhow!("--baf-us: {e}"))?;
     let mut writer = panoptes_codec::create(output, output_format(format), g)
