@@ -33,6 +33,8 @@ mkdir -p demo
 "$bin/panoptes" snapshot panoptes/pano-preview/frames --out demo/pano-preview.png
 "$bin/panoptes" snapshot panoptes/dvs/events --out demo/dvs-events.png
 "$bin/panoptes" snapshot panoptes/dvs-frame/frames --out demo/dvs-frame.png
+"$bin/panoptes" snapshot panoptes/dvs-ts/frames --out demo/dvs-timesurface.png
+"$bin/panoptes" snapshot panoptes/dvs-activity/frames --out demo/dvs-activity.png
 
 printf '\npanoptesd is running (pid %s, PANOPTES_DOMAIN=%s). Try, in another shell:\n' "$pid" "$PANOPTES_DOMAIN"
 printf '  PANOPTES_DOMAIN=%s %s/panoptes status\n' "$PANOPTES_DOMAIN" "$bin"
