@@ -165,18 +165,13 @@ impl Plugin for LensRemap {
             return Ok(());
         };
         let mut loan = out.frames().loan(self.frame_len())?;
-        {
-            let hdr = loan.header_mut();
-            hdr.t_us = header.t_us;
-            hdr.t_end_us = header.t_end_us;
-            hdr.width = self.out_w;
-            hdr.height = self.out_h;
-            hdr.stride = self.out_w * self.formats.out_bpp as u32;
-            hdr.pixel_format = self.formats.output;
-            hdr.planes = self.planes();
-            hdr.exposure_us = header.exposure_us;
-            hdr.dropped_before = header.dropped_before;
-        }
+        self.formats.stamp(
+            loan.header_mut(),
+            header,
+            self.out_w,
+            self.out_h,
+            self.planes(),
+        );
         // Dropping the loan on error returns it unsent.
         self.remap_into(header, data, loan.payload_mut())?;
         loan.send()?;

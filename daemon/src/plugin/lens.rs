@@ -202,6 +202,27 @@ pub struct Formats {
 
 impl Formats {
     /// The formats for input pixel format `code`.
+    /// Fills the header of an output frame of `width` x `height` (`planes` planes) made from
+    /// the input frame `input`: its times, exposure and losses carry over.
+    pub fn stamp(
+        &self,
+        hdr: &mut FrameHeader,
+        input: &FrameHeader,
+        width: u32,
+        height: u32,
+        planes: u32,
+    ) {
+        hdr.t_us = input.t_us;
+        hdr.t_end_us = input.t_end_us;
+        hdr.width = width;
+        hdr.height = height;
+        hdr.stride = width * self.out_bpp as u32;
+        hdr.pixel_format = self.output;
+        hdr.planes = planes;
+        hdr.exposure_us = input.exposure_us;
+        hdr.dropped_before = input.dropped_before;
+    }
+
     pub fn of(code: u32, kind: &str) -> Result<Formats, PluginError> {
         let (src, output) = match code {
             pixel_format::GRAY8 => (PixelFormat::Gray8, pixel_format::GRAY8),
