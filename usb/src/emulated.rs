@@ -70,6 +70,14 @@ pub trait DeviceEmulator: Send + 'static {
         let _ = endpoint;
         Ok(())
     }
+    /// `SET_INTERFACE(interface, alt)` (also what claiming an interface ends in: alt 0).
+    ///
+    /// # Errors
+    /// None by default (every interface and setting is accepted).
+    fn set_interface(&mut self, interface: u8, alt: u8) -> Result<(), TransferError> {
+        let _ = (interface, alt);
+        Ok(())
+    }
 }
 
 /// [`Transport`] over a [`DeviceEmulator`]. The emulator is shared (behind a mutex) between
@@ -203,6 +211,14 @@ impl<E: DeviceEmulator> Transport for EmulatedTransport<E> {
 
     fn clear_halt(&mut self, endpoint: u8) -> Result<(), TransferError> {
         self.emulator().clear_halt(endpoint)
+    }
+
+    fn claim_interface(&mut self, interface: u8) -> Result<(), TransferError> {
+        self.emulator().set_interface(interface, 0)
+    }
+
+    fn set_alternate_setting(&mut self, interface: u8, alt: u8) -> Result<(), TransferError> {
+        self.emulator().set_interface(interface, alt)
     }
 
     fn start_stream(&mut self, config: StreamConfig) -> Result<BulkStream, StreamError> {

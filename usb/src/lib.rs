@@ -269,6 +269,26 @@ pub trait Transport: Send {
     /// # Errors
     /// [`StreamError::InvalidConfig`], [`StreamError::Spawn`].
     fn start_stream(&mut self, config: StreamConfig) -> Result<BulkStream, StreamError>;
+    /// Claims a further interface (interface 0 is claimed at open), detaching a kernel driver
+    /// where the platform allows: a UVC camera streams on interface 1. Released on drop.
+    ///
+    /// # Errors
+    /// [`TransferError::Invalid`] from transports without interfaces (the default),
+    /// [`TransferError::Busy`] when another driver holds it.
+    fn claim_interface(&mut self, interface: u8) -> Result<(), TransferError> {
+        let _ = interface;
+        Err(TransferError::Invalid)
+    }
+
+    /// Selects alternate setting `alt` of a claimed `interface` (`SET_INTERFACE`).
+    ///
+    /// # Errors
+    /// [`TransferError::Invalid`] from transports without interfaces (the default), others
+    /// from the device.
+    fn set_alternate_setting(&mut self, interface: u8, alt: u8) -> Result<(), TransferError> {
+        let _ = (interface, alt);
+        Err(TransferError::Invalid)
+    }
 }
 
 impl<T: Transport + ?Sized> Transport for Box<T> {
@@ -318,5 +338,11 @@ impl<T: Transport + ?Sized> Transport for Box<T> {
     }
     fn start_stream(&mut self, config: StreamConfig) -> Result<BulkStream, StreamError> {
         (**self).start_stream(config)
+    }
+    fn claim_interface(&mut self, interface: u8) -> Result<(), TransferError> {
+        (**self).claim_interface(interface)
+    }
+    fn set_alternate_setting(&mut self, interface: u8, alt: u8) -> Result<(), TransferError> {
+        (**self).set_alternate_setting(interface, alt)
     }
 }

@@ -142,6 +142,7 @@ pub fn find(filter: &DeviceFilter) -> Result<RusbTransport, OpenError> {
         return Ok(RusbTransport {
             handle: Arc::new(handle),
             info,
+            extra_interfaces: Vec::new(),
         });
     }
     Err(last_access.unwrap_or_else(|| OpenError::NotFound {
@@ -156,6 +157,8 @@ pub fn find(filter: &DeviceFilter) -> Result<RusbTransport, OpenError> {
 pub struct RusbTransport {
     handle: Arc<rusb::DeviceHandle<rusb::Context>>,
     info: DeviceInfo,
+    /// Interfaces claimed after open ([`Transport::claim_interface`]), released on drop.
+    extra_interfaces: Vec<u8>,
 }
 
 impl RusbTransport {
@@ -175,6 +178,9 @@ impl RusbTransport {
 impl Drop for RusbTransport {
     fn drop(&mut self) {
         // Releasing fails only when the device is gone, which releases it anyway.
+        for &i in &self.extra_interfaces {
+            let _ = self.handle.release_interface(i);
+        }
         let _ = self.handle.release_interface(0);
     }
 }
@@ -236,6 +242,20 @@ impl Transport for RusbTransport {
 
     fn clear_halt(&mut self, endpoint: u8) -> Result<(), TransferError> {
         self.handle.clear_halt(endpoint).map_err(map_error)
+    }
+
+    fn claim_interface(&mut self, interface: u8) -> Result<(), TransferError> {
+        self.handle.claim_interface(interface).map_err(map_error)?;
+        if !self.extra_interfaces.contains(&interface) {
+            self.extra_interfaces.push(interface);
+        }
+        Ok(())
+    }
+
+    fn set_alternate_setting(&mut self, interface: u8, alt: u8) -> Result<(), TransferError> {
+        self.handle
+            .set_alternate_setting(interface, alt)
+            .map_err(map_error)
     }
 
     fn start_stream(&mut self, config: StreamConfig) -> Result<BulkStream, StreamError> {

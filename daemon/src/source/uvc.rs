@@ -1,0 +1,506 @@
+//! `uvc`: a UVC camera (RICOH THETA V / Z1 / X, or any bulk-streaming UVC camera by VID/PID)
+//! through the user-space UVC driver of `panoptes-uvc`, on USB ([`RusbTransport`]) or, with
+//! `emulate = true`, on the UVC device emulator filming the simulated scene
+//! ([`EmulatedTransport`] over [`UvcEmulator`]); everything above the transport is the same
+//! code.
+//!
+//! Each step takes the payloads the USB ring has filled (waiting at most [`WAIT`] for the
+//! first), assembles them into frames in the driver's reusable frame buffer and for each frame:
+//! - `raw`: copies the compressed frame (one JPEG or one H.264 access unit) into a loaned
+//!   sample, `format` naming the codec;
+//! - `frames`: decodes it straight into a loaned sample as NV12 or RGB8.
+//!
+//! Losses are counted, never published: a frame with a UVC `ERR` payload, a bad header or lost
+//! payloads (a full USB ring) is dropped by the assembler; a frame that does not decode is
+//! dropped here; after any loss of an H.264 frame, frames are dropped until the next IDR
+//! (their references are gone). Each drop is reported in the next frame's `dropped_before`
+//! (and the status counters), and the next samples on both streams carry
+//! `flags::FIRST_AFTER_OVERFLOW`.
+//!
+//! A camera that is missing when the source is built does not fail the daemon: the first step
+//! reports the [`SourceError::Device`], and the runtime rebuilds the source with back-off.
+
+use std::time::Duration;
+
+use panoptes_config::{UvcCodec, UvcConfig as Params, UvcEmulatedScene, UvcModel, UvcOutput};
+use panoptes_proto::{Stream, flags, pixel_format, raw_format};
+use panoptes_usb::{DeviceFilter, EmulatedTransport, Transport};
+use panoptes_uvc::codec::{H264Decoder, MjpegDecoder, OutputFormat, h264_is_idr};
+use panoptes_uvc::descriptor::Codec;
+use panoptes_uvc::device::{CameraFrame, StreamRequest, UvcCamera, UvcStream};
+use panoptes_uvc::emulator::{CameraModel, Faults, ModelFormat, ModelFrame, SimScene, UvcEmulator};
+
+use super::{Outputs, Source, SourceContext, SourceError};
+use crate::publish::{PublishError, StreamSpec};
+
+/// Longest wait for the first payload of a step.
+pub const WAIT: Duration = Duration::from_millis(20);
+/// Most payloads one step takes.
+const STEP_PAYLOADS: usize = 512;
+
+/// An opened, streaming camera; dropping it stops the stream.
+struct Device {
+    camera: UvcCamera<Box<dyn Transport>>,
+    stream: Option<UvcStream>,
+}
+
+impl Drop for Device {
+    fn drop(&mut self) {
+        if let Some(stream) = self.stream.take()
+            && let Err(e) = self.camera.stop(stream)
+        {
+            tracing::warn!(error = %e, "uvc: stopping the camera failed");
+        }
+    }
+}
+
+impl std::fmt::Debug for Device {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Device")
+            .field("usb", self.camera.transport().info())
+            .field("streaming", &self.stream.is_some())
+            .finish()
+    }
+}
+
+/// Decoder and publishing state: everything between an assembled frame and the loans.
+#[derive(Debug)]
+struct Pipeline {
+    codec: Codec,
+    width: u32,
+    height: u32,
+    output: OutputFormat,
+    raw: bool,
+    frame_us: i64,
+    mjpeg: MjpegDecoder,
+    h264: Option<H264Decoder>,
+    /// After a lost H.264 frame: drop frames until the next IDR.
+    need_idr: bool,
+    /// `FIRST_AFTER_OVERFLOW` still to be set on the next `frames` / `raw` sample.
+    frames_flag: u32,
+    raw_flag: u32,
+    /// Frames that did not decode.
+    decode_errors: u64,
+    /// The first publish error of this step.
+    error: Option<PublishError>,
+}
+
+/// The UVC source.
+#[derive(Debug)]
+pub struct UvcSource {
+    params: Params,
+    device: Option<Device>,
+    pipeline: Pipeline,
+}
+
+fn codec_of(c: UvcCodec) -> Codec {
+    match c {
+        UvcCodec::H264 => Codec::H264,
+        UvcCodec::Mjpeg => Codec::Mjpeg,
+    }
+}
+
+/// The camera model the emulator presents for `params`: a THETA's own descriptors, or a
+/// camera offering exactly the configured codec and size.
+fn emulated_model(params: &Params) -> CameraModel {
+    let serial = if params.serial.is_empty() {
+        "EMULATED"
+    } else {
+        params.serial.as_str()
+    };
+    let mut model = CameraModel::theta_z1(serial);
+    match params.model.usb_id() {
+        Some((vid, pid)) => {
+            model.vendor_id = vid;
+            model.product_id = pid;
+            model.product = match params.model {
+                UvcModel::ThetaV => "RICOH THETA V",
+                UvcModel::ThetaX => "RICOH THETA X",
+                _ => "RICOH THETA Z1",
+            }
+            .to_owned();
+        }
+        None => {
+            model.vendor_id = params.vendor_id;
+            model.product_id = params.product_id;
+            model.product = "emulated UVC camera".to_owned();
+            model.uvc_version = 0x0110;
+            model.formats = vec![ModelFormat {
+                codec: codec_of(params.codec),
+                frames: vec![ModelFrame {
+                    width: params.width as u16,
+                    height: params.height as u16,
+                    intervals: vec![(1e7 / params.fps).round() as u32],
+                }],
+            }];
+        }
+    }
+    model
+}
+
+impl UvcSource {
+    /// Builds the source. The camera is opened by the first [`Source::step`] (so a missing
+    /// camera is retried with back-off by the runtime), not here.
+    pub fn new(params: &Params) -> Result<Self, SourceError> {
+        let codec = codec_of(params.codec);
+        let h264 = match codec {
+            Codec::H264 => {
+                Some(H264Decoder::new().map_err(|e| SourceError::Params(e.to_string()))?)
+            }
+            _ => None,
+        };
+        Ok(UvcSource {
+            params: params.clone(),
+            device: None,
+            pipeline: Pipeline {
+                codec,
+                width: params.width,
+                height: params.height,
+                output: match params.output {
+                    UvcOutput::Nv12 => OutputFormat::Nv12,
+                    UvcOutput::Rgb8 => OutputFormat::Rgb8,
+                },
+                raw: params.raw,
+                frame_us: (1e6 / params.fps) as i64,
+                mjpeg: MjpegDecoder::new(),
+                h264,
+                need_idr: false,
+                frames_flag: 0,
+                raw_flag: 0,
+                decode_errors: 0,
+                error: None,
+            },
+        })
+    }
+
+    /// Whether the camera is open and streaming.
+    #[must_use]
+    pub fn is_streaming(&self) -> bool {
+        self.device.as_ref().is_some_and(|d| d.stream.is_some())
+    }
+
+    /// Frames that did not decode so far.
+    #[must_use]
+    pub fn decode_errors(&self) -> u64 {
+        self.pipeline.decode_errors
+    }
+
+    fn open(&mut self) -> Result<(), SourceError> {
+        let p = &self.params;
+        let transport: Box<dyn Transport> = if p.emulate {
+            let scene = match p.emulate_scene {
+                UvcEmulatedScene::Equirect => SimScene::equirect(p.emulate_seed),
+                UvcEmulatedScene::DualFisheye => {
+                    SimScene::dual_fisheye(p.emulate_seed, p.emulate_fov_deg)
+                }
+            };
+            let mut emu = UvcEmulator::new(
+                emulated_model(p),
+                Box::new(scene),
+                p.emulate_loop_frames as usize,
+            );
+            emu.set_h264(0, p.emulate_idr_period);
+            emu.set_faults(Faults {
+                error_every: p.emulate_error_every,
+                ..Faults::default()
+            });
+            Box::new(EmulatedTransport::new(emu))
+        } else {
+            let (vendor_id, product_id) = p.model.usb_id().unwrap_or((p.vendor_id, p.product_id));
+            let filter = DeviceFilter {
+                vendor_id,
+                product_ids: vec![product_id],
+                serial: (!p.serial.is_empty()).then(|| p.serial.clone()),
+                bus_address: None,
+            };
+            Box::new(panoptes_usb::find(&filter).map_err(|e| SourceError::Device(e.to_string()))?)
+        };
+        let dev = |e: panoptes_uvc::device::UvcError| SourceError::Device(e.to_string());
+        let mut camera = UvcCamera::open(transport).map_err(dev)?;
+        let n = camera
+            .negotiate(&StreamRequest {
+                codec: self.pipeline.codec,
+                width: p.width as u16,
+                height: p.height as u16,
+                fps: p.fps,
+            })
+            .map_err(dev)?;
+        let stream = camera.start(p.transfers as usize).map_err(dev)?;
+        tracing::info!(
+            usb = ?camera.transport().info(),
+            codec = self.pipeline.codec.name(),
+            width = n.width,
+            height = n.height,
+            fps = n.fps(),
+            payload_bytes = n.control.max_payload_transfer_size,
+            "uvc: streaming"
+        );
+        self.pipeline.frame_us = (1e6 / n.fps()) as i64;
+        self.pipeline.need_idr = self.pipeline.codec == Codec::H264;
+        self.device = Some(Device {
+            camera,
+            stream: Some(stream),
+        });
+        Ok(())
+    }
+}
+
+impl Pipeline {
+    fn keep(&mut self, r: Result<(), PublishError>) {
+        if let Err(e) = r
+            && self.error.is_none()
+        {
+            self.error = Some(e);
+        }
+    }
+
+    fn lost(&mut self, n: u64, out: &mut Outputs) {
+        out.frames().note_dropped(n);
+        self.frames_flag = flags::FIRST_AFTER_OVERFLOW;
+        self.raw_flag = flags::FIRST_AFTER_OVERFLOW;
+        if self.codec == Codec::H264 {
+            self.need_idr = true;
+        }
+    }
+
+    fn frame(&mut self, f: &CameraFrame<'_>, out: &mut Outputs) {
+        let data = f.frame.data;
+        if f.frame.dropped_before > 0 {
+            self.lost(f.frame.dropped_before, out);
+        }
+        let t_us = f.t_us.unwrap_or(-1);
+        if self.raw {
+            let r = send_raw(
+                out,
+                data,
+                t_us,
+                self.codec,
+                self.width,
+                self.height,
+                self.raw_flag,
+            );
+            if r.is_ok() {
+                self.raw_flag = 0;
+            }
+            self.keep(r);
+        }
+        if self.need_idr {
+            if !h264_is_idr(data) {
+                out.frames().note_dropped(1);
+                return;
+            }
+            self.need_idr = false;
+        }
+        let (w, h, output) = (self.width, self.height, self.output);
+        let len = output.image_len(w, h);
+        let mut loan = match out.frames().loan(len) {
+            Ok(l) => l,
+            Err(e) => {
+                // The publisher counted the loss; H.264 frames after it lack their reference.
+                self.frames_flag = flags::FIRST_AFTER_OVERFLOW;
+                self.need_idr = self.codec == Codec::H264;
+                self.keep(Err(e));
+                return;
+            }
+        };
+        let decoded = match self.h264.as_mut() {
+            Some(dec) => dec.decode(data, w, h, output, loan.payload_mut()),
+            None => self.mjpeg.decode(data, w, h, output, loan.payload_mut()),
+        };
+        match decoded {
+            Ok(()) => {
+                let hdr = loan.header_mut();
+                hdr.t_us = t_us.max(0);
+                hdr.t_end_us = hdr.t_us + self.frame_us;
+                hdr.width = w;
+                hdr.height = h;
+                hdr.stride = output.stride(w);
+                hdr.pixel_format = match output {
+                    OutputFormat::Nv12 => pixel_format::NV12,
+                    OutputFormat::Rgb8 => pixel_format::RGB8,
+                };
+                hdr.flags |= self.frames_flag;
+                let r = loan.send().map(drop);
+                if r.is_ok() {
+                    self.frames_flag = 0;
+                }
+                self.keep(r);
+            }
+            Err(e) => {
+                drop(loan);
+                self.decode_errors += 1;
+                if self.decode_errors.is_power_of_two() {
+                    tracing::warn!(error = %e, count = self.decode_errors, "uvc: a frame did not decode");
+                }
+                self.lost(1, out);
+            }
+        }
+    }
+}
+
+fn send_raw(
+    out: &mut Outputs,
+    data: &[u8],
+    t_us: i64,
+    codec: Codec,
+    width: u32,
+    height: u32,
+    flag: u32,
+) -> Result<(), PublishError> {
+    let mut loan = out.raw().loan(data.len())?;
+    loan.payload_mut().copy_from_slice(data);
+    let hdr = loan.header_mut();
+    hdr.t_first_us = t_us;
+    hdr.t_last_us = t_us;
+    hdr.format = match codec {
+        Codec::H264 => raw_format::H264,
+        Codec::Mjpeg => raw_format::MJPEG,
+        _ => raw_format::UNKNOWN,
+    };
+    hdr.width = width;
+    hdr.height = height;
+    hdr.flags |= flag;
+    loan.send().map(drop)
+}
+
+impl Source for UvcSource {
+    fn streams(&self) -> Vec<StreamSpec> {
+        let (w, h) = (self.params.width, self.params.height);
+        let mut v = vec![StreamSpec {
+            stream: Stream::Frames,
+            max_len: self.pipeline.output.image_len(w, h) as u64,
+            width: w,
+            height: h,
+            pixel_format: match self.pipeline.output {
+                OutputFormat::Nv12 => pixel_format::NV12,
+                OutputFormat::Rgb8 => pixel_format::RGB8,
+            },
+        }];
+        if self.params.raw {
+            v.push(StreamSpec {
+                stream: Stream::Raw,
+                // A compressed frame is far smaller than this; the pool grows if not.
+                max_len: u64::from(w) * u64::from(h) / 2,
+                width: w,
+                height: h,
+                pixel_format: match self.pipeline.codec {
+                    Codec::H264 => pixel_format::H264,
+                    _ => pixel_format::MJPEG,
+                },
+            });
+        }
+        v
+    }
+
+    fn step(&mut self, ctx: &SourceContext, out: &mut Outputs) -> Result<(), SourceError> {
+        if self.device.is_none() {
+            self.open()?;
+        }
+        let device = self.device.as_mut().expect("opened above");
+        let stream = device
+            .stream
+            .as_mut()
+            .expect("a device streams until dropped");
+        let pipeline = &mut self.pipeline;
+        let polled = stream.poll(WAIT, STEP_PAYLOADS, |f| pipeline.frame(&f, out));
+        match polled {
+            Ok(_) => {
+                ctx.beat();
+                out.update_connections();
+            }
+            Err(e) => {
+                self.device = None;
+                return Err(SourceError::Device(format!("the camera stream ended: {e}")));
+            }
+        }
+        match self.pipeline.error.take() {
+            Some(PublishError::Loan(_)) | None => Ok(()),
+            Some(e) => Err(e.into()),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+
+    use std::sync::Arc;
+    use std::sync::atomic::AtomicBool;
+
+    use panoptes_client::iceoryx2::prelude::SignalHandlingMode;
+    use panoptes_client::ipc;
+    use panoptes_config::{Config, SourceKind};
+
+    use super::*;
+
+    fn params(text: &str) -> Params {
+        let config = Config::from_str(text, "uvc.toml").unwrap();
+        match &config.sources[0].kind {
+            SourceKind::Uvc(p) => p.clone(),
+            other => panic!("not a uvc source: {other:?}"),
+        }
+    }
+
+    fn outputs(src: &UvcSource, tag: &str) -> Outputs {
+        let domain = format!("{tag}{}", std::process::id());
+        let iox = ipc::iceoryx_config_for(Some(&domain)).unwrap();
+        let node = ipc::node_with_signals(tag, &iox, SignalHandlingMode::Disabled).unwrap();
+        Outputs::create(&node, "t", &src.streams(), &Default::default()).unwrap()
+    }
+
+    #[test]
+    fn a_size_the_camera_does_not_offer_is_a_device_error_naming_the_offered_ones() {
+        let p = params(
+            "[[source]]\nname = \"t\"\nkind = \"uvc\"\nemulate = true\nwidth = 1280\nheight = 720\n",
+        );
+        let mut src = UvcSource::new(&p).unwrap();
+        let mut out = outputs(&src, "uvc-size");
+        let ctx = SourceContext::new(Arc::new(AtomicBool::new(false)));
+        let e = src.step(&ctx, &mut out).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "device error: the camera offers no h264 1280x720 (it offers: 3840x1920, 1920x960)"
+        );
+        assert!(!src.is_streaming());
+    }
+
+    #[test]
+    fn an_emulated_mjpeg_camera_publishes_rgb8_frames_and_raw_jpegs() {
+        let p = params(
+            "[[source]]\nname = \"t\"\nkind = \"uvc\"\nmodel = \"generic\"\ncodec = \"mjpeg\"\n\
+             width = 320\nheight = 160\nfps = 60.0\noutput = \"rgb8\"\nemulate = true\n\
+             emulate_loop_frames = 2\n",
+        );
+        let mut src = UvcSource::new(&p).unwrap();
+        let mut out = outputs(&src, "uvc-mjpeg");
+        let ctx = SourceContext::new(Arc::new(AtomicBool::new(false)));
+        let stats = out.stats();
+        let deadline = std::time::Instant::now() + Duration::from_secs(20);
+        while stats[0]
+            .2
+            .published
+            .load(std::sync::atomic::Ordering::Relaxed)
+            < 5
+        {
+            assert!(std::time::Instant::now() < deadline, "no frames");
+            src.step(&ctx, &mut out).unwrap();
+        }
+        assert!(src.is_streaming());
+        assert_eq!(src.decode_errors(), 0);
+        assert_eq!(stats[1].1, Stream::Raw);
+        assert!(
+            stats[1]
+                .2
+                .published
+                .load(std::sync::atomic::Ordering::Relaxed)
+                >= 5
+        );
+        assert_eq!(
+            stats[0]
+                .2
+                .source_drops
+                .load(std::sync::atomic::Ordering::Relaxed),
+            0
+        );
+    }
+}

@@ -1,0 +1,1104 @@
+//! A UVC device emulator behind [`panoptes_usb::DeviceEmulator`]: presents the descriptors of
+//! a [`CameraModel`] (a RICOH THETA Z1-like H.264 camera, or an MJPEG camera), answers
+//! `GET_DESCRIPTOR`, `SET_CUR`/`GET_CUR`/`GET_DEF` on the probe and commit controls as a device
+//! does (the interval snapped to an offered one, sizes filled in), and once committed streams
+//! bulk payloads with headers (FID toggling per frame, EOF on the last payload, PTS and SCR in
+//! device clock ticks), paced by the wall clock.
+//!
+//! The frames are made at commit time from a [`SceneSource`] (the simulated scene in the
+//! daemon and tests): `loop_frames` pictures are rendered, encoded (openh264 or jpeg-encoder)
+//! and served in a loop; H.264 loops start with an IDR. [`Faults`] inject what real cameras
+//! and buses do: payloads with `ERR` set, short payloads, zero-length transfers, frames that
+//! end only by a FID toggle.
+//!
+//! The VID/PID of the THETA models are RICOH's (05ca:2712 V, 2715 Z1, 2717 X); the clock
+//! (48 MHz), payload size (64 KiB) and H.264 bitrate are the emulator's choices, not measured
+//! on hardware.
+
+use std::time::{Duration, Instant};
+
+use panoptes_usb::{BulkIn, ControlSetup, DeviceEmulator, DeviceInfo, TransferError};
+
+use crate::codec::{EncodeError, H264Encoder, encode_jpeg, rgb_to_i420};
+use crate::descriptor::{self, Codec, dtype, guid, vc, vs};
+use crate::payload::{PayloadHeader, Scr, bits};
+use crate::probe::{self, StreamControl, control_len, request};
+
+/// RICOH's USB vendor id.
+pub const RICOH_VID: u16 = 0x05CA;
+/// THETA V.
+pub const THETA_V_PID: u16 = 0x2712;
+/// THETA Z1.
+pub const THETA_Z1_PID: u16 = 0x2715;
+/// THETA X.
+pub const THETA_X_PID: u16 = 0x2717;
+/// 29.97 fps in 100 ns units.
+pub const INTERVAL_29_97: u32 = 333_667;
+
+/// Standard request `GET_DESCRIPTOR`.
+pub const GET_DESCRIPTOR: u8 = 0x06;
+/// Interface number of the video-control interface of the models.
+pub const VC_INTERFACE: u8 = 0;
+/// Interface number of the video-streaming interface of the models.
+pub const VS_INTERFACE: u8 = 1;
+/// Bulk IN endpoint of the video-streaming interface of the models.
+pub const VS_ENDPOINT: u8 = 0x81;
+
+/// One frame size of a model format.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ModelFrame {
+    /// Width.
+    pub width: u16,
+    /// Height.
+    pub height: u16,
+    /// Offered intervals (100 ns), the first is the default.
+    pub intervals: Vec<u32>,
+}
+
+/// One format of a model.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ModelFormat {
+    /// The codec (H.264 uses the UVC 1.5 `VS_FORMAT_H264` descriptor).
+    pub codec: Codec,
+    /// Its frame sizes.
+    pub frames: Vec<ModelFrame>,
+}
+
+/// What an emulated camera presents.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct CameraModel {
+    /// `idVendor`.
+    pub vendor_id: u16,
+    /// `idProduct`.
+    pub product_id: u16,
+    /// Product string.
+    pub product: String,
+    /// Serial number.
+    pub serial: String,
+    /// `bcdUVC`.
+    pub uvc_version: u16,
+    /// Device clock, Hz (PTS/SCR unit).
+    pub clock_hz: u32,
+    /// `dwMaxPayloadTransferSize`.
+    pub max_payload: u32,
+    /// Formats, in descriptor order (format index = position + 1).
+    pub formats: Vec<ModelFormat>,
+}
+
+impl CameraModel {
+    /// A RICOH THETA Z1 as libuvc-theta sees it: UVC 1.5, one H.264 format with the 4K
+    /// (3840x1920) and 2K (1920x960) equirectangular frames at 29.97 fps, bulk streaming.
+    #[must_use]
+    pub fn theta_z1(serial: &str) -> Self {
+        CameraModel {
+            vendor_id: RICOH_VID,
+            product_id: THETA_Z1_PID,
+            product: "RICOH THETA Z1".to_owned(),
+            serial: serial.to_owned(),
+            uvc_version: 0x0150,
+            clock_hz: 48_000_000,
+            max_payload: 64 * 1024,
+            formats: vec![ModelFormat {
+                codec: Codec::H264,
+                frames: vec![
+                    ModelFrame {
+                        width: 3840,
+                        height: 1920,
+                        intervals: vec![INTERVAL_29_97],
+                    },
+                    ModelFrame {
+                        width: 1920,
+                        height: 960,
+                        intervals: vec![INTERVAL_29_97],
+                    },
+                ],
+            }],
+        }
+    }
+
+    /// A generic UVC 1.1 camera with one MJPEG format of the given sizes, each at 60, 30 and
+    /// 15 fps (a USB fisheye or dual-fisheye webcam).
+    #[must_use]
+    pub fn mjpeg_camera(
+        vendor_id: u16,
+        product_id: u16,
+        product: &str,
+        serial: &str,
+        sizes: &[(u16, u16)],
+    ) -> Self {
+        CameraModel {
+            vendor_id,
+            product_id,
+            product: product.to_owned(),
+            serial: serial.to_owned(),
+            uvc_version: 0x0110,
+            clock_hz: 30_000_000,
+            max_payload: 32 * 1024,
+            formats: vec![ModelFormat {
+                codec: Codec::Mjpeg,
+                frames: sizes
+                    .iter()
+                    .map(|&(width, height)| ModelFrame {
+                        width,
+                        height,
+                        intervals: vec![166_666, 333_333, 666_666],
+                    })
+                    .collect(),
+            }],
+        }
+    }
+
+    /// The configuration descriptor (with all interface, class-specific and endpoint
+    /// descriptors) this model returns for `GET_DESCRIPTOR(CONFIGURATION)`.
+    #[must_use]
+    pub fn configuration_descriptor(&self) -> Vec<u8> {
+        let mut vc_body = Vec::new();
+        // Camera terminal (id 1), processing unit (id 2), output terminal (id 3).
+        vc_body.extend_from_slice(&[18, dtype::CS_INTERFACE, vc::INPUT_TERMINAL, 1]);
+        vc_body.extend_from_slice(&vc::ITT_CAMERA.to_le_bytes());
+        vc_body.extend_from_slice(&[0, 0, 0, 0, 0, 0, 0, 0, 3, 0x0A, 0x00, 0x00]);
+        vc_body.extend_from_slice(&[
+            13,
+            dtype::CS_INTERFACE,
+            vc::PROCESSING_UNIT,
+            2,
+            1,
+            0,
+            0,
+            3,
+            0x5B,
+            0x02,
+            0x00,
+            0,
+            0,
+        ]);
+        vc_body.extend_from_slice(&[
+            9,
+            dtype::CS_INTERFACE,
+            vc::OUTPUT_TERMINAL,
+            3,
+            0x01,
+            0x01,
+            0,
+            2,
+            0,
+        ]);
+        let vc_total = 13 + vc_body.len();
+        let mut vc_header = vec![13, dtype::CS_INTERFACE, vc::HEADER];
+        vc_header.extend_from_slice(&self.uvc_version.to_le_bytes());
+        vc_header.extend_from_slice(&(vc_total as u16).to_le_bytes());
+        vc_header.extend_from_slice(&self.clock_hz.to_le_bytes());
+        vc_header.extend_from_slice(&[1, VS_INTERFACE]);
+
+        let mut vs_body = Vec::new();
+        for (fi, f) in self.formats.iter().enumerate() {
+            let index = fi as u8 + 1;
+            let n = f.frames.len() as u8;
+            match f.codec {
+                Codec::H264 => {
+                    let mut d = vec![
+                        52,
+                        dtype::CS_INTERFACE,
+                        vs::FORMAT_H264,
+                        index,
+                        n,
+                        1,
+                        1,
+                        0,
+                        0x03,
+                        0,
+                        0,
+                        0x01,
+                    ];
+                    d.resize(52, 0);
+                    vs_body.extend_from_slice(&d);
+                }
+                Codec::Mjpeg => {
+                    vs_body.extend_from_slice(&[
+                        11,
+                        dtype::CS_INTERFACE,
+                        vs::FORMAT_MJPEG,
+                        index,
+                        n,
+                        1,
+                        1,
+                        0,
+                        0,
+                        0,
+                        0,
+                    ]);
+                }
+                Codec::Yuyv | Codec::Nv12 | Codec::Other(_) => {
+                    let fourcc = match f.codec {
+                        Codec::Yuyv => *b"YUY2",
+                        Codec::Nv12 => *b"NV12",
+                        Codec::Other(c) => c,
+                        _ => unreachable!("matched above"),
+                    };
+                    let bpp = if f.codec == Codec::Nv12 { 12 } else { 16 };
+                    let mut d = vec![27, dtype::CS_INTERFACE, vs::FORMAT_UNCOMPRESSED, index, n];
+                    d.extend_from_slice(&guid(fourcc));
+                    d.extend_from_slice(&[bpp, 1, 0, 0, 0, 0]);
+                    vs_body.extend_from_slice(&d);
+                }
+            }
+            for (ri, fr) in f.frames.iter().enumerate() {
+                let fidx = ri as u8 + 1;
+                let ni = fr.intervals.len() as u8;
+                let default = fr.intervals.first().copied().unwrap_or(INTERVAL_29_97);
+                let (w, h) = (u32::from(fr.width), u32::from(fr.height));
+                let mut d = Vec::new();
+                if f.codec == Codec::H264 {
+                    d.extend_from_slice(&[0, dtype::CS_INTERFACE, vs::FRAME_H264, fidx]);
+                    d.extend_from_slice(&fr.width.to_le_bytes());
+                    d.extend_from_slice(&fr.height.to_le_bytes());
+                    d.extend_from_slice(&1u16.to_le_bytes()); // wSARwidth
+                    d.extend_from_slice(&1u16.to_le_bytes()); // wSARheight
+                    d.extend_from_slice(&0x4240u16.to_le_bytes()); // wProfile: constrained baseline
+                    d.push(0x33); // bLevelIDC 5.1
+                    d.extend_from_slice(&0u16.to_le_bytes()); // wConstrainedToolset
+                    d.extend_from_slice(&0x0000_0003u32.to_le_bytes()); // bmSupportedUsages
+                    d.extend_from_slice(&0x0021u16.to_le_bytes()); // bmCapabilities
+                    d.extend_from_slice(&0u32.to_le_bytes()); // bmSVCCapabilities
+                    d.extend_from_slice(&0u32.to_le_bytes()); // bmMVCCapabilities
+                    d.extend_from_slice(&(8_000_000u32).to_le_bytes()); // dwMinBitRate
+                    d.extend_from_slice(&(120_000_000u32).to_le_bytes()); // dwMaxBitRate
+                    d.extend_from_slice(&default.to_le_bytes());
+                    d.push(ni);
+                } else {
+                    let sub = if f.codec == Codec::Mjpeg {
+                        vs::FRAME_MJPEG
+                    } else {
+                        vs::FRAME_UNCOMPRESSED
+                    };
+                    d.extend_from_slice(&[0, dtype::CS_INTERFACE, sub, fidx, 0]);
+                    d.extend_from_slice(&fr.width.to_le_bytes());
+                    d.extend_from_slice(&fr.height.to_le_bytes());
+                    let bits = |fps: u64| {
+                        u32::try_from(u64::from(w) * u64::from(h) * 16 * fps).unwrap_or(u32::MAX)
+                    };
+                    d.extend_from_slice(&bits(15).to_le_bytes()); // dwMinBitRate
+                    d.extend_from_slice(&bits(60).to_le_bytes()); // dwMaxBitRate
+                    d.extend_from_slice(&(w * h * 2).to_le_bytes());
+                    d.extend_from_slice(&default.to_le_bytes());
+                    d.push(ni);
+                }
+                for i in &fr.intervals {
+                    d.extend_from_slice(&i.to_le_bytes());
+                }
+                d[0] = d.len() as u8;
+                vs_body.extend_from_slice(&d);
+            }
+        }
+        let nf = self.formats.len();
+        let vs_total = 13 + nf + vs_body.len();
+        let mut vs_header = vec![
+            (13 + nf) as u8,
+            dtype::CS_INTERFACE,
+            vs::INPUT_HEADER,
+            nf as u8,
+        ];
+        vs_header.extend_from_slice(&(vs_total as u16).to_le_bytes());
+        vs_header.extend_from_slice(&[VS_ENDPOINT, 0, 3, 0, 0, 0, 1]);
+        vs_header.extend(std::iter::repeat_n(0u8, nf));
+
+        let mut body = Vec::new();
+        // Interface association: VC + VS.
+        body.extend_from_slice(&[
+            8,
+            dtype::INTERFACE_ASSOCIATION,
+            VC_INTERFACE,
+            2,
+            descriptor::CLASS_VIDEO,
+            3,
+            0,
+            0,
+        ]);
+        body.extend_from_slice(&[
+            9,
+            dtype::INTERFACE,
+            VC_INTERFACE,
+            0,
+            0,
+            descriptor::CLASS_VIDEO,
+            descriptor::SUBCLASS_VIDEO_CONTROL,
+            0,
+            0,
+        ]);
+        body.extend_from_slice(&vc_header);
+        body.extend_from_slice(&vc_body);
+        body.extend_from_slice(&[
+            9,
+            dtype::INTERFACE,
+            VS_INTERFACE,
+            0,
+            1,
+            descriptor::CLASS_VIDEO,
+            descriptor::SUBCLASS_VIDEO_STREAMING,
+            0,
+            0,
+        ]);
+        body.extend_from_slice(&vs_header);
+        body.extend_from_slice(&vs_body);
+        // Bulk IN endpoint, 512-byte packets (high speed).
+        body.extend_from_slice(&[7, dtype::ENDPOINT, VS_ENDPOINT, 0x02, 0x00, 0x02, 0]);
+
+        let total = 9 + body.len();
+        let mut config = vec![9, dtype::CONFIGURATION];
+        config.extend_from_slice(&(total as u16).to_le_bytes());
+        config.extend_from_slice(&[2, 1, 0, 0x80, 250]);
+        config.extend_from_slice(&body);
+        config
+    }
+}
+
+/// What the emulated camera looks at: renders RGB8 pictures of the scene at a time.
+pub trait SceneSource: Send + 'static {
+    /// Renders the scene at `t_us` as `width` x `height` RGB8 into `out`.
+    fn render_rgb(&mut self, t_us: i64, width: u32, height: u32, out: &mut [u8]);
+}
+
+/// Faults the emulator injects (all off by default).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Faults {
+    /// Every n-th frame (n > 0) has one payload with `ERR` set (its data is garbage).
+    pub error_every: u64,
+    /// Payloads shorter than `dwMaxPayloadTransferSize` in the middle of frames.
+    pub short_payloads: bool,
+    /// A zero-length transfer after every few payloads.
+    pub zero_length: bool,
+    /// Frames carry no `EOF`: only the FID toggle of the next frame ends them.
+    pub omit_eof: bool,
+}
+
+/// What the emulator served.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Served {
+    /// Frames whose last payload was handed out.
+    pub frames: u64,
+    /// Of those, frames sent with an `ERR` payload.
+    pub error_frames: u64,
+    /// Payloads handed out (zero-length transfers included).
+    pub payloads: u64,
+    /// Bytes handed out.
+    pub bytes: u64,
+}
+
+/// The encoded pictures of one format and size, served in a loop.
+type EncodedLoop = Vec<Vec<u8>>;
+
+/// The frames of a committed stream.
+#[derive(Debug)]
+struct Streaming {
+    interval_100ns: u32,
+    encoded: Vec<Vec<u8>>,
+    started: Option<Instant>,
+    /// Index of the frame being sent.
+    k: u64,
+    /// Bytes of frame `k` already sent.
+    sent: usize,
+    /// Payloads of frame `k` already sent.
+    payload_no: u64,
+    /// Whether frame `k` got its error payload.
+    errored: bool,
+    zero_pending: bool,
+}
+
+/// The emulated UVC camera.
+pub struct UvcEmulator {
+    model: CameraModel,
+    config: Vec<u8>,
+    scene: Box<dyn SceneSource>,
+    loop_frames: usize,
+    h264_bitrate_bps: u32,
+    h264_intra_period: u32,
+    jpeg_quality: u8,
+    probe: StreamControl,
+    streaming: Option<Streaming>,
+    faults: Faults,
+    served: Served,
+    /// Encoded loops by (format, frame) index, kept across commits.
+    cache: Vec<((usize, usize), EncodedLoop)>,
+    commits: u64,
+    unplugged: bool,
+    rng: u64,
+    /// Camera-terminal AE mode, exposure (100 us units) and processing-unit gain.
+    ae_mode: u8,
+    exposure_100us: u32,
+    gain: u16,
+}
+
+impl std::fmt::Debug for UvcEmulator {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("UvcEmulator")
+            .field("model", &self.model.product)
+            .field("probe", &self.probe)
+            .field("streaming", &self.streaming.is_some())
+            .field("faults", &self.faults)
+            .field("served", &self.served)
+            .finish_non_exhaustive()
+    }
+}
+
+impl UvcEmulator {
+    /// An emulator of `model` filming `scene`; a commit encodes `loop_frames` pictures (at
+    /// least 1).
+    #[must_use]
+    pub fn new(model: CameraModel, scene: Box<dyn SceneSource>, loop_frames: usize) -> Self {
+        let config = model.configuration_descriptor();
+        let mut e = UvcEmulator {
+            model,
+            config,
+            scene,
+            loop_frames: loop_frames.max(1),
+            h264_bitrate_bps: 0,
+            h264_intra_period: 0,
+            jpeg_quality: 92,
+            probe: StreamControl::default(),
+            streaming: None,
+            faults: Faults::default(),
+            served: Served::default(),
+            cache: Vec::new(),
+            commits: 0,
+            unplugged: false,
+            rng: 0x9E37_79B9_7F4A_7C15,
+            ae_mode: 2,
+            exposure_100us: 333,
+            gain: 64,
+        };
+        e.probe = e.default_control();
+        e
+    }
+
+    /// The model.
+    #[must_use]
+    pub fn model(&self) -> &CameraModel {
+        &self.model
+    }
+
+    /// Sets the H.264 bitrate (0: 0.25 bit per pixel per frame) and IDR period (0: once per
+    /// loop).
+    pub fn set_h264(&mut self, bitrate_bps: u32, intra_period: u32) {
+        self.h264_bitrate_bps = bitrate_bps;
+        self.h264_intra_period = intra_period;
+        self.cache.clear();
+    }
+
+    /// Sets the faults to inject from now on.
+    pub fn set_faults(&mut self, faults: Faults) {
+        self.faults = faults;
+    }
+
+    /// What was served so far.
+    #[must_use]
+    pub fn served(&self) -> Served {
+        self.served
+    }
+
+    /// Commits accepted so far.
+    #[must_use]
+    pub fn commits(&self) -> u64 {
+        self.commits
+    }
+
+    /// Whether a committed stream is being served.
+    #[must_use]
+    pub fn is_streaming(&self) -> bool {
+        self.streaming.is_some()
+    }
+
+    /// The encoded pictures of the committed stream (the emulator's ground truth).
+    #[must_use]
+    pub fn encoded_frames(&self) -> Option<&[Vec<u8>]> {
+        self.streaming.as_ref().map(|s| s.encoded.as_slice())
+    }
+
+    /// The camera controls: (AE mode, exposure in 100 us units, gain).
+    #[must_use]
+    pub fn controls(&self) -> (u8, u32, u16) {
+        (self.ae_mode, self.exposure_100us, self.gain)
+    }
+
+    /// `SET_CUR` / `GET_CUR` of the camera terminal (id 1) and processing unit (id 2)
+    /// controls on the video-control interface; `None` when `setup` is not one of them.
+    fn unit_control(
+        &mut self,
+        setup: ControlSetup,
+        data: &mut [u8],
+        set: bool,
+    ) -> Option<Result<usize, TransferError>> {
+        if setup.index & 0xFF != u16::from(VC_INTERFACE) {
+            return None;
+        }
+        let (unit, selector) = ((setup.index >> 8) as u8, (setup.value >> 8) as u8);
+        let r = match (unit, selector, data.len()) {
+            (1, 0x02, 1) => {
+                if set {
+                    if !matches!(data[0], 1 | 2 | 4 | 8) {
+                        return Some(Err(TransferError::Stall));
+                    }
+                    self.ae_mode = data[0];
+                }
+                data[0] = self.ae_mode;
+                Ok(1)
+            }
+            (1, 0x04, 4) => {
+                if set {
+                    // 1 ms .. 1 s.
+                    let v = u32::from_le_bytes([data[0], data[1], data[2], data[3]]);
+                    self.exposure_100us = v.clamp(10, 10_000);
+                }
+                data.copy_from_slice(&self.exposure_100us.to_le_bytes());
+                Ok(4)
+            }
+            (2, 0x04, 2) => {
+                if set {
+                    self.gain = u16::from_le_bytes([data[0], data[1]]).min(255);
+                }
+                data.copy_from_slice(&self.gain.to_le_bytes());
+                Ok(2)
+            }
+            _ => Err(TransferError::Stall),
+        };
+        Some(r)
+    }
+
+    /// Simulates unplugging: every later transfer fails with `NoDevice`.
+    pub fn unplug(&mut self) {
+        self.unplugged = true;
+    }
+
+    fn control_length(&self) -> usize {
+        control_len(self.model.uvc_version)
+    }
+
+    fn default_control(&self) -> StreamControl {
+        let mut c = StreamControl {
+            hint: 1,
+            format_index: 1,
+            frame_index: 1,
+            ..StreamControl::default()
+        };
+        self.fill(&mut c);
+        c
+    }
+
+    /// Snaps a requested control to what the device supports (as a device answers a probe).
+    fn fill(&self, c: &mut StreamControl) {
+        let fi = usize::from(c.format_index.max(1)) - 1;
+        let fi = fi.min(self.model.formats.len() - 1);
+        let f = &self.model.formats[fi];
+        let ri = (usize::from(c.frame_index.max(1)) - 1).min(f.frames.len() - 1);
+        let fr = &f.frames[ri];
+        let interval = fr
+            .intervals
+            .iter()
+            .copied()
+            .min_by_key(|i| i.abs_diff(c.frame_interval))
+            .unwrap_or(INTERVAL_29_97);
+        let pixels = u32::from(fr.width) * u32::from(fr.height);
+        c.format_index = fi as u8 + 1;
+        c.frame_index = ri as u8 + 1;
+        c.frame_interval = if c.frame_interval == 0 {
+            fr.intervals.first().copied().unwrap_or(INTERVAL_29_97)
+        } else {
+            interval
+        };
+        c.max_video_frame_size = pixels * 2;
+        c.max_payload_transfer_size = self.model.max_payload;
+        c.clock_frequency_hz = self.model.clock_hz;
+        c.framing_info = 0x03;
+        if self.model.uvc_version >= 0x0150 && f.codec == Codec::H264 {
+            c.max_ref_frames_plus1 = 2;
+            c.bit_depth_luma = 8;
+        }
+    }
+
+    fn encode_loop(&mut self, format: usize, frame: usize) -> Result<Vec<Vec<u8>>, EncodeError> {
+        if let Some((_, v)) = self.cache.iter().find(|(k, _)| *k == (format, frame)) {
+            return Ok(v.clone());
+        }
+        let f = &self.model.formats[format];
+        let fr = &f.frames[frame];
+        let (w, h) = (usize::from(fr.width), usize::from(fr.height));
+        let interval = fr.intervals.first().copied().unwrap_or(INTERVAL_29_97);
+        let frame_us = i64::from(interval) / 10;
+        let mut rgb = vec![0u8; w * h * 3];
+        let mut out = Vec::with_capacity(self.loop_frames);
+        match f.codec {
+            Codec::H264 => {
+                let fps = 1e7 / interval as f32;
+                let bitrate = if self.h264_bitrate_bps > 0 {
+                    self.h264_bitrate_bps
+                } else {
+                    ((w * h) as f32 * fps * 0.25) as u32
+                };
+                let period = if self.h264_intra_period > 0 {
+                    self.h264_intra_period
+                } else {
+                    self.loop_frames as u32
+                };
+                let mut enc = H264Encoder::new(w, h, fps, bitrate, period)?;
+                let mut i420 = vec![0u8; w * h * 3 / 2];
+                for k in 0..self.loop_frames {
+                    self.scene
+                        .render_rgb(k as i64 * frame_us, w as u32, h as u32, &mut rgb);
+                    rgb_to_i420(&rgb, w, h, &mut i420);
+                    let mut au = Vec::new();
+                    enc.encode_i420(&i420, &mut au)?;
+                    out.push(au);
+                }
+            }
+            Codec::Mjpeg => {
+                for k in 0..self.loop_frames {
+                    self.scene
+                        .render_rgb(k as i64 * frame_us, w as u32, h as u32, &mut rgb);
+                    let mut jpeg = Vec::new();
+                    encode_jpeg(&rgb, fr.width, fr.height, self.jpeg_quality, &mut jpeg)?;
+                    out.push(jpeg);
+                }
+            }
+            Codec::Yuyv | Codec::Nv12 | Codec::Other(_) => return Err(EncodeError::Init),
+        }
+        self.cache.push(((format, frame), out.clone()));
+        Ok(out)
+    }
+
+    fn next_random(&mut self) -> u64 {
+        // xorshift64*
+        self.rng ^= self.rng >> 12;
+        self.rng ^= self.rng << 25;
+        self.rng ^= self.rng >> 27;
+        self.rng.wrapping_mul(0x2545_F491_4F6C_DD1D)
+    }
+
+    fn commit(&mut self, c: StreamControl) -> Result<(), TransferError> {
+        let format = usize::from(c.format_index).wrapping_sub(1);
+        let frame = usize::from(c.frame_index).wrapping_sub(1);
+        let Some(fr) = self
+            .model
+            .formats
+            .get(format)
+            .and_then(|f| f.frames.get(frame))
+        else {
+            return Err(TransferError::Stall);
+        };
+        if !fr.intervals.contains(&c.frame_interval) {
+            return Err(TransferError::Stall);
+        }
+        let encoded = self
+            .encode_loop(format, frame)
+            .map_err(|_| TransferError::Stall)?;
+        self.commits += 1;
+        self.streaming = Some(Streaming {
+            interval_100ns: c.frame_interval,
+            encoded,
+            started: None,
+            k: 0,
+            sent: 0,
+            payload_no: 0,
+            errored: false,
+            zero_pending: false,
+        });
+        Ok(())
+    }
+
+    fn payload(&mut self, buf: &mut [u8]) -> BulkIn {
+        let faults = self.faults;
+        let max_payload = (self.model.max_payload as usize).min(buf.len());
+        let clock = u64::from(self.model.clock_hz);
+        let random = self.next_random();
+        let Some(s) = self.streaming.as_mut() else {
+            return BulkIn::Pending(Duration::from_millis(5));
+        };
+        let now = Instant::now();
+        let started = *s.started.get_or_insert(now);
+        let interval = Duration::from_nanos(u64::from(s.interval_100ns) * 100);
+        let due = started + interval.mul_f64(s.k as f64);
+        if s.sent == 0 && s.payload_no == 0 && now < due {
+            return BulkIn::Pending(due - now);
+        }
+        if s.zero_pending {
+            s.zero_pending = false;
+            self.served.payloads += 1;
+            return BulkIn::Data(0);
+        }
+        let data = &s.encoded[(s.k % s.encoded.len() as u64) as usize];
+        let fid = if s.k % 2 == 1 { bits::FID } else { 0 };
+        // In u128: 100 ns units or nanoseconds times a 48 MHz clock overflow u64 within hours.
+        let pts_ticks = (u128::from(s.k) * u128::from(s.interval_100ns) * u128::from(clock)
+            / 10_000_000) as u64;
+        let stc_ticks = ((now - started).as_nanos() * u128::from(clock) / 1_000_000_000) as u64;
+        let scr = Scr {
+            stc: stc_ticks as u32,
+            sof: ((now - started).as_millis() as u16) & 0x7FF,
+        };
+        let header_len = PayloadHeader::write(buf, 0, Some(pts_ticks as u32), Some(scr));
+        let room = max_payload - header_len;
+        let mut chunk = room.min(data.len() - s.sent);
+        if faults.short_payloads && s.payload_no % 3 == 1 && chunk > 1 {
+            chunk = 1 + (random as usize % (chunk - 1));
+        }
+        let last = s.sent + chunk == data.len();
+        let mut flags = fid;
+        if last && !faults.omit_eof {
+            flags |= bits::EOF;
+        }
+        let inject_error = faults.error_every > 0
+            && s.k % faults.error_every == faults.error_every - 1
+            && !s.errored
+            && (s.payload_no >= 1 || last);
+        if inject_error {
+            flags |= bits::ERR;
+            s.errored = true;
+        }
+        PayloadHeader::write(buf, flags, Some(pts_ticks as u32), Some(scr));
+        buf[header_len..header_len + chunk].copy_from_slice(&data[s.sent..s.sent + chunk]);
+        if inject_error {
+            // What a bus error leaves: the data of this payload is garbage.
+            for b in &mut buf[header_len..header_len + chunk] {
+                *b ^= 0x5A;
+            }
+        }
+        s.sent += chunk;
+        s.payload_no += 1;
+        if faults.zero_length && s.payload_no % 4 == 0 {
+            s.zero_pending = true;
+        }
+        if last {
+            self.served.frames += 1;
+            if s.errored {
+                self.served.error_frames += 1;
+            }
+            s.k += 1;
+            s.sent = 0;
+            s.payload_no = 0;
+            s.errored = false;
+        }
+        self.served.payloads += 1;
+        self.served.bytes += (header_len + chunk) as u64;
+        BulkIn::Data(header_len + chunk)
+    }
+}
+
+impl DeviceEmulator for UvcEmulator {
+    fn info(&self) -> DeviceInfo {
+        let mut info = DeviceInfo::emulated(
+            self.model.vendor_id,
+            self.model.product_id,
+            &self.model.serial,
+        );
+        info.product = Some(self.model.product.clone());
+        info.manufacturer = Some("panoptes emulator".to_owned());
+        info
+    }
+
+    fn control_in(&mut self, setup: ControlSetup, buf: &mut [u8]) -> Result<usize, TransferError> {
+        if self.unplugged {
+            return Err(TransferError::NoDevice);
+        }
+        if setup.request_type == 0x80 && setup.request == GET_DESCRIPTOR {
+            return match setup.value >> 8 {
+                0x02 => {
+                    let n = buf.len().min(self.config.len());
+                    buf[..n].copy_from_slice(&self.config[..n]);
+                    Ok(n)
+                }
+                _ => Err(TransferError::Stall),
+            };
+        }
+        if setup.request_type == probe::REQUEST_TYPE_CLASS_IN
+            && setup.request == request::GET_CUR
+            && let Some(r) = self.unit_control(setup, buf, false)
+        {
+            return r;
+        }
+        if setup.request_type != probe::REQUEST_TYPE_CLASS_IN
+            || setup.index & 0xFF != u16::from(VS_INTERFACE)
+        {
+            return Err(TransferError::Stall);
+        }
+        let selector = (setup.value >> 8) as u8;
+        let len = self.control_length();
+        if buf.len() < len
+            || !matches!(selector, probe::VS_PROBE_CONTROL | probe::VS_COMMIT_CONTROL)
+        {
+            return Err(TransferError::Stall);
+        }
+        let c = match setup.request {
+            request::GET_CUR => self.probe,
+            request::GET_DEF | request::GET_MIN | request::GET_MAX => self.default_control(),
+            request::GET_LEN => {
+                buf[..2].copy_from_slice(&(len as u16).to_le_bytes());
+                return Ok(2);
+            }
+            request::GET_INFO => {
+                buf[0] = 0x03;
+                return Ok(1);
+            }
+            _ => return Err(TransferError::Stall),
+        };
+        c.write(&mut buf[..len]).map_err(|_| TransferError::Stall)?;
+        Ok(len)
+    }
+
+    fn control_out(&mut self, setup: ControlSetup, data: &[u8]) -> Result<usize, TransferError> {
+        if self.unplugged {
+            return Err(TransferError::NoDevice);
+        }
+        if setup.request_type == probe::REQUEST_TYPE_CLASS_OUT && setup.request == request::SET_CUR
+        {
+            let mut copy = [0u8; 4];
+            if data.len() <= copy.len() {
+                let n = data.len();
+                copy[..n].copy_from_slice(data);
+                if let Some(r) = self.unit_control(setup, &mut copy[..n], true) {
+                    return r;
+                }
+            }
+        }
+        if setup.request_type != probe::REQUEST_TYPE_CLASS_OUT
+            || setup.request != request::SET_CUR
+            || setup.index & 0xFF != u16::from(VS_INTERFACE)
+            || data.len() != self.control_length()
+        {
+            return Err(TransferError::Stall);
+        }
+        let mut c = StreamControl::read(data).map_err(|_| TransferError::Stall)?;
+        match (setup.value >> 8) as u8 {
+            probe::VS_PROBE_CONTROL => {
+                self.fill(&mut c);
+                self.probe = c;
+            }
+            probe::VS_COMMIT_CONTROL => self.commit(c)?,
+            _ => return Err(TransferError::Stall),
+        }
+        Ok(data.len())
+    }
+
+    fn bulk_in(&mut self, endpoint: u8, buf: &mut [u8]) -> Result<BulkIn, TransferError> {
+        if self.unplugged {
+            return Err(TransferError::NoDevice);
+        }
+        if endpoint != VS_ENDPOINT {
+            return Err(TransferError::Stall);
+        }
+        Ok(self.payload(buf))
+    }
+
+    fn clear_halt(&mut self, endpoint: u8) -> Result<(), TransferError> {
+        if endpoint == VS_ENDPOINT {
+            // The host stops the stream: the device stops sending until the next commit.
+            self.streaming = None;
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used, reason = "tests panic on unexpected errors")]
+mod tests {
+    use super::*;
+    use crate::descriptor::{FrameIntervals, TransferType, parse_configuration};
+
+    #[derive(Debug)]
+    struct Flat;
+    impl SceneSource for Flat {
+        fn render_rgb(&mut self, t_us: i64, _w: u32, _h: u32, out: &mut [u8]) {
+            out.fill((t_us / 1000) as u8);
+        }
+    }
+
+    #[test]
+    fn theta_z1_descriptors_parse_back() {
+        let m = CameraModel::theta_z1("Z1EMU");
+        let d = parse_configuration(&m.configuration_descriptor()).unwrap();
+        assert_eq!(d.control.uvc_version, 0x0150);
+        assert_eq!(d.control.clock_hz, 48_000_000);
+        assert_eq!(d.control.camera_terminal, Some(1));
+        assert_eq!(d.control.processing_unit, Some(2));
+        assert_eq!(d.streaming.len(), 1);
+        let s = &d.streaming[0];
+        assert_eq!((s.interface, s.endpoint), (VS_INTERFACE, VS_ENDPOINT));
+        assert!(!s.is_isochronous());
+        assert_eq!(s.alt_settings[0].endpoints[0].transfer, TransferType::Bulk);
+        assert_eq!(s.alt_settings[0].endpoints[0].max_packet, 512);
+        let f = s.format(Codec::H264).unwrap();
+        assert_eq!(f.subtype, vs::FORMAT_H264);
+        assert_eq!(f.frames.len(), 2);
+        let k4 = f.frame(3840, 1920).unwrap();
+        assert_eq!(k4.index, 1);
+        assert_eq!(k4.h264_profile, 0x4240);
+        assert_eq!(k4.h264_level, 0x33);
+        assert_eq!(k4.intervals, FrameIntervals::Discrete(vec![INTERVAL_29_97]));
+        assert_eq!(f.frame(1920, 960).unwrap().index, 2);
+    }
+
+    #[test]
+    fn mjpeg_camera_descriptors_parse_back() {
+        let m = CameraModel::mjpeg_camera(
+            0x1234,
+            0x5678,
+            "fisheye",
+            "F1",
+            &[(1920, 1080), (1280, 720), (3840, 1920)],
+        );
+        let d = parse_configuration(&m.configuration_descriptor()).unwrap();
+        let f = d.streaming[0].format(Codec::Mjpeg).unwrap();
+        let fr = f.frame(1280, 720).unwrap();
+        assert_eq!(fr.index, 2);
+        assert_eq!(fr.default_interval, 166_666);
+        assert_eq!(fr.intervals.closest(333_000), Some(333_333));
+        assert_eq!(fr.max_frame_bytes, 1280 * 720 * 2);
+        assert_eq!(f.frame(3840, 1920).unwrap().index, 3);
+    }
+
+    #[test]
+    fn probe_snaps_and_commit_validates() {
+        let mut e = UvcEmulator::new(CameraModel::theta_z1("Z1"), Box::new(Flat), 2);
+        let setup = |value: u16, out: bool| ControlSetup {
+            request_type: if out { 0x21 } else { 0xA1 },
+            request: if out {
+                request::SET_CUR
+            } else {
+                request::GET_CUR
+            },
+            value,
+            index: 1,
+        };
+        let c = StreamControl {
+            format_index: 1,
+            frame_index: 2,
+            frame_interval: 400_000,
+            ..StreamControl::default()
+        };
+        let mut b = [0u8; 48];
+        c.write(&mut b).unwrap();
+        assert_eq!(
+            e.control_out(setup(0x0100, true), &b[..26]),
+            Err(TransferError::Stall),
+            "1.5 needs 48 bytes"
+        );
+        e.control_out(setup(0x0100, true), &b).unwrap();
+        let mut r = [0u8; 48];
+        assert_eq!(e.control_in(setup(0x0100, false), &mut r).unwrap(), 48);
+        let got = StreamControl::read(&r).unwrap();
+        assert_eq!(got.frame_interval, INTERVAL_29_97);
+        assert_eq!(got.max_payload_transfer_size, 64 * 1024);
+        assert_eq!(got.clock_frequency_hz, 48_000_000);
+        let bad = StreamControl {
+            frame_index: 9,
+            ..got
+        };
+        bad.write(&mut b).unwrap();
+        assert_eq!(
+            e.control_out(setup(0x0200, true), &b),
+            Err(TransferError::Stall)
+        );
+        got.write(&mut b).unwrap();
+        e.control_out(setup(0x0200, true), &b).unwrap();
+        assert!(e.is_streaming());
+        assert_eq!(e.encoded_frames().unwrap().len(), 2);
+        e.clear_halt(VS_ENDPOINT).unwrap();
+        assert!(!e.is_streaming());
+    }
+}
+
+/// The simulated scene of `panoptes-sim` as the emulator's [`SceneSource`]: the procedural
+/// panorama as an equirectangular picture (what a THETA sends, already stitched), or seen
+/// through two back-to-back fisheye lenses side by side (a dual-fisheye UVC camera).
+#[derive(Debug)]
+pub struct SimScene {
+    seed: u64,
+    dual_fisheye_fov_deg: Option<f64>,
+    scene: Option<panoptes_sim::scene::PanoramaScene>,
+    renderer: Option<(u32, u32, panoptes_sim::fisheye::DualFisheyeRenderer)>,
+}
+
+impl SimScene {
+    /// Equirectangular pictures of the scene of `seed` (the texture at the picture's size).
+    #[must_use]
+    pub fn equirect(seed: u64) -> Self {
+        SimScene {
+            seed,
+            dual_fisheye_fov_deg: None,
+            scene: None,
+            renderer: None,
+        }
+    }
+
+    /// Dual-fisheye pictures of the scene of `seed` with lenses of `fov_deg`.
+    #[must_use]
+    pub fn dual_fisheye(seed: u64, fov_deg: f64) -> Self {
+        SimScene {
+            dual_fisheye_fov_deg: Some(fov_deg),
+            ..Self::equirect(seed)
+        }
+    }
+
+    /// The RGB8 picture the emulator encodes for `t_us` at `width` x `height` (the ground
+    /// truth of a decoded frame).
+    pub fn picture(&mut self, t_us: i64, width: u32, height: u32, out: &mut [u8]) {
+        let tex_w = match self.dual_fisheye_fov_deg {
+            None => width,
+            Some(_) => (width * 2).next_power_of_two().clamp(512, 8192),
+        };
+        if self
+            .scene
+            .as_ref()
+            .is_none_or(|s| s.texture_size().0 != tex_w)
+        {
+            self.scene = panoptes_sim::scene::PanoramaScene::new(self.seed, tex_w, tex_w / 2).ok();
+        }
+        let Some(scene) = self.scene.as_mut() else {
+            out.fill(0);
+            return;
+        };
+        scene.update(t_us);
+        match self.dual_fisheye_fov_deg {
+            None if height * 2 == width => out.copy_from_slice(&scene.texture()[..out.len()]),
+            None => {
+                // Another aspect ratio (a 16:9 webcam): nearest texel of the panorama.
+                let (tw, th) = scene.texture_size();
+                let tex = scene.texture();
+                let (w, h) = (width as usize, height as usize);
+                for (y, row) in out.chunks_exact_mut(w * 3).enumerate().take(h) {
+                    let ty = (y * th as usize / h).min(th as usize - 1);
+                    for (x, px) in row.chunks_exact_mut(3).enumerate() {
+                        let tx = (x * tw as usize / w).min(tw as usize - 1);
+                        let o = (ty * tw as usize + tx) * 3;
+                        px.copy_from_slice(&tex[o..o + 3]);
+                    }
+                }
+            }
+            Some(fov_deg) => {
+                if self
+                    .renderer
+                    .as_ref()
+                    .is_none_or(|(w, h, _)| (*w, *h) != (width, height))
+                {
+                    self.renderer = panoptes_sim::fisheye::DualFisheyeRenderer::new(
+                        panoptes_sim::fisheye::DualFisheyeParams {
+                            width,
+                            height,
+                            fov_deg,
+                        },
+                        scene.texture_size(),
+                    )
+                    .ok()
+                    .map(|r| (width, height, r));
+                }
+                match &self.renderer {
+                    Some((_, _, r)) if r.render(scene, out).is_ok() => {}
+                    _ => out.fill(0),
+                }
+            }
+        }
+    }
+}
+
+impl SceneSource for SimScene {
+    fn render_rgb(&mut self, t_us: i64, width: u32, height: u32, out: &mut [u8]) {
+        self.picture(t_us, width, height, out);
+    }
+}

@@ -1,0 +1,248 @@
+//! The user-space UVC driver against the device emulator, end to end: descriptors, probe and
+//! commit, bulk payloads assembled into frames, decoded and compared with the pictures the
+//! emulator encoded; injected faults give counted drops and never a corrupt frame.
+#![allow(clippy::unwrap_used, reason = "tests panic on unexpected errors")]
+
+use std::time::{Duration, Instant};
+
+use panoptes_usb::EmulatedTransport;
+use panoptes_uvc::codec::{
+    H264Decoder, MjpegDecoder, OutputFormat, h264_is_idr, i420_to_nv12, psnr_db, rgb_to_i420,
+};
+use panoptes_uvc::descriptor::Codec;
+use panoptes_uvc::device::{StreamRequest, UvcCamera, UvcError};
+use panoptes_uvc::emulator::{CameraModel, Faults, INTERVAL_29_97, SimScene, UvcEmulator};
+
+const SEED: u64 = 7;
+
+fn truth_nv12(scene: &mut SimScene, t_us: i64, w: usize, h: usize) -> Vec<u8> {
+    let mut rgb = vec![0u8; w * h * 3];
+    scene.picture(t_us, w as u32, h as u32, &mut rgb);
+    let mut i420 = vec![0u8; w * h * 3 / 2];
+    rgb_to_i420(&rgb, w, h, &mut i420);
+    let mut nv12 = vec![0u8; w * h * 3 / 2];
+    i420_to_nv12(&i420, w, h, &mut nv12);
+    nv12
+}
+
+/// Runs the THETA Z1 emulator at 1920x960 with `faults`; returns (frames decoded, frames
+/// dropped by the assembler, frames skipped waiting for an IDR, error frames the emulator sent).
+fn run_theta(faults: Faults, want_frames: u64) -> (u64, u64, u64, u64) {
+    let loop_frames = 6;
+    let mut emu = UvcEmulator::new(
+        CameraModel::theta_z1("Z1TEST"),
+        Box::new(SimScene::equirect(SEED)),
+        loop_frames,
+    );
+    emu.set_h264(0, 3);
+    emu.set_faults(faults);
+    let transport = EmulatedTransport::new(emu);
+    let shared = transport.shared();
+    let mut cam = UvcCamera::open(transport).unwrap();
+    let n = cam
+        .negotiate(&StreamRequest {
+            codec: Codec::H264,
+            width: 1920,
+            height: 960,
+            fps: 30.0,
+        })
+        .unwrap();
+    assert_eq!(n.control.frame_interval, INTERVAL_29_97);
+    assert_eq!(n.control.max_payload_transfer_size, 64 * 1024);
+    assert_eq!(n.clock_hz, 48_000_000);
+    let (w, h) = (1920usize, 960usize);
+    let frame_us = i64::from(INTERVAL_29_97) / 10;
+    let mut scene = SimScene::equirect(SEED);
+    let truths: Vec<Vec<u8>> = (0..loop_frames)
+        .map(|k| truth_nv12(&mut scene, k as i64 * frame_us, w, h))
+        .collect();
+    let mut stream = cam.start(64).unwrap();
+    let mut dec = H264Decoder::new().unwrap();
+    let mut out = vec![0u8; w * h * 3 / 2];
+    let (mut decoded, mut skipped) = (0u64, 0u64);
+    let mut need_idr = false;
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while decoded + skipped < want_frames && Instant::now() < deadline {
+        stream
+            .poll(Duration::from_millis(50), 256, |f| {
+                if f.frame.dropped_before > 0 {
+                    need_idr = true;
+                }
+                let t_us = f.t_us.expect("the emulator sends PTS");
+                let k = ((t_us + frame_us / 2) / frame_us) as usize;
+                if need_idr && !h264_is_idr(f.frame.data) {
+                    skipped += 1;
+                    return;
+                }
+                need_idr = false;
+                dec.decode(
+                    f.frame.data,
+                    w as u32,
+                    h as u32,
+                    OutputFormat::Nv12,
+                    &mut out,
+                )
+                .expect("every handed-out frame decodes");
+                let p = psnr_db(&truths[k % loop_frames], &out);
+                assert!(p >= 35.0, "frame {k}: {p:.1} dB");
+                decoded += 1;
+            })
+            .unwrap();
+    }
+    let stats = stream.stats();
+    cam.stop(stream).unwrap();
+    let emu = shared.lock().unwrap();
+    assert!(
+        !emu.is_streaming(),
+        "stop clears the endpoint halt, the device stops"
+    );
+    (
+        decoded,
+        stats.dropped_frames,
+        skipped,
+        emu.served().error_frames,
+    )
+}
+
+#[test]
+fn theta_z1_h264_frames_match_the_encoded_source() {
+    let (decoded, dropped, skipped, errors) = run_theta(Faults::default(), 8);
+    assert!(decoded >= 8, "{decoded}");
+    assert_eq!((dropped, skipped, errors), (0, 0, 0));
+}
+
+#[test]
+fn error_payloads_are_dropped_and_counted_short_and_zero_length_payloads_are_fine() {
+    let faults = Faults {
+        error_every: 4,
+        short_payloads: true,
+        zero_length: true,
+        omit_eof: false,
+    };
+    let (decoded, dropped, skipped, errors) = run_theta(faults, 12);
+    assert!(decoded >= 6, "{decoded}");
+    assert!(dropped >= 2, "{dropped}");
+    // Every frame the emulator sent with ERR was dropped by the assembler (one more may be
+    // in flight when the stream stops).
+    assert!(
+        errors == dropped || errors == dropped + 1,
+        "sent {errors} error frames, dropped {dropped}"
+    );
+    // With an IDR every 3 frames, the P frames after a drop wait for the next IDR.
+    assert!(skipped >= 1, "{skipped}");
+}
+
+#[test]
+fn frames_without_eof_end_on_the_fid_toggle() {
+    let faults = Faults {
+        omit_eof: true,
+        ..Faults::default()
+    };
+    let (decoded, dropped, _, _) = run_theta(faults, 4);
+    assert!(decoded >= 4);
+    assert_eq!(dropped, 0);
+}
+
+#[test]
+fn negotiation_errors_name_what_the_camera_offers() {
+    let emu = UvcEmulator::new(
+        CameraModel::theta_z1("Z1"),
+        Box::new(SimScene::equirect(1)),
+        1,
+    );
+    let mut cam = UvcCamera::open(EmulatedTransport::new(emu)).unwrap();
+    let e = cam
+        .negotiate(&StreamRequest {
+            codec: Codec::Mjpeg,
+            width: 1920,
+            height: 960,
+            fps: 30.0,
+        })
+        .unwrap_err();
+    assert_eq!(
+        e.to_string(),
+        "the camera offers no mjpeg format (it offers: h264)"
+    );
+    let e = cam
+        .negotiate(&StreamRequest {
+            codec: Codec::H264,
+            width: 1280,
+            height: 720,
+            fps: 30.0,
+        })
+        .unwrap_err();
+    assert!(matches!(e, UvcError::NoSize { .. }));
+    assert_eq!(
+        e.to_string(),
+        "the camera offers no h264 1280x720 (it offers: 3840x1920, 1920x960)"
+    );
+    assert!(matches!(cam.start(4), Err(UvcError::NotNegotiated)));
+}
+
+#[test]
+fn mjpeg_camera_streams_decodable_jpegs() {
+    let model = CameraModel::mjpeg_camera(
+        0x1234,
+        0x5678,
+        "USB fisheye",
+        "F1",
+        &[(640, 360), (1280, 720)],
+    );
+    let emu = UvcEmulator::new(model, Box::new(SimScene::equirect(3)), 3);
+    let mut cam = UvcCamera::open(EmulatedTransport::new(emu)).unwrap();
+    let n = cam
+        .negotiate(&StreamRequest {
+            codec: Codec::Mjpeg,
+            width: 640,
+            height: 360,
+            fps: 60.0,
+        })
+        .unwrap();
+    assert_eq!(n.control.frame_interval, 166_666);
+    assert_eq!(n.control.max_payload_transfer_size, 32 * 1024);
+    let mut stream = cam.start(32).unwrap();
+    let mut dec = MjpegDecoder::new();
+    let mut nv12 = vec![0u8; 640 * 360 * 3 / 2];
+    let mut scene = SimScene::equirect(3);
+    let mut got = 0;
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while got < 5 && Instant::now() < deadline {
+        stream
+            .poll(Duration::from_millis(50), 64, |f| {
+                let t = f.t_us.unwrap();
+                let k = (t + 8_333) / 16_667;
+                let truth = truth_nv12(&mut scene, (k % 3) * 16_666, 640, 360);
+                dec.decode(f.frame.data, 640, 360, OutputFormat::Nv12, &mut nv12)
+                    .unwrap();
+                let p = psnr_db(&truth, &nv12);
+                eprintln!("mjpeg frame {k}: {p:.1} dB");
+                assert!(p > 30.0, "frame {k}: {p:.1} dB");
+                got += 1;
+            })
+            .unwrap();
+    }
+    assert!(got >= 5);
+}
+
+#[test]
+fn exposure_and_gain_go_to_the_camera_terminal_and_processing_unit() {
+    let emu = UvcEmulator::new(
+        CameraModel::theta_z1("Z1"),
+        Box::new(SimScene::equirect(1)),
+        1,
+    );
+    let transport = EmulatedTransport::new(emu);
+    let shared = transport.shared();
+    let mut cam = UvcCamera::open(transport).unwrap();
+    assert_eq!(cam.set_exposure_us(20_000).unwrap(), 20_000);
+    // The device clamps: at most 255 gain, at least 1 ms exposure.
+    assert_eq!(cam.set_gain(300).unwrap(), 255);
+    assert_eq!(cam.set_exposure_us(100).unwrap(), 1000);
+    assert_eq!(shared.lock().unwrap().controls(), (1, 10, 255));
+    // A control the camera does not have stalls.
+    let e = cam.set_control(2, 0x1F, &mut [0, 0]).unwrap_err();
+    assert_eq!(
+        e.to_string(),
+        "SET_CUR(control): the device stalled the request"
+    );
+}
