@@ -27,4 +27,6 @@
 //! camera.stop(stream).unwrap();
 //! ```
 
+pub mod cable;
 pub mod davis346;
+pub mod evk4;

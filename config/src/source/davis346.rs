@@ -23,6 +23,13 @@ pub struct Davis346Config {
     /// `emulate_rate_mev_s`: event rate of the emulator, million events per second, 0.1..=20.
     /// Default 1. Only used with `emulate = true`.
     pub emulate_rate_mev_s: f64,
+    /// `emulate_unplug_every_ms`: the emulated cable is unplugged once every this many
+    /// milliseconds (for `emulate_unplugged_ms`); the source reopens the camera by itself.
+    /// 0 = never (default), else 10..=3600000.
+    pub emulate_unplug_every_ms: u32,
+    /// `emulate_unplugged_ms`: how long each scheduled unplug lasts, 1..=60000, less than half
+    /// of `emulate_unplug_every_ms`. Default 10.
+    pub emulate_unplugged_ms: u32,
     /// `dvs`: polarity events on. Default true.
     pub dvs: bool,
     /// `aps`: APS (intensity) frames on. Default true.
@@ -48,6 +55,8 @@ impl Default for Davis346Config {
             serial: String::new(),
             emulate: false,
             emulate_rate_mev_s: 1.0,
+            emulate_unplug_every_ms: 0,
+            emulate_unplugged_ms: 10,
             dvs: true,
             aps: true,
             imu: true,
@@ -76,16 +85,13 @@ impl KindParams for Davis346Config {
     const CONSUMES: Option<Stream> = None;
 
     fn validate(&self, check: &mut Check<'_>) {
-        if self.serial.len() > 64 || !self.serial.bytes().all(|b| b.is_ascii_graphic()) {
-            check.fail(
-                "serial",
-                format!(
-                    "invalid serial number {:?}: at most 64 printable ASCII characters without spaces",
-                    self.serial
-                ),
-            );
-        }
+        super::check_usb_serial(check, &self.serial);
         check.range("emulate_rate_mev_s", self.emulate_rate_mev_s, 0.1..=20.0);
+        super::check_unplug_schedule(
+            check,
+            self.emulate_unplug_every_ms,
+            self.emulate_unplugged_ms,
+        );
         check.range("exposure_us", self.exposure_us, 1..=1_000_000);
         if check.range(
             "frame_interval_us",

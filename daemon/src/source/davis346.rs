@@ -23,14 +23,18 @@
 //! the camera appears.
 
 use std::ops::Range;
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use panoptes_config::Davis346Config as Params;
+use panoptes_drivers::cable::Cable;
 use panoptes_drivers::davis346::{
     ApsFrame, Davis346, Davis346Config, Davis346Emulator, Decoder, Timings, device_filter,
 };
 use panoptes_proto::{Event, ImuSample, Stream, Trigger, flags, pixel_format};
-use panoptes_usb::{BulkStream, EmulatedTransport, StreamStats, Transport};
+use panoptes_usb::{
+    BulkStream, EmulatedTransport, StreamError, StreamStats, TransferError, Transport,
+};
 
 use super::{Outputs, Source, SourceContext, SourceError};
 use crate::publish::{PublishError, StreamSpec};
@@ -53,6 +57,12 @@ pub const MAX_STAGED_EVENTS: usize = 1 << 20;
 const SIDE_CAPACITY: usize = 1024;
 /// Seed of the emulator's scene.
 const EMULATOR_SEED: u64 = 346;
+/// How long an unplugged camera is waited for inside the step before the runtime is told.
+pub const REOPEN_WINDOW: Duration = Duration::from_secs(3);
+/// Reopen attempts of an unplugged emulator.
+pub const REOPEN_POLL_EMULATED: Duration = Duration::from_millis(2);
+/// Reopen attempts of an unplugged USB camera.
+pub const REOPEN_POLL_USB: Duration = Duration::from_millis(200);
 
 /// An opened, streaming camera; dropping it stops the stream in libcaer's order.
 struct Device {
@@ -64,6 +74,13 @@ impl Drop for Device {
     fn drop(&mut self) {
         if let Some(stream) = self.stream.take()
             && let Err(e) = self.camera.stop(stream)
+            && !matches!(
+                e,
+                panoptes_drivers::davis346::DavisError::Config {
+                    error: TransferError::NoDevice,
+                    ..
+                }
+            )
         {
             tracing::warn!(error = %e, "davis346: stopping the camera failed");
         }
@@ -85,6 +102,10 @@ pub struct Davis346Source {
     params: Params,
     device: Option<Device>,
     packer: Packer,
+    /// The emulated cable (`emulate = true`), unplugged on `emulate_unplug_every_ms`.
+    cable: Option<Arc<Cable>>,
+    /// Recoveries from unplugs so far.
+    reconnects: u64,
 }
 
 /// Decoder and staging: everything between a bulk buffer and the loans.
@@ -118,9 +139,21 @@ impl Davis346Source {
     /// the first [`Source::step`] (so the runtime retries with back-off), not here.
     pub fn new(params: &Params) -> Result<Self, SourceError> {
         let max_packet = (params.max_packet_events as usize).clamp(1, MAX_STAGED_EVENTS);
+        let cable = params.emulate.then(|| {
+            Arc::new(if params.emulate_unplug_every_ms > 0 {
+                Cable::scheduled(
+                    Duration::from_millis(u64::from(params.emulate_unplug_every_ms)),
+                    Duration::from_millis(u64::from(params.emulate_unplugged_ms)),
+                )
+            } else {
+                Cable::new()
+            })
+        });
         let mut source = Davis346Source {
             params: params.clone(),
             device: None,
+            cable,
+            reconnects: 0,
             packer: Packer {
                 decoder: None,
                 packet_us: i64::from(params.packet_us.max(1)),
@@ -152,6 +185,44 @@ impl Davis346Source {
         self.device.as_ref().is_some_and(|d| d.stream.is_some())
     }
 
+    /// Recoveries from unplugs so far.
+    #[must_use]
+    pub fn reconnects(&self) -> u64 {
+        self.reconnects
+    }
+
+    /// Reopens an unplugged camera: every [`REOPEN_POLL_EMULATED`] (emulator) or
+    /// [`REOPEN_POLL_USB`] for up to [`REOPEN_WINDOW`], without a node restart; then the
+    /// runtime is told.
+    fn reconnect(&mut self, ctx: &SourceContext) -> Result<(), SourceError> {
+        self.device = None;
+        let poll = if self.params.emulate {
+            REOPEN_POLL_EMULATED
+        } else {
+            REOPEN_POLL_USB
+        };
+        let deadline = Instant::now() + REOPEN_WINDOW;
+        let mut last = None;
+        while !ctx.stopping() && Instant::now() < deadline {
+            match self.open() {
+                Ok(()) => {
+                    self.reconnects += 1;
+                    tracing::info!(reconnects = self.reconnects, "davis346 reconnected");
+                    return Ok(());
+                }
+                Err(e) => {
+                    self.device = None;
+                    last = Some(e);
+                }
+            }
+            std::thread::sleep(poll);
+        }
+        Err(SourceError::Device(format!(
+            "davis346 unplugged and not back within {REOPEN_WINDOW:?}: {}",
+            last.map_or_else(|| "stopping".to_owned(), |e| e.to_string())
+        )))
+    }
+
     /// Opens, configures and starts the camera.
     fn open(&mut self) -> Result<(), SourceError> {
         let p = &self.params;
@@ -159,10 +230,11 @@ impl Davis346Source {
         let which = serial.map_or_else(|| "a DAVIS346".to_owned(), |s| format!("DAVIS346 {s}"));
         let filter = device_filter(serial);
         let (transport, timings): (Box<dyn Transport>, Timings) = if p.emulate {
-            let t = EmulatedTransport::new(Davis346Emulator::new(
-                p.emulate_rate_mev_s * 1e6,
-                EMULATOR_SEED,
-            ));
+            let mut emulator = Davis346Emulator::new(p.emulate_rate_mev_s * 1e6, EMULATOR_SEED);
+            if let Some(cable) = &self.cable {
+                emulator = emulator.on_cable(Arc::clone(cable));
+            }
+            let t = EmulatedTransport::new(emulator);
             if !filter.matches(t.info()) {
                 return Err(SourceError::Device(format!(
                     "cannot open {which}: the emulated camera's serial is {}",
@@ -468,6 +540,7 @@ impl Source for Davis346Source {
         };
         let budget = Instant::now() + STEP_BUDGET;
         let mut data = false;
+        let mut gone = false;
         while !ctx.stopping() {
             match stream.next_buffer(WAIT) {
                 Ok(Some(buf)) => {
@@ -479,6 +552,10 @@ impl Source for Davis346Source {
                     out.update_connections();
                     break;
                 }
+                Err(StreamError::Transfer(TransferError::NoDevice)) => {
+                    gone = true;
+                    break;
+                }
                 Err(e) => {
                     return Err(SourceError::Device(format!("davis346 stream: {e}")));
                 }
@@ -487,8 +564,12 @@ impl Source for Davis346Source {
                 break;
             }
         }
-        if data {
+        if data || gone {
             ctx.beat();
+        }
+        if gone {
+            tracing::warn!("davis346 unplugged; reopening");
+            self.reconnect(ctx)?;
         }
         if ctx.stopping() {
             // Producers off, then the transfers (libcaer's order).

@@ -11,6 +11,7 @@
 //! emulator's choice, not measured on hardware.
 
 use std::collections::HashMap;
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use panoptes_proto::Event;
@@ -19,6 +20,7 @@ use panoptes_usb::{BulkIn, ControlSetup, DeviceEmulator, DeviceInfo, TransferErr
 
 use super::encode::{Encoder, ImuRaw, TriggerKind};
 use super::regs::{self, aps, dvs, extinput, imu, module, mux, sysinfo, usb};
+use crate::cable::Cable;
 
 /// One recorded configuration write.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -64,6 +66,8 @@ pub struct Davis346Emulator {
     next_frame_us: i64,
     frame_pixels: Vec<u16>,
     unplugged: bool,
+    cable: Arc<Cable>,
+    generation: u64,
     serial: String,
     served: Served,
 }
@@ -128,6 +132,8 @@ impl Davis346Emulator {
             next_frame_us: 0,
             frame_pixels,
             unplugged: false,
+            cable: Arc::new(Cable::new()),
+            generation: 0,
             serial: "EMU00346".to_owned(),
             served: Served::default(),
         }
@@ -159,6 +165,20 @@ impl Davis346Emulator {
     /// Unplugs (every transfer fails with `NoDevice`) or replugs the device.
     pub fn set_unplugged(&mut self, unplugged: bool) {
         self.unplugged = unplugged;
+    }
+
+    /// Plugs this emulator into `cable` (at its current generation): once the cable is
+    /// unplugged, this instance fails every transfer with `NoDevice` for good, as a libusb
+    /// handle does after a real unplug; a new emulator on the same cable works after the replug.
+    #[must_use]
+    pub fn on_cable(mut self, cable: Arc<Cable>) -> Self {
+        self.generation = cable.generation();
+        self.cable = cable;
+        self
+    }
+
+    fn gone(&self) -> bool {
+        self.unplugged || !self.cable.connected(self.generation)
     }
 
     fn on(&self, module: u8, param: u8) -> bool {
@@ -288,7 +308,7 @@ impl DeviceEmulator for Davis346Emulator {
     }
 
     fn control_in(&mut self, setup: ControlSetup, buf: &mut [u8]) -> Result<usize, TransferError> {
-        if self.unplugged {
+        if self.gone() {
             return Err(TransferError::NoDevice);
         }
         if setup.request_type != panoptes_usb::REQUEST_TYPE_VENDOR_IN
@@ -303,7 +323,7 @@ impl DeviceEmulator for Davis346Emulator {
     }
 
     fn control_out(&mut self, setup: ControlSetup, data: &[u8]) -> Result<usize, TransferError> {
-        if self.unplugged {
+        if self.gone() {
             return Err(TransferError::NoDevice);
         }
         if setup.request_type != panoptes_usb::REQUEST_TYPE_VENDOR_OUT {
@@ -326,7 +346,7 @@ impl DeviceEmulator for Davis346Emulator {
     }
 
     fn bulk_in(&mut self, endpoint: u8, buf: &mut [u8]) -> Result<BulkIn, TransferError> {
-        if self.unplugged {
+        if self.gone() {
             return Err(TransferError::NoDevice);
         }
         if endpoint != regs::DATA_ENDPOINT {

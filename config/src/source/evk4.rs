@@ -1,0 +1,196 @@
+//! `kind = "evk4"`: a Prophesee EVK4 (IMX636, 1280x720) event camera over USB, or its emulator.
+//!
+//! The driver (`panoptes-drivers`) is the same either way: with `emulate = "<file.raw>"` it talks
+//! to `Evk4Emulator` (serving that EVT 3.0 recording) through `EmulatedTransport` instead of a
+//! USB device.
+
+use panoptes_proto::Stream;
+use serde::Deserialize;
+
+use super::SourceKind;
+use crate::parse::{Check, KindParams};
+
+/// Settings of an `evk4` source.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Evk4Config {
+    /// `serial`: the serial number to open (as OpenEB prints it, hex; compared ignoring case);
+    /// `""` (default) opens the first EVK4 found.
+    pub serial: String,
+    /// `emulate`: a RAW (EVT 3.0, 1280x720) recording; when set, the driver runs over the EVK4
+    /// emulator serving it instead of USB. A relative path is taken from the configuration
+    /// file's directory. Default `""` (a real camera).
+    pub emulate: String,
+    /// `speed`: the emulator's pace relative to the recording's timestamps, 0..=1000; `0`
+    /// serves as fast as the driver reads (the USB ring overflows when the host cannot keep
+    /// up: counted and reported). Default 1.
+    pub speed: f64,
+    /// `loop`: the emulator starts the recording over at its end. Default false.
+    #[serde(rename = "loop")]
+    pub repeat: bool,
+    /// `emulate_unplug_every_ms`: the emulated cable is unplugged once every this many
+    /// milliseconds (for `emulate_unplugged_ms`), 0 = never, else 10..=3600000. Default 0.
+    pub emulate_unplug_every_ms: u32,
+    /// `emulate_unplugged_ms`: how long each scheduled unplug lasts, 1..=60000, less than half
+    /// of `emulate_unplug_every_ms`. Default 10.
+    pub emulate_unplugged_ms: u32,
+    /// `bias_pr`, `bias_fo`, `bias_hpf`, `bias_diff_on`, `bias_diff`, `bias_diff_off`,
+    /// `bias_inv`, `bias_refr`, `bias_reqpuy`, `bias_reqpux`, `bias_sendreqpdy`,
+    /// `bias_unknown_1`, `bias_unknown_2`: bias offsets from the sensor's factory values,
+    /// -255..=255 (OpenEB's convention: 0 keeps the factory value; the sum is clamped to
+    /// 0..=255). Default 0.
+    pub bias_pr: i32,
+    /// See `bias_pr`.
+    pub bias_fo: i32,
+    /// See `bias_pr` (high-pass filter).
+    pub bias_hpf: i32,
+    /// See `bias_pr` (ON contrast threshold).
+    pub bias_diff_on: i32,
+    /// See `bias_pr` (reference).
+    pub bias_diff: i32,
+    /// See `bias_pr` (OFF contrast threshold).
+    pub bias_diff_off: i32,
+    /// See `bias_pr`.
+    pub bias_inv: i32,
+    /// See `bias_pr` (refractory period).
+    pub bias_refr: i32,
+    /// See `bias_pr`.
+    pub bias_reqpuy: i32,
+    /// See `bias_pr`.
+    pub bias_reqpux: i32,
+    /// See `bias_pr`.
+    pub bias_sendreqpdy: i32,
+    /// See `bias_pr`.
+    pub bias_unknown_1: i32,
+    /// See `bias_pr`.
+    pub bias_unknown_2: i32,
+    /// `roi`: hardware region of interest `[x, y, width, height]` in pixels, inside 1280x720;
+    /// empty (default) = the whole sensor.
+    pub roi: Vec<u32>,
+    /// `erc_rate_mev_s`: event-rate controller limit, million events per second, 0 (default,
+    /// controller bypassed) or 0.001..=1000.
+    pub erc_rate_mev_s: f64,
+    /// `erc_period_us`: the controller's reference period, microseconds, 1..=1023. Default 200.
+    pub erc_period_us: u32,
+    /// `trigger_in`: external trigger input on (EXT_TRIGGER words, published on `triggers`).
+    /// Default true.
+    pub trigger_in: bool,
+    /// `transfers`: USB transfers in the ring, 2..=4096. Default 64.
+    pub transfers: u32,
+    /// `transfer_kib`: size of one transfer, KiB, 1..=1024. Default 64.
+    pub transfer_kib: u32,
+    /// `max_packet_events`: largest events packet, 1024..=16777216; a transfer holding more is
+    /// split on word boundaries. Default 262144.
+    pub max_packet_events: u32,
+    /// `wait_subscribers`: do not start the sensor before the events service has this many
+    /// subscribers, 0..=64. Default 0.
+    pub wait_subscribers: u32,
+}
+
+impl Default for Evk4Config {
+    fn default() -> Evk4Config {
+        Evk4Config {
+            serial: String::new(),
+            emulate: String::new(),
+            speed: 1.0,
+            repeat: false,
+            emulate_unplug_every_ms: 0,
+            emulate_unplugged_ms: 10,
+            bias_pr: 0,
+            bias_fo: 0,
+            bias_hpf: 0,
+            bias_diff_on: 0,
+            bias_diff: 0,
+            bias_diff_off: 0,
+            bias_inv: 0,
+            bias_refr: 0,
+            bias_reqpuy: 0,
+            bias_reqpux: 0,
+            bias_sendreqpdy: 0,
+            bias_unknown_1: 0,
+            bias_unknown_2: 0,
+            roi: Vec::new(),
+            erc_rate_mev_s: 0.0,
+            erc_period_us: 200,
+            trigger_in: true,
+            transfers: 64,
+            transfer_kib: 64,
+            max_packet_events: 262_144,
+            wait_subscribers: 0,
+        }
+    }
+}
+
+impl Evk4Config {
+    /// The offsets in register order (the driver's `BIASES` order), with their key names.
+    #[must_use]
+    pub fn biases(&self) -> [(&'static str, i32); 13] {
+        [
+            ("bias_pr", self.bias_pr),
+            ("bias_fo", self.bias_fo),
+            ("bias_hpf", self.bias_hpf),
+            ("bias_diff_on", self.bias_diff_on),
+            ("bias_diff", self.bias_diff),
+            ("bias_diff_off", self.bias_diff_off),
+            ("bias_inv", self.bias_inv),
+            ("bias_refr", self.bias_refr),
+            ("bias_reqpuy", self.bias_reqpuy),
+            ("bias_reqpux", self.bias_reqpux),
+            ("bias_sendreqpdy", self.bias_sendreqpdy),
+            ("bias_unknown_1", self.bias_unknown_1),
+            ("bias_unknown_2", self.bias_unknown_2),
+        ]
+    }
+}
+
+impl From<Evk4Config> for SourceKind {
+    fn from(config: Evk4Config) -> SourceKind {
+        SourceKind::Evk4(config)
+    }
+}
+
+impl KindParams for Evk4Config {
+    const KIND: &'static str = "evk4";
+    const PRODUCES: &'static [Stream] = &[Stream::Events, Stream::Raw, Stream::Triggers];
+    const CONSUMES: Option<Stream> = None;
+
+    fn validate(&self, check: &mut Check<'_>) {
+        super::check_usb_serial(check, &self.serial);
+        check.range("speed", self.speed, 0.0..=1000.0);
+        super::check_unplug_schedule(
+            check,
+            self.emulate_unplug_every_ms,
+            self.emulate_unplugged_ms,
+        );
+        for (name, v) in self.biases() {
+            check.range(name, v, -255..=255);
+        }
+        if !self.roi.is_empty() {
+            let ok = match self.roi[..] {
+                [x, y, w, h] => w > 0 && h > 0 && x + w <= 1280 && y + h <= 720,
+                _ => false,
+            };
+            if !ok {
+                check.fail(
+                    "roi",
+                    format!(
+                        "must be [x, y, width, height] with width, height > 0 inside 1280x720 (got {:?})",
+                        self.roi
+                    ),
+                );
+            }
+        }
+        if self.erc_rate_mev_s != 0.0 {
+            check.range("erc_rate_mev_s", self.erc_rate_mev_s, 0.001..=1000.0);
+        }
+        check.range("erc_period_us", self.erc_period_us, 1..=1023);
+        check.range("transfers", self.transfers, 2..=4096);
+        check.range("transfer_kib", self.transfer_kib, 1..=1024);
+        check.range(
+            "max_packet_events",
+            self.max_packet_events,
+            1024..=16 * 1024 * 1024,
+        );
+        check.range("wait_subscribers", self.wait_subscribers, 0..=64);
+    }
+}

@@ -1,0 +1,791 @@
+//! `evk4`: a Prophesee EVK4 (IMX636) event camera through `panoptes-drivers`, on USB
+//! ([`RusbTransport`](panoptes_usb::RusbTransport)) or, with `emulate = "<file.raw>"`, on its
+//! device emulator serving that recording ([`EmulatedTransport`] over [`Evk4Emulator`]);
+//! everything above the transport is the same code.
+//!
+//! Each step takes the bulk buffers the USB ring has filled (waiting at most [`WAIT`] for the
+//! first, so shutdown is honoured) and, for each buffer:
+//! - decodes it with `panoptes-codec`'s EVT 3.0 decoder in two passes, counting the events of a
+//!   slice of at most `max_packet_events` events' worth of words, loaning an `events` sample of
+//!   exactly that many events and decoding straight into it (no staging copy);
+//! - publishes the buffer's words unchanged on `raw` (one copy into the loan; the header names
+//!   EVT 3.0 and carries the first and last event time of the buffer, -1 when it has none);
+//! - publishes the EXT_TRIGGER edges it held on `triggers`.
+//!
+//! Losses are never silent: when the USB ring overflowed, the next events packet reports the
+//! lost 16-bit words in `dropped_before` (the events they held are unknown) with
+//! `flags::FIRST_AFTER_OVERFLOW`, the raw and trigger packets carry the flag, and decoding
+//! restarts at the next TIME_HIGH word.
+//!
+//! Unplugging: when the device goes away (`NoDevice`), the step reopens it by itself (every
+//! [`REOPEN_POLL_EMULATED`] for the emulator, [`REOPEN_POLL_USB`] for USB) for up to
+//! [`REOPEN_WINDOW`], without a daemon or node restart; each recovery is logged with its count
+//! ("evk4 reconnected"). A camera that is missing when the source starts, or does not come back
+//! within the window, is reported as a [`SourceError::Device`] naming what was looked for; the
+//! runtime then rebuilds the source with back-off until it appears.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::Ordering;
+use std::time::{Duration, Instant};
+
+use panoptes_codec::evt::Evt3Decoder;
+use panoptes_config::Evk4Config as Params;
+use panoptes_drivers::cable::Cable;
+use panoptes_drivers::evk4::emulator::Recording;
+use panoptes_drivers::evk4::{self, Erc, Evk4, Evk4Config, Evk4Emulator, Evk4Error, Roi};
+use panoptes_proto::{Event, Stream, Trigger, flags, raw_format};
+use panoptes_usb::{
+    BulkStream, EmulatedTransport, StreamError, StreamStats, TransferError, Transport,
+};
+
+use super::{Outputs, Source, SourceContext, SourceError};
+use crate::publish::{PublishError, StreamSpec};
+
+/// Sensor width.
+pub const WIDTH: u16 = evk4::registers::WIDTH;
+/// Sensor height.
+pub const HEIGHT: u16 = evk4::registers::HEIGHT;
+/// Longest wait for the first buffer of a step.
+pub const WAIT: Duration = Duration::from_millis(10);
+/// Longest time one step keeps taking buffers that are already there.
+const STEP_BUDGET: Duration = Duration::from_millis(20);
+/// How long an unplugged camera is waited for inside the step before the runtime is told.
+pub const REOPEN_WINDOW: Duration = Duration::from_secs(3);
+/// Reopen attempts of an unplugged emulator.
+pub const REOPEN_POLL_EMULATED: Duration = Duration::from_millis(2);
+/// Reopen attempts of an unplugged USB camera.
+pub const REOPEN_POLL_USB: Duration = Duration::from_millis(200);
+/// Staged triggers; a buffer with more publishes them in several packets.
+const TRIGGER_CAPACITY: usize = 4096;
+/// Most CD events one EVT 3.0 word holds (VECT_12).
+const MAX_EVENTS_PER_WORD: usize = 12;
+
+/// An opened camera; dropping it stops the stream (OpenEB's stop sequence).
+struct Device {
+    camera: Evk4<Box<dyn Transport>>,
+    stream: Option<BulkStream>,
+}
+
+impl Drop for Device {
+    fn drop(&mut self) {
+        if let Some(stream) = self.stream.take()
+            && let Err(e) = self.camera.stop(stream)
+            && !e.is_gone()
+        {
+            tracing::warn!(error = %e, "evk4: stopping the camera failed");
+        }
+    }
+}
+
+impl std::fmt::Debug for Device {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Device")
+            .field("serial", &self.camera.info().serial)
+            .field("streaming", &self.stream.is_some())
+            .finish()
+    }
+}
+
+/// The EVK4 source.
+#[derive(Debug)]
+pub struct Evk4Source {
+    params: Params,
+    config: Evk4Config,
+    /// The recording (emulated cameras), shared by the emulators of every replug.
+    recording: Option<Arc<Recording>>,
+    recording_path: Option<PathBuf>,
+    /// The emulated cable (emulated cameras).
+    cable: Option<Arc<Cable>>,
+    device: Option<Device>,
+    decoder: Evt3Decoder,
+    triggers: Vec<Trigger>,
+    /// Where a slice is decoded when no sample could be loaned (`slice_bytes / 2 * 12` events).
+    scratch: Vec<Event>,
+    /// Bytes of EVT 3.0 words per events packet at most (`max_packet_events / 12` words).
+    slice_bytes: usize,
+    overflow_bytes_seen: u64,
+    reconnects: u64,
+    /// Whether the camera streamed once (later failures to open are unplugs to recover from).
+    ever_streamed: bool,
+    /// Whether the last open or start failed because the device went away.
+    lost: bool,
+    /// The first publish error of this step (the rest of the buffer is still published).
+    error: Option<PublishError>,
+}
+
+fn describe(serial: &str) -> String {
+    if serial.is_empty() {
+        "an EVK4".to_owned()
+    } else {
+        format!("EVK4 {serial}")
+    }
+}
+
+impl Evk4Source {
+    /// Builds the source: loads the recording of an emulated camera (an unreadable or wrong
+    /// recording is a parameter error) and tries to open the camera (a camera that cannot be
+    /// opened is reported by the first [`Source::step`], so the runtime retries with back-off).
+    pub fn new(params: &Params, base: Option<&Path>) -> Result<Self, SourceError> {
+        let (recording, recording_path, cable) = if params.emulate.is_empty() {
+            (None, None, None)
+        } else {
+            let p = Path::new(&params.emulate);
+            let path = match base {
+                Some(b) if p.is_relative() => b.join(p),
+                _ => p.to_path_buf(),
+            };
+            let rec = Recording::load(&path).map_err(|e| SourceError::Params(e.to_string()))?;
+            let cable = if params.emulate_unplug_every_ms > 0 {
+                Cable::scheduled(
+                    Duration::from_millis(u64::from(params.emulate_unplug_every_ms)),
+                    Duration::from_millis(u64::from(params.emulate_unplugged_ms)),
+                )
+            } else {
+                Cable::new()
+            };
+            (Some(Arc::new(rec)), Some(path), Some(Arc::new(cable)))
+        };
+        let mut bias_offsets = [0; 13];
+        for (i, (_, v)) in params.biases().into_iter().enumerate() {
+            bias_offsets[i] = v;
+        }
+        let roi = match params.roi[..] {
+            [x, y, w, h] => Some(Roi {
+                x: x as u16,
+                y: y as u16,
+                width: w as u16,
+                height: h as u16,
+            }),
+            _ => None,
+        };
+        let erc = (params.erc_rate_mev_s > 0.0)
+            .then(|| Erc::for_rate(params.erc_rate_mev_s * 1e6, params.erc_period_us as u16));
+        let config = Evk4Config {
+            bias_offsets,
+            roi,
+            erc,
+            trigger_in: params.trigger_in,
+            transfers: params.transfers as usize,
+            transfer_len: params.transfer_kib as usize * 1024,
+            delays: recording.is_none(),
+        };
+        let words = (params.max_packet_events as usize / MAX_EVENTS_PER_WORD).max(1);
+        let mut source = Evk4Source {
+            params: params.clone(),
+            config,
+            recording,
+            recording_path,
+            cable,
+            device: None,
+            decoder: Evt3Decoder::new(Some(panoptes_codec::Geometry {
+                width: u32::from(WIDTH),
+                height: u32::from(HEIGHT),
+            })),
+            triggers: Vec::with_capacity(TRIGGER_CAPACITY),
+            scratch: vec![Event::default(); words * MAX_EVENTS_PER_WORD],
+            slice_bytes: 2 * words,
+            overflow_bytes_seen: 0,
+            reconnects: 0,
+            ever_streamed: false,
+            lost: false,
+            error: None,
+        };
+        if let Err(e) = source.open() {
+            tracing::warn!(error = %e, "evk4: camera not available yet");
+        }
+        Ok(source)
+    }
+
+    /// Whether the camera is open and streaming.
+    #[must_use]
+    pub fn is_streaming(&self) -> bool {
+        self.device.as_ref().is_some_and(|d| d.stream.is_some())
+    }
+
+    /// Recoveries from unplugs so far.
+    #[must_use]
+    pub fn reconnects(&self) -> u64 {
+        self.reconnects
+    }
+
+    /// The emulated cable (emulated cameras only), for tests that unplug on command.
+    #[must_use]
+    pub fn cable(&self) -> Option<&Arc<Cable>> {
+        self.cable.as_ref()
+    }
+
+    fn reset_decoder(&mut self) {
+        self.decoder = Evt3Decoder::new(Some(panoptes_codec::Geometry {
+            width: u32::from(WIDTH),
+            height: u32::from(HEIGHT),
+        }));
+    }
+
+    /// Opens and configures the camera (not started: see [`Self::start`]).
+    fn open(&mut self) -> Result<(), SourceError> {
+        let which = describe(&self.params.serial);
+        let gone = |e: &Evk4Error| e.is_gone();
+        let transport: Box<dyn Transport> = match (&self.recording, &self.cable) {
+            (Some(rec), Some(cable)) => Box::new(EmulatedTransport::new(Evk4Emulator::on_cable(
+                Arc::clone(rec),
+                self.params.speed,
+                self.params.repeat,
+                Arc::clone(cable),
+            ))),
+            _ => {
+                let t = panoptes_usb::find(&evk4::device_filter()).map_err(|e| {
+                    SourceError::Device(format!(
+                        "cannot open {which}: {e} (is it plugged in, and may this user open it? see systemd/60-panoptes.rules)"
+                    ))
+                })?;
+                Box::new(t)
+            }
+        };
+        let lost = &mut self.lost;
+        let mut dev = |e: Evk4Error| {
+            *lost = gone(&e);
+            let hint = if *lost { " (unplugged)" } else { "" };
+            SourceError::Device(format!("{which}: {e}{hint}"))
+        };
+        let mut camera = Evk4::open(transport).map_err(&mut dev)?;
+        let serial = camera.info().serial.clone();
+        if !self.params.serial.is_empty() && !serial.eq_ignore_ascii_case(&self.params.serial) {
+            return Err(SourceError::Device(format!(
+                "cannot open {which}: the camera found is EVK4 {serial}"
+            )));
+        }
+        camera.configure(&self.config).map_err(&mut dev)?;
+        tracing::info!(
+            serial = %serial,
+            device = %camera.info().device_name,
+            emulated = self.recording.is_some(),
+            recording = ?self.recording_path,
+            "evk4 opened"
+        );
+        self.device = Some(Device {
+            camera,
+            stream: None,
+        });
+        Ok(())
+    }
+
+    /// Starts the opened camera's stream.
+    fn start(&mut self) -> Result<(), SourceError> {
+        let which = describe(&self.params.serial);
+        let Some(d) = self.device.as_mut() else {
+            return Err(SourceError::Device(format!("{which}: not open")));
+        };
+        let lost = &mut self.lost;
+        let stream = d.camera.start().map_err(|e| {
+            *lost = e.is_gone();
+            SourceError::Device(format!("{which}: {e}"))
+        })?;
+        self.overflow_bytes_seen = stream.stats().overflow_bytes;
+        d.stream = Some(stream);
+        self.reset_decoder();
+        self.ever_streamed = true;
+        Ok(())
+    }
+
+    /// Opens and starts the camera unless it streams; waits (one [`WAIT`]) while the events
+    /// service has fewer than `wait_subscribers` subscribers.
+    fn ensure_streaming(
+        &mut self,
+        ctx: &SourceContext,
+        out: &mut Outputs,
+    ) -> Result<(), SourceError> {
+        if self.is_streaming() {
+            return Ok(());
+        }
+        if self.device.is_none() {
+            self.open()?;
+        }
+        let want = u64::from(self.params.wait_subscribers);
+        out.update_connections();
+        let have = out.events().stats().subscribers.load(Ordering::Relaxed);
+        if have < want {
+            ctx.beat();
+            out.sleep_until(ctx, Instant::now() + WAIT);
+            return Ok(());
+        }
+        self.start()
+    }
+
+    /// Reopens an unplugged camera within [`REOPEN_WINDOW`].
+    fn reconnect(&mut self, ctx: &SourceContext) -> Result<(), SourceError> {
+        if let Some(mut d) = self.device.take() {
+            // The handle is dead: nothing to stop on the device.
+            if let Some(mut s) = d.stream.take() {
+                s.stop();
+            }
+        }
+        let poll = if self.recording.is_some() {
+            REOPEN_POLL_EMULATED
+        } else {
+            REOPEN_POLL_USB
+        };
+        let deadline = Instant::now() + REOPEN_WINDOW;
+        let mut last = None;
+        while !ctx.stopping() && Instant::now() < deadline {
+            match self.open().and_then(|()| self.start()) {
+                Ok(()) => {
+                    self.reconnects += 1;
+                    tracing::info!(reconnects = self.reconnects, "evk4 reconnected");
+                    return Ok(());
+                }
+                Err(e) => {
+                    self.device = None;
+                    last = Some(e);
+                }
+            }
+            std::thread::sleep(poll);
+        }
+        Err(SourceError::Device(format!(
+            "{} unplugged and not back within {:?}: {}",
+            describe(&self.params.serial),
+            REOPEN_WINDOW,
+            last.map_or_else(|| "stopping".to_owned(), |e| e.to_string())
+        )))
+    }
+
+    fn keep(&mut self, r: Result<(), PublishError>) {
+        if let Err(e) = r
+            && self.error.is_none()
+        {
+            self.error = Some(e);
+        }
+    }
+
+    /// Decodes and publishes one bulk buffer.
+    fn buffer(&mut self, bytes: &[u8], lost_buffers: u64, stats: StreamStats, out: &mut Outputs) {
+        let mut flag = 0;
+        if lost_buffers > 0 {
+            let lost_bytes = stats
+                .overflow_bytes
+                .saturating_sub(self.overflow_bytes_seen);
+            self.overflow_bytes_seen = stats.overflow_bytes;
+            out.events()
+                .note_dropped((lost_bytes / 2).max(lost_buffers));
+            flag = flags::FIRST_AFTER_OVERFLOW;
+            // The time base is lost with the words: restart at the next TIME_HIGH.
+            self.reset_decoder();
+        }
+        let (mut t_first, mut t_last) = (-1i64, -1i64);
+        let mut rest = bytes;
+        while !rest.is_empty() {
+            let cut = rest.len().min(self.slice_bytes);
+            let (slice, tail) = rest.split_at(cut);
+            rest = tail;
+            let n = self.decoder.count(slice);
+            if n == 0 {
+                // Time words only: advance the state.
+                let r = self.decoder.decode(slice, &mut []);
+                debug_assert!(r.is_ok());
+            } else {
+                let r = self.send_events(slice, n, out);
+                if let Ok((a, b)) = r {
+                    if t_first < 0 {
+                        t_first = a;
+                    }
+                    t_last = b;
+                }
+                self.keep(r.map(drop));
+            }
+            self.flush_triggers(flag, out);
+        }
+        let r = send_raw(out, bytes, t_first, t_last, flag);
+        self.keep(r);
+    }
+
+    fn send_events(
+        &mut self,
+        slice: &[u8],
+        n: usize,
+        out: &mut Outputs,
+    ) -> Result<(i64, i64), PublishError> {
+        let mut loan = match out.events().loan(n) {
+            Ok(l) => l,
+            Err(e) => {
+                // No sample: decode into the scratch to keep the decoder in step (the loss is
+                // counted by the publisher).
+                let _ = self.decoder.decode(slice, &mut self.scratch[..n]);
+                return Err(e);
+            }
+        };
+        let written = self.decoder.decode(slice, loan.payload_mut()).unwrap_or(0);
+        debug_assert_eq!(written, n);
+        let ev = loan.payload_mut();
+        let (a, b) = (ev[0].t, ev[n - 1].t);
+        let hdr = loan.header_mut();
+        hdr.t_first_us = a;
+        hdr.t_last_us = b;
+        hdr.width = u32::from(WIDTH);
+        hdr.height = u32::from(HEIGHT);
+        loan.send()?;
+        Ok((a, b))
+    }
+
+    fn flush_triggers(&mut self, flag: u32, out: &mut Outputs) {
+        self.decoder.take_triggers(&mut self.triggers);
+        if self.triggers.is_empty() {
+            return;
+        }
+        let r = (|| {
+            let mut loan = out.triggers().loan(self.triggers.len())?;
+            loan.payload_mut().copy_from_slice(&self.triggers);
+            let hdr = loan.header_mut();
+            hdr.t_first_us = self.triggers[0].t_us;
+            hdr.t_last_us = self.triggers[self.triggers.len() - 1].t_us;
+            hdr.width = u32::from(WIDTH);
+            hdr.height = u32::from(HEIGHT);
+            hdr.flags |= flag;
+            loan.send().map(drop)
+        })();
+        self.triggers.clear();
+        self.keep(r);
+    }
+}
+
+/// One buffer of EVT 3.0 words on `raw`.
+fn send_raw(
+    out: &mut Outputs,
+    bytes: &[u8],
+    t_first: i64,
+    t_last: i64,
+    flag: u32,
+) -> Result<(), PublishError> {
+    let mut loan = out.raw().loan(bytes.len())?;
+    loan.payload_mut().copy_from_slice(bytes);
+    let hdr = loan.header_mut();
+    hdr.t_first_us = t_first;
+    hdr.t_last_us = t_last;
+    hdr.format = raw_format::EVT3;
+    hdr.width = u32::from(WIDTH);
+    hdr.height = u32::from(HEIGHT);
+    hdr.flags |= flag;
+    loan.send().map(drop)
+}
+
+impl Source for Evk4Source {
+    fn streams(&self) -> Vec<StreamSpec> {
+        let spec = |stream, max_len| StreamSpec {
+            stream,
+            max_len,
+            width: u32::from(WIDTH),
+            height: u32::from(HEIGHT),
+            pixel_format: 0,
+        };
+        // Payloads grow by powers of two if a denser packet needs more.
+        vec![
+            spec(
+                Stream::Events,
+                65_536.min(u64::from(self.params.max_packet_events)),
+            ),
+            spec(Stream::Raw, self.config.transfer_len as u64),
+            spec(Stream::Triggers, 1024),
+        ]
+    }
+
+    fn step(&mut self, ctx: &SourceContext, out: &mut Outputs) -> Result<(), SourceError> {
+        if ctx.stopping() {
+            self.device = None;
+            return Ok(());
+        }
+        if let Err(e) = self.ensure_streaming(ctx, out) {
+            self.device = None;
+            if !self.ever_streamed && !std::mem::take(&mut self.lost) {
+                return Err(e);
+            }
+            // Unplugged while being opened or started: recover as from any unplug.
+            tracing::warn!(error = %e, "evk4 lost while opening; reopening");
+            self.reconnect(ctx)?;
+        }
+        if !self.is_streaming() {
+            return Ok(());
+        }
+        let budget = Instant::now() + STEP_BUDGET;
+        let mut data = false;
+        let mut gone = false;
+        while !ctx.stopping() {
+            let Some(stream) = self.device.as_mut().and_then(|d| d.stream.take()) else {
+                break;
+            };
+            let r = match stream.next_buffer(WAIT) {
+                Ok(Some(buf)) => {
+                    data = true;
+                    let lost = buf.dropped_before();
+                    self.buffer(&buf, lost, stream.stats(), out);
+                    Ok(true)
+                }
+                Ok(None) => {
+                    out.update_connections();
+                    Ok(false)
+                }
+                Err(e) => Err(e),
+            };
+            if let Some(d) = self.device.as_mut() {
+                d.stream = Some(stream);
+            }
+            match r {
+                Ok(true) => {}
+                Ok(false) => break,
+                Err(StreamError::Transfer(TransferError::NoDevice)) => {
+                    gone = true;
+                    break;
+                }
+                Err(e) => {
+                    self.device = None;
+                    return Err(SourceError::Device(format!(
+                        "{} stream: {e}",
+                        describe(&self.params.serial)
+                    )));
+                }
+            }
+            if Instant::now() >= budget {
+                break;
+            }
+        }
+        if data || gone {
+            ctx.beat();
+        }
+        if gone {
+            tracing::warn!("evk4 unplugged; reopening");
+            self.reconnect(ctx)?;
+        }
+        if ctx.stopping() {
+            self.device = None;
+        }
+        match self.error.take() {
+            Some(e) => Err(e.into()),
+            None => Ok(()),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+
+    use std::sync::atomic::AtomicBool;
+
+    use panoptes_client::iceoryx2::prelude::SignalHandlingMode;
+    use panoptes_client::{SubscribeOptions, ipc};
+    use panoptes_config::{Config, SourceKind};
+
+    use super::*;
+
+    fn fixture(relative: &str) -> Option<PathBuf> {
+        let dir = std::env::var_os("PANOPTES_FIXTURES").map_or_else(
+            || PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/fixtures"),
+            PathBuf::from,
+        );
+        let path = dir.join(relative);
+        if path.exists() {
+            return Some(path);
+        }
+        assert!(
+            std::env::var("CI").as_deref() != Ok("true"),
+            "fixture {} not found (set PANOPTES_FIXTURES)",
+            path.display()
+        );
+        println!("skipped: fixture {} not found", path.display());
+        None
+    }
+
+    fn expected(name: &str) -> serde_json::Value {
+        let path = fixture("events/expected.json").unwrap();
+        let all: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
+        all[name].clone()
+    }
+
+    fn setup(text: &str) -> (Config, Params) {
+        let config = Config::from_str(text, "evk4.toml").unwrap();
+        let p = match &config.sources[0].kind {
+            SourceKind::Evk4(p) => p.clone(),
+            other => panic!("not an evk4 source: {other:?}"),
+        };
+        (config, p)
+    }
+
+    fn node(tag: &str) -> iceoryx2::node::Node<iceoryx2::prelude::ipc::Service> {
+        let domain = format!("evk4{tag}{}", std::process::id());
+        let iox = ipc::iceoryx_config_for(Some(&domain)).unwrap();
+        ipc::node_with_signals("evk4-unit", &iox, SignalHandlingMode::Disabled).unwrap()
+    }
+
+    #[test]
+    fn no_camera_is_a_device_error_naming_what_was_looked_for() {
+        let (_, p) = setup("[[source]]\nname = \"c\"\nkind = \"evk4\"\nserial = \"0000abcd\"\n");
+        let mut src = Evk4Source::new(&p, None).unwrap();
+        assert!(!src.is_streaming());
+        let node = node("missing");
+        let mut out = Outputs::create(&node, "c", &src.streams(), &Default::default()).unwrap();
+        let ctx = SourceContext::new(Arc::new(AtomicBool::new(false)));
+        let e = src.step(&ctx, &mut out).unwrap_err().to_string();
+        assert!(
+            e.starts_with("device error: cannot open EVK4 0000abcd: "),
+            "{e}"
+        );
+        // A missing recording is a parameter error at build time.
+        let (_, p) =
+            setup("[[source]]\nname = \"c\"\nkind = \"evk4\"\nemulate = \"/nonexistent.raw\"\n");
+        let e = Evk4Source::new(&p, None).unwrap_err().to_string();
+        assert!(
+            e.starts_with("invalid parameters: /nonexistent.raw: "),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn delivers_every_event_and_the_raw_words_of_the_recording() {
+        let Some(path) = fixture("events/moving_edges_evt3.raw") else {
+            return;
+        };
+        let want = expected("moving_edges_evt3.raw");
+        let text = format!(
+            "[[source]]\nname = \"cam\"\nkind = \"evk4\"\nemulate = {path:?}\nspeed = 0.0\n\
+             max_packet_events = 65536\n\n[source.qos.events]\nbuffer = 1024\n\n\
+             [source.qos.raw]\nbuffer = 1024\n"
+        );
+        let (config, p) = setup(&text);
+        let node = node("all");
+        let mut src = Evk4Source::new(&p, None).unwrap();
+        let mut out =
+            Outputs::create(&node, "cam", &src.streams(), &config.sources[0].qos).unwrap();
+        let options = SubscribeOptions::default();
+        let mut events =
+            panoptes_client::subscribe_events(&node, "panoptes/cam/events", &options).unwrap();
+        let mut raw = panoptes_client::subscribe_raw(&node, "panoptes/cam/raw", &options).unwrap();
+        let ctx = SourceContext::new(Arc::new(AtomicBool::new(false)));
+        let words = Recording::load(&path).unwrap().words().to_vec();
+        let count = want["count"].as_u64().unwrap();
+        let (mut n, mut sum_x, mut sum_y, mut on, mut first) = (0u64, 0u64, 0u64, 0u64, None);
+        let mut sum_dt = 0i128;
+        let mut bytes = Vec::new();
+        let mut last_t = i64::MIN;
+        let deadline = Instant::now() + Duration::from_secs(60);
+        while (n < count || bytes.len() < words.len()) && Instant::now() < deadline {
+            src.step(&ctx, &mut out).unwrap();
+            while let Some(pk) = events.recv_timeout(Duration::ZERO).unwrap() {
+                let h = *pk.header();
+                assert_eq!(h.dropped_before, 0, "loss: {h:?}");
+                assert_eq!((h.width, h.height), (1280, 720));
+                let ev = pk.events();
+                assert!(ev.len() <= 65536);
+                assert_eq!((h.t_first_us, h.t_last_us), (ev[0].t, ev[ev.len() - 1].t));
+                for e in ev {
+                    let t0 = *first.get_or_insert(e.t);
+                    assert!(e.t >= last_t);
+                    last_t = e.t;
+                    sum_dt += i128::from(e.t - t0);
+                    sum_x += u64::from(e.x);
+                    sum_y += u64::from(e.y);
+                    on += u64::from(e.p);
+                }
+                n += ev.len() as u64;
+            }
+            while let Some(r) = raw.recv_timeout(Duration::ZERO).unwrap() {
+                assert_eq!(r.header().format, raw_format::EVT3);
+                bytes.extend_from_slice(r.data());
+            }
+        }
+        assert_eq!(n, count);
+        assert_eq!(first, want["t_first"].as_i64());
+        assert_eq!(last_t, want["t_last"].as_i64().unwrap());
+        assert_eq!(sum_dt, i128::from(want["sum_dt"].as_i64().unwrap()));
+        assert_eq!(sum_x, want["sum_x"].as_u64().unwrap());
+        assert_eq!(sum_y, want["sum_y"].as_u64().unwrap());
+        assert_eq!(on, want["on_count"].as_u64().unwrap());
+        assert!(bytes == words, "raw payloads differ from the file's words");
+    }
+
+    #[test]
+    fn a_stalled_reader_overflows_the_ring_and_the_loss_is_reported() {
+        let Some(path) = fixture("events/moving_edges_evt3.raw") else {
+            return;
+        };
+        let text = format!(
+            "[[source]]\nname = \"cam\"\nkind = \"evk4\"\nemulate = {path:?}\nspeed = 0.0\n\
+             loop = true\ntransfers = 2\ntransfer_kib = 4\n\n[source.qos.events]\nbuffer = 1024\n"
+        );
+        let (config, p) = setup(&text);
+        let node = node("stall");
+        let mut src = Evk4Source::new(&p, None).unwrap();
+        let mut out =
+            Outputs::create(&node, "cam", &src.streams(), &config.sources[0].qos).unwrap();
+        let mut events = panoptes_client::subscribe_events(
+            &node,
+            "panoptes/cam/events",
+            &SubscribeOptions::default(),
+        )
+        .unwrap();
+        let ctx = SourceContext::new(Arc::new(AtomicBool::new(false)));
+        src.step(&ctx, &mut out).unwrap();
+        assert!(src.is_streaming());
+        // The reader of the USB ring stalls: the emulator keeps producing.
+        std::thread::sleep(Duration::from_millis(100));
+        let mut reported = 0;
+        let deadline = Instant::now() + Duration::from_secs(10);
+        while reported == 0 && Instant::now() < deadline {
+            src.step(&ctx, &mut out).unwrap();
+            while let Some(pk) = events.recv_timeout(Duration::ZERO).unwrap() {
+                let h = pk.header();
+                if h.dropped_before > 0 {
+                    assert_ne!(h.flags & flags::FIRST_AFTER_OVERFLOW, 0);
+                    reported += h.dropped_before;
+                }
+            }
+        }
+        assert!(reported > 0, "no loss reported");
+        let stats = out.events().stats();
+        assert!(stats.source_drops.load(Ordering::Relaxed) >= reported);
+    }
+
+    #[test]
+    fn recovers_from_fifty_unplugs_without_a_restart() {
+        let Some(path) = fixture("events/moving_edges_evt3.raw") else {
+            return;
+        };
+        let text = format!(
+            "[[source]]\nname = \"cam\"\nkind = \"evk4\"\nemulate = {path:?}\nspeed = 4.0\n\
+             loop = true\nemulate_unplug_every_ms = 40\nemulate_unplugged_ms = 10\n\n\
+             [source.qos.events]\nbuffer = 1024\n"
+        );
+        let (config, p) = setup(&text);
+        let node = node("unplug");
+        let mut src = Evk4Source::new(&p, None).unwrap();
+        let mut out =
+            Outputs::create(&node, "cam", &src.streams(), &config.sources[0].qos).unwrap();
+        let mut events = panoptes_client::subscribe_events(
+            &node,
+            "panoptes/cam/events",
+            &SubscribeOptions::default(),
+        )
+        .unwrap();
+        let ctx = SourceContext::new(Arc::new(AtomicBool::new(false)));
+        // Events must arrive between consecutive recoveries.
+        let mut with_events = 0u64;
+        let mut seen_since = 0u64;
+        let mut last_reconnects = 0;
+        let deadline = Instant::now() + Duration::from_secs(30);
+        while src.reconnects() < 50 && Instant::now() < deadline {
+            src.step(&ctx, &mut out).unwrap();
+            while let Some(pk) = events.recv_timeout(Duration::ZERO).unwrap() {
+                seen_since += pk.events().len() as u64;
+            }
+            if src.reconnects() > last_reconnects {
+                if seen_since > 0 {
+                    with_events += 1;
+                }
+                seen_since = 0;
+                last_reconnects = src.reconnects();
+            }
+        }
+        assert!(src.reconnects() >= 50, "{} recoveries", src.reconnects());
+        assert!(src.cable().unwrap().generation() >= 50);
+        // Every cycle but possibly the first delivered events.
+        assert!(with_events >= 49, "{with_events} cycles with events");
+    }
+}
