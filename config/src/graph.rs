@@ -18,6 +18,8 @@ pub(crate) struct NodeInfo {
     pub(crate) meta: Option<KindMeta>,
     /// A plugin's `input` and where its value starts.
     pub(crate) input: Option<(String, usize)>,
+    /// The further inputs of a multi-input plugin (`input = ["a", "b", ...]`).
+    pub(crate) more_inputs: Vec<(String, usize)>,
 }
 
 /// Why `name` is not an acceptable node name, if it is not.
@@ -63,60 +65,85 @@ pub(crate) fn check(parser: &mut Parser<'_>, nodes: &[NodeInfo]) {
         }
     }
 
-    // Resolved input edges, for the cycle search.
+    // Resolved input edges, for the cycle search (the first input of each plugin).
     let mut next: Vec<Option<usize>> = vec![None; nodes.len()];
+    let mut more_edges: Vec<(usize, usize, usize)> = Vec::new();
     for (i, node) in nodes.iter().enumerate() {
-        let Some((input, offset)) = &node.input else {
-            continue;
-        };
-        let key_path = join(&node.path, "input");
-        if *input == node.name {
-            parser.error(
-                ErrorKind::Invalid,
-                *offset,
-                key_path,
-                format!("plugin `{input}` cannot read its own output"),
-            );
-            continue;
+        let first = node.input.iter().map(|x| (x, true));
+        let more = node.more_inputs.iter().map(|x| (x, false));
+        for ((input, offset), is_first) in first.chain(more) {
+            let key_path = join(&node.path, "input");
+            if *input == node.name {
+                parser.error(
+                    ErrorKind::Invalid,
+                    *offset,
+                    key_path,
+                    format!("plugin `{input}` cannot read its own output"),
+                );
+                continue;
+            }
+            let Some(&target) = by_name.get(input.as_str()) else {
+                let names: Vec<&str> = nodes
+                    .iter()
+                    .filter(|n| n.name != node.name)
+                    .map(|n| n.name.as_str())
+                    .collect();
+                parser.error(
+                    ErrorKind::Invalid,
+                    *offset,
+                    key_path,
+                    format!(
+                        "no source or plugin is named `{input}` (defined: {})",
+                        if names.is_empty() {
+                            "none".to_owned()
+                        } else {
+                            names.join(", ")
+                        }
+                    ),
+                );
+                continue;
+            };
+            if is_first {
+                next[i] = Some(target);
+            } else {
+                more_edges.push((i, target, *offset));
+            }
+            if let (Some(meta), Some(target_meta)) = (node.meta, nodes[target].meta)
+                && let Some(needs) = meta.consumes
+                && !target_meta.produces.contains(&needs)
+            {
+                let produces: Vec<&str> = target_meta.produces.iter().map(|s| s.as_str()).collect();
+                parser.error(
+                    ErrorKind::Invalid,
+                    *offset,
+                    key_path,
+                    format!(
+                        "input `{input}` ({}) produces {}, but `{}` needs {needs}",
+                        target_meta.kind,
+                        produces.join(", "),
+                        meta.kind
+                    ),
+                );
+            }
         }
-        let Some(&target) = by_name.get(input.as_str()) else {
-            let names: Vec<&str> = nodes
-                .iter()
-                .filter(|n| n.name != node.name)
-                .map(|n| n.name.as_str())
-                .collect();
-            parser.error(
-                ErrorKind::Invalid,
-                *offset,
-                key_path,
-                format!(
-                    "no source or plugin is named `{input}` (defined: {})",
-                    if names.is_empty() {
-                        "none".to_owned()
-                    } else {
-                        names.join(", ")
-                    }
-                ),
-            );
-            continue;
-        };
-        next[i] = Some(target);
-        if let (Some(meta), Some(target_meta)) = (node.meta, nodes[target].meta)
-            && let Some(needs) = meta.consumes
-            && !target_meta.produces.contains(&needs)
-        {
-            let produces: Vec<&str> = target_meta.produces.iter().map(|s| s.as_str()).collect();
-            parser.error(
-                ErrorKind::Invalid,
-                *offset,
-                key_path,
-                format!(
-                    "input `{input}` ({}) produces {}, but `{}` needs {needs}",
-                    target_meta.kind,
-                    produces.join(", "),
-                    meta.kind
-                ),
-            );
+    }
+    // A further input whose first-input chain leads back to the plugin closes a cycle.
+    for &(i, target, offset) in &more_edges {
+        let mut at = Some(target);
+        for _ in 0..nodes.len() {
+            match at {
+                Some(k) if k == i => {
+                    parser.error(
+                        ErrorKind::Invalid,
+                        offset,
+                        join(&nodes[i].path, "input"),
+                        format!("input cycle through `{}`", nodes[target].name),
+                    );
+                    break;
+                }
+                Some(k) => at = next[k],
+                None => break,
+            }
         }
     }
 

@@ -39,6 +39,8 @@ pub(crate) trait KindParams: DeserializeOwned + Default {
     const PRODUCES: &'static [Stream];
     /// The stream a plugin of this kind reads from its `input` (`None` for sources).
     const CONSUMES: Option<Stream>;
+    /// Whether a plugin of this kind reads several inputs (`input = ["a", "b", ...]`).
+    const MULTI_INPUT: bool = false;
     /// Range and cross-field checks; report problems through `check`.
     fn validate(&self, check: &mut Check<'_>);
 }
@@ -49,6 +51,7 @@ pub(crate) struct KindMeta {
     pub(crate) kind: &'static str,
     pub(crate) produces: &'static [Stream],
     pub(crate) consumes: Option<Stream>,
+    pub(crate) multi_input: bool,
 }
 
 impl KindMeta {
@@ -57,6 +60,7 @@ impl KindMeta {
             kind: T::KIND,
             produces: T::PRODUCES,
             consumes: T::CONSUMES,
+            multi_input: T::MULTI_INPUT,
         }
     }
 }
@@ -263,7 +267,19 @@ pub(crate) fn join(prefix: &str, key: &str) -> String {
 struct NodeCommon {
     name: Option<String>,
     enabled: Option<bool>,
-    input: Option<String>,
+    input: Option<InputKey>,
+}
+
+/// `input = "a"`, or for kinds that read several inputs, `input = ["a", "b", ...]`.
+#[derive(Debug, Deserialize)]
+#[serde(untagged)]
+#[allow(
+    dead_code,
+    reason = "serde checks the type; the names are read from the spanned tree with positions"
+)]
+enum InputKey {
+    One(String),
+    Many(Vec<String>),
 }
 
 /// A node table after the walk: what the typed config needs, when everything parsed.
@@ -271,6 +287,8 @@ struct NodeParts<K> {
     name: String,
     enabled: bool,
     input: Option<String>,
+    /// Every input (`[input]` for a single one).
+    inputs: Vec<String>,
     qos: QosTable,
     kind: K,
 }
@@ -326,6 +344,7 @@ pub(crate) fn parse(text: &str, origin: &str) -> Result<Config, Vec<ConfigError>
                             name: n.name,
                             enabled: n.enabled,
                             input: n.input.unwrap_or_default(),
+                            inputs: n.inputs,
                             qos: n.qos,
                             kind: n.kind,
                         }),
@@ -594,7 +613,40 @@ impl<'a> Parser<'a> {
             })
         };
         let name = string("name");
-        let input = string("input");
+        let mut input = string("input");
+        // `input = ["a", "b", ...]`: the first is `input`, all of them are `inputs`.
+        let mut more_inputs = Vec::new();
+        if let Some(DeValue::Array(items)) = common.get("input").map(|v| v.get_ref()) {
+            let listed: Vec<(String, usize)> = items
+                .iter()
+                .filter_map(|v| match v.get_ref() {
+                    DeValue::String(s) => Some((s.to_string(), v.span().start)),
+                    _ => None,
+                })
+                .collect();
+            let at = common.get("input").map_or(header, |v| v.span().start);
+            if listed.is_empty() || listed.len() != items.len() {
+                self.error(
+                    ErrorKind::Schema,
+                    at,
+                    join(&path, "input"),
+                    "must be a node name or a non-empty array of node names",
+                );
+            } else if listed.len() > 1 && !meta.is_some_and(|m| m.multi_input) {
+                self.error(
+                    ErrorKind::Invalid,
+                    at,
+                    join(&path, "input"),
+                    format!(
+                        "kind `{}` reads one input (a name, not an array)",
+                        meta.map_or("?", |m| m.kind)
+                    ),
+                );
+            } else {
+                input = listed.first().cloned();
+                more_inputs = listed[1..].to_vec();
+            }
+        }
         let common = self.flat::<NodeCommon>(common, header, &path, &[]);
         let mut ok = common.is_some();
         match &name {
@@ -628,6 +680,7 @@ impl<'a> Parser<'a> {
                 name_offset: *name_offset,
                 meta,
                 input: input.clone(),
+                more_inputs: more_inputs.clone(),
             });
         }
 
@@ -647,7 +700,7 @@ impl<'a> Parser<'a> {
                     NodeCommon {
                         name: Some(name),
                         enabled,
-                        input,
+                        input: _,
                     },
                     _,
                 )),
@@ -656,7 +709,12 @@ impl<'a> Parser<'a> {
             ) => Some(NodeParts {
                 name,
                 enabled: enabled.unwrap_or(true),
-                input,
+                inputs: input
+                    .iter()
+                    .chain(&more_inputs)
+                    .map(|(n, _)| n.clone())
+                    .collect(),
+                input: input.map(|(n, _)| n),
                 qos,
                 kind,
             }),

@@ -9,6 +9,7 @@
 //! assert!(matches!(cli.command, Command::Echo { count: 3, .. }));
 //! ```
 
+pub mod bev;
 pub mod commands;
 pub mod devices;
 pub mod events;
@@ -101,6 +102,9 @@ pub enum Command {
         #[command(subcommand)]
         command: EventsCommand,
     },
+    /// Bird's-eye views from a surround rig offline: compose, lookup maps, extrinsic
+    /// calibration, simulated views (no daemon needed).
+    Bev(BevArgs),
     /// Camera models offline: lookup maps for views, projection of points (no daemon needed).
     Optics {
         /// What to do.
@@ -133,6 +137,67 @@ pub enum Command {
         /// Border colour where nothing maps, `R,G,B[,A]` (default black, transparent for RGBA).
         #[arg(long)]
         border: Option<String>,
+    },
+}
+
+/// `panoptes bev ...`: `--rig FILE --in A,B,C,D --out BEV.png`, `--rig FILE --map-out DIR`, or
+/// a subcommand.
+#[derive(Debug, clap::Args)]
+#[command(args_conflicts_with_subcommands = true)]
+pub struct BevArgs {
+    /// What to do besides composing or writing maps.
+    #[command(subcommand)]
+    pub command: Option<BevCommand>,
+    /// The rig file (cameras, poses, ground plane, BEV grid, footprint).
+    #[arg(long)]
+    pub rig: Option<PathBuf>,
+    /// One image per rig camera, in the rig's camera order, comma separated.
+    #[arg(long = "in", value_delimiter = ',')]
+    pub inputs: Vec<PathBuf>,
+    /// The BEV image to write (PNG).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Write `<camera>_map.npy` (float32 (H, W, 2)) and `<camera>_weight.npy` (float32 (H, W))
+    /// into this directory.
+    #[arg(long)]
+    pub map_out: Option<PathBuf>,
+    /// Compose without the photometric gain balance.
+    #[arg(long)]
+    pub no_gain: bool,
+}
+
+/// `panoptes bev <subcommand>`.
+#[derive(Debug, Subcommand)]
+pub enum BevCommand {
+    /// Estimate camera poses from ground-point correspondences and write the rig file.
+    Calibrate {
+        /// The rig file: intrinsics (and optionally prior poses).
+        #[arg(long)]
+        rig: PathBuf,
+        /// Correspondences, CSV lines `camera,u_px,v_px,x_m,y_m` (header and `#` lines skipped).
+        #[arg(long)]
+        points: PathBuf,
+        /// The rig file to write (the input rig with the estimated poses).
+        #[arg(long)]
+        out: PathBuf,
+        /// Also start from the rig's poses (besides the homography initialisation).
+        #[arg(long)]
+        prior: bool,
+    },
+    /// Render the sim-surround cameras of a rig (`<camera>.png`) and the exact BEV (`truth.png`).
+    Simulate {
+        /// The rig file.
+        #[arg(long)]
+        rig: PathBuf,
+        /// Output directory.
+        #[arg(long)]
+        out_dir: PathBuf,
+        /// Sensor time, microseconds (the vehicle's position).
+        #[arg(long, default_value_t = 0)]
+        t_us: i64,
+        /// Per camera exposure factors, comma separated (default 1).
+        #[arg(long, value_delimiter = ',')]
+        gains: Vec<f32>,
     },
 }
 

@@ -446,7 +446,7 @@ fn encode_pnm(image: &Image) -> anyhow::Result<Vec<u8>> {
 }
 
 /// Reads a PNG, JPEG, PGM or PPM file (by content) as 8-bit grey, RGB or RGBA.
-fn read_image(path: &Path) -> anyhow::Result<Image> {
+pub(crate) fn read_image(path: &Path) -> anyhow::Result<Image> {
     let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
     let what = || format!("{}", path.display());
     if bytes.starts_with(b"\x89PNG\r\n\x1a\n") {
