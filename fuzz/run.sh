@@ -53,7 +53,11 @@ for t in "${targets[@]}"; do
     mkdir -p "$scratch" "target/seeds/$t" "$(dirname "$log")"
     echo "=== fuzz $t for ${SECONDS_EACH}s"
     status=0
-    cargo fuzz run --sanitizer "$SANITIZER" "$t" "$scratch" "target/seeds/$t" -- \
+    # Read-only seeds: the committed corpus (corpus/<target>/, see make_corpus.sh) and the
+    # fixture slices of seeds.py.
+    seeds=("target/seeds/$t")
+    if [ -d "corpus/$t" ]; then seeds+=("corpus/$t"); fi
+    cargo fuzz run --sanitizer "$SANITIZER" "$t" "$scratch" "${seeds[@]}" -- \
         -max_total_time="$SECONDS_EACH" -timeout=20 -rss_limit_mb=2048 -print_final_stats=1 \
         >"$log" 2>&1 || status=$?
     runs=$(grep -Eo '^Done [0-9]+ runs' "$log" | grep -Eo '[0-9]+' || echo "?")

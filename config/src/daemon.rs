@@ -17,6 +17,11 @@ pub struct DaemonConfig {
     /// `log`: a `tracing` filter (`RUST_LOG` syntax, e.g. `"info,panoptes_sim=debug"`).
     /// Default `"info"`; `RUST_LOG`, when set, wins.
     pub log: String,
+    /// `stall_timeout_ms`: a plugin that has not come back from its processing for this long
+    /// is declared stalled: its thread is abandoned (it can publish nothing more), a fresh
+    /// instance takes over its streams, and the status report counts the stall,
+    /// milliseconds, 500..=600000. Default 3000 (well inside the unit's 10 s watchdog).
+    pub stall_timeout_ms: u32,
 }
 
 impl Default for DaemonConfig {
@@ -25,6 +30,7 @@ impl Default for DaemonConfig {
             status_interval_ms: 1000,
             stats_log_interval_s: 10,
             log: "info".to_owned(),
+            stall_timeout_ms: 3000,
         }
     }
 }
@@ -33,6 +39,7 @@ impl DaemonConfig {
     pub(crate) fn validate(&self, check: &mut Check<'_>) {
         check.range("status_interval_ms", self.status_interval_ms, 50..=60_000);
         check.range("stats_log_interval_s", self.stats_log_interval_s, 0..=3600);
+        check.range("stall_timeout_ms", self.stall_timeout_ms, 500..=600_000);
         if self.log.trim().is_empty() {
             check.fail(
                 "log",

@@ -62,6 +62,8 @@ use std::path::Path;
 
 pub use daemon::DaemonConfig;
 pub use error::{ConfigError, ErrorKind};
+pub use plugin::BevConfig;
+pub use plugin::FaultInjectConfig;
 pub use plugin::{
     AccumulatorConfig, ActivityConfig, BafConfig, DecayConfig, DewarpConfig, DownscaleConfig,
     DualFisheyeConfig, EquirectConfig, EventFrameConfig, EventRemapConfig, Half, HistogramConfig,
@@ -70,9 +72,11 @@ pub use plugin::{
 };
 pub use qos::{Overflow, Qos, QosConfig, QosTable};
 pub use source::{
-    Davis346Config, Pattern, ReplayConfig, SimEventsConfig, SimPanoramicConfig, SourceConfig,
-    SourceKind, TestFrameFormat, TestFramesConfig,
+    Davis346Config, Evk4Config, Pattern, ReplayConfig, SimEventsConfig, SimPanoramicConfig,
+    SourceConfig, SourceKind, TestFrameFormat, TestFramesConfig,
 };
+pub use source::{SIM_RIG, SimSurroundConfig};
+pub use source::{UvcCodec, UvcConfig, UvcEmulatedScene, UvcModel, UvcOutput};
 
 /// The built-in default configuration, commented as the reference of every key
 /// (`panoptesd --print-config` prints this text).

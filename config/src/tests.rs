@@ -38,7 +38,7 @@ const INVALID: &[(&str, &str)] = &[
     // [daemon].
     (
         "[daemon]\nlevel = \"debug\"\n",
-        "test.toml:2:1: daemon.level: unknown key `level`; expected one of: status_interval_ms, stats_log_interval_s, log",
+        "test.toml:2:1: daemon.level: unknown key `level`; expected one of: status_interval_ms, stats_log_interval_s, log, stall_timeout_ms",
     ),
     (
         "[daemon]\nstatus_interval_ms = 10\n",
@@ -81,15 +81,15 @@ const INVALID: &[(&str, &str)] = &[
     ),
     (
         "[[source]]\nname = \"pano\"\n",
-        "test.toml:1:1: source[0]: missing key `kind` (one of: sim-panoramic, sim-events, test-frames, replay, davis346)",
+        "test.toml:1:1: source[0]: missing key `kind` (one of: sim-panoramic, sim-events, test-frames, replay, davis346, evk4, uvc, sim-surround)",
     ),
     (
         "[[source]]\nname = \"pano\"\nkind = \"webcam\"\n",
-        "test.toml:3:8: source[0].kind: unknown source kind `webcam`; known source kinds: sim-panoramic, sim-events, test-frames, replay, davis346",
+        "test.toml:3:8: source[0].kind: unknown source kind `webcam`; known source kinds: sim-panoramic, sim-events, test-frames, replay, davis346, evk4, uvc, sim-surround",
     ),
     (
         "[[source]]\nname = \"pano\"\nkind = \"downscale\"\n",
-        "test.toml:3:8: source[0].kind: unknown source kind `downscale` (`downscale` is a plugin kind: declare it under [[plugin]]); known source kinds: sim-panoramic, sim-events, test-frames, replay, davis346",
+        "test.toml:3:8: source[0].kind: unknown source kind `downscale` (`downscale` is a plugin kind: declare it under [[plugin]]); known source kinds: sim-panoramic, sim-events, test-frames, replay, davis346, evk4, uvc, sim-surround",
     ),
     (
         "[[source]]\nname = \"pano\"\nkind = 3\n",
@@ -198,6 +198,18 @@ const INVALID: &[(&str, &str)] = &[
         "test.toml:4:9: plugin[0].input: input cycle: a -> b -> a",
     ),
     (
+        "[daemon]\nstall_timeout_ms = 100\n",
+        "test.toml:2:20: daemon.stall_timeout_ms: must be between 500 and 600000 (got 100)",
+    ),
+    (
+        "[[source]]\nname = \"pano\"\nkind = \"sim-panoramic\"\n[[plugin]]\nname = \"f\"\nkind = \"fault-inject\"\ninput = \"pano\"\nstall_ms = 0\n",
+        "test.toml:8:12: plugin[0].stall_ms: must be between 1 and 86400000 (got 0)",
+    ),
+    (
+        "[[source]]\nname = \"dvs\"\nkind = \"sim-events\"\n[[plugin]]\nname = \"f\"\nkind = \"fault-inject\"\ninput = \"dvs\"\n",
+        "test.toml:7:9: plugin[0].input: input `dvs` (sim-events) produces events, but `fault-inject` needs frames",
+    ),
+    (
         "[[source]]\nname = \"pano\"\nkind = \"sim-panoramic\"\n[[plugin]]\nname = \"small\"\nkind = \"downscale\"\ninput = \"pano\"\nfactor = 1\n",
         "test.toml:8:10: plugin[0].factor: must be between 2 and 16 (got 1)",
     ),
@@ -207,7 +219,7 @@ const INVALID: &[(&str, &str)] = &[
     ),
     (
         "[[plugin]]\nname = \"x\"\nkind = \"sim-events\"\ninput = \"y\"\n",
-        "test.toml:3:8: plugin[0].kind: unknown plugin kind `sim-events` (`sim-events` is a source kind: declare it under [[source]]); known plugin kinds: downscale, event-frame, histogram, voxel, timesurface, accumulator, baf, activity, dewarp, equirect, dual-fisheye, event-remap",
+        "test.toml:3:8: plugin[0].kind: unknown plugin kind `sim-events` (`sim-events` is a source kind: declare it under [[source]]); known plugin kinds: downscale, event-frame, histogram, voxel, timesurface, accumulator, baf, activity, dewarp, equirect, dual-fisheye, event-remap, fault-inject, bev",
     ),
     // QoS.
     (
@@ -457,6 +469,19 @@ const INVALID: &[(&str, &str)] = &[
         "[[source]]\nname = \"pano\"\nkind = \"sim-panoramic\"\n[[plugin]]\nname = \"p\"\ninput = \"pano\"\nkind = \"dual-fisheye\"\ncamera = \"front\"\n",
         "test.toml:8:1: plugin[0].camera: unknown key `camera`; expected one of: name, kind, enabled, input, qos, calib, fov_deg, cameras, width, height, yaw, pitch, roll, blend_deg, gain, gain_smoothing, gain_max, threads",
     ),
+    // uvc.
+    (
+        "[[source]]\nname = \"t\"\nkind = \"uvc\"\ncodec = \"mjpeg\"\n",
+        "test.toml:4:9: source[0].codec: the RICOH THETA streams H.264 only (use codec = \"h264\")",
+    ),
+    (
+        "[[source]]\nname = \"t\"\nkind = \"uvc\"\nwidth = 1001\n",
+        "test.toml:4:9: source[0].width: must be even (got 1001)",
+    ),
+    (
+        "[[source]]\nname = \"t\"\nkind = \"uvc\"\nmodel = \"generic\"\n",
+        "test.toml:1:1: source[0].vendor_id: a generic UVC camera needs vendor_id and product_id (or emulate = true)",
+    ),
     // davis346.
     (
         "[[source]]\nname = \"cam\"\nkind = \"davis346\"\nemulate_rate_mev_s = 50.0\n",
@@ -476,7 +501,64 @@ const INVALID: &[(&str, &str)] = &[
     ),
     (
         "[[source]]\nname = \"cam\"\nkind = \"davis346\"\nbias = 1\n",
-        "test.toml:4:1: source[0].bias: unknown key `bias`; expected one of: name, kind, enabled, qos, serial, emulate, emulate_rate_mev_s, dvs, aps, imu, exposure_us, frame_interval_us, packet_us, max_packet_events",
+        "test.toml:4:1: source[0].bias: unknown key `bias`; expected one of: name, kind, enabled, qos, serial, emulate, emulate_rate_mev_s, emulate_unplug_every_ms, emulate_unplugged_ms, dvs, aps, imu, exposure_us, frame_interval_us, packet_us, max_packet_events",
+    ),
+    (
+        "[[source]]\nname = \"cam\"\nkind = \"davis346\"\nemulate_unplug_every_ms = 40\nemulate_unplugged_ms = 20\n",
+        "test.toml:5:24: source[0].emulate_unplugged_ms: must be less than half of emulate_unplug_every_ms = 40 (got 20)",
+    ),
+    // evk4.
+    (
+        "[[source]]\nname = \"cam\"\nkind = \"evk4\"\nspeed = -1.0\n",
+        "test.toml:4:9: source[0].speed: must be between 0 and 1000 (got -1)",
+    ),
+    (
+        "[[source]]\nname = \"cam\"\nkind = \"evk4\"\nemulate_unplug_every_ms = 5\n",
+        "test.toml:4:27: source[0].emulate_unplug_every_ms: must be between 10 and 3600000 (got 5)",
+    ),
+    (
+        "[[source]]\nname = \"cam\"\nkind = \"evk4\"\nemulate_unplug_every_ms = 100\nemulate_unplugged_ms = 60\n",
+        "test.toml:5:24: source[0].emulate_unplugged_ms: must be less than half of emulate_unplug_every_ms = 100 (got 60)",
+    ),
+    (
+        "[[source]]\nname = \"cam\"\nkind = \"evk4\"\nbias_diff_on = 300\n",
+        "test.toml:4:16: source[0].bias_diff_on: must be between -255 and 255 (got 300)",
+    ),
+    (
+        "[[source]]\nname = \"cam\"\nkind = \"evk4\"\nbias_dif = 3\n",
+        "test.toml:4:1: source[0].bias_dif: unknown key `bias_dif`; expected one of: name, kind, enabled, qos, serial, emulate, speed, loop, emulate_unplug_every_ms, emulate_unplugged_ms, bias_pr, bias_fo, bias_hpf, bias_diff_on, bias_diff, bias_diff_off, bias_inv, bias_refr, bias_reqpuy, bias_reqpux, bias_sendreqpdy, bias_unknown_1, bias_unknown_2, roi, erc_rate_mev_s, erc_period_us, trigger_in, transfers, transfer_kib, max_packet_events, wait_subscribers",
+    ),
+    (
+        "[[source]]\nname = \"cam\"\nkind = \"evk4\"\nroi = [1200, 0, 100, 10]\n",
+        "test.toml:4:7: source[0].roi: must be [x, y, width, height] with width, height > 0 inside 1280x720 (got [1200, 0, 100, 10])",
+    ),
+    (
+        "[[source]]\nname = \"cam\"\nkind = \"evk4\"\nroi = [0, 0, 10]\n",
+        "test.toml:4:7: source[0].roi: must be [x, y, width, height] with width, height > 0 inside 1280x720 (got [0, 0, 10])",
+    ),
+    (
+        "[[source]]\nname = \"cam\"\nkind = \"evk4\"\nerc_rate_mev_s = 5000.0\n",
+        "test.toml:4:18: source[0].erc_rate_mev_s: must be between 0.001 and 1000 (got 5000)",
+    ),
+    (
+        "[[source]]\nname = \"cam\"\nkind = \"evk4\"\nerc_period_us = 2000\n",
+        "test.toml:4:17: source[0].erc_period_us: must be between 1 and 1023 (got 2000)",
+    ),
+    (
+        "[[source]]\nname = \"cam\"\nkind = \"evk4\"\ntrigger_in = 1\n",
+        "test.toml:4:14: source[0].trigger_in: invalid type: integer `1`, expected a boolean",
+    ),
+    (
+        "[[source]]\nname = \"cam\"\nkind = \"evk4\"\nemulate = true\n",
+        "test.toml:4:11: source[0].emulate: invalid type: boolean `true`, expected a string",
+    ),
+    (
+        "[[source]]\nname = \"cam\"\nkind = \"evk4\"\ntransfers = 1\n",
+        "test.toml:4:13: source[0].transfers: must be between 2 and 4096 (got 1)",
+    ),
+    (
+        "[[source]]\nname = \"cam\"\nkind = \"evk4\"\nserial = \"a b\"\n",
+        "test.toml:4:10: source[0].serial: invalid serial number \"a b\": at most 64 printable ASCII characters without spaces",
     ),
     (
         "[[source]]\nname = \"dvs\"\nkind = \"sim-events\"\n[[plugin]]\nname = \"r\"\ninput = \"dvs\"\nkind = \"event-remap\"\n",
@@ -493,6 +575,19 @@ const INVALID: &[(&str, &str)] = &[
     (
         "[[source]]\nname = \"dvs\"\nkind = \"sim-events\"\n[[plugin]]\nname = \"r\"\ninput = \"dvs\"\nkind = \"event-remap\"\ncalib = \"c.toml\"\nfov_deg = 5.0\n",
         "test.toml:9:11: plugin[0].fov_deg: must be between 10 and 360 (got 5)",
+    ),
+    // Several inputs: only for multi-input kinds, each checked.
+    (
+        "[[source]]\nname = \"a\"\nkind = \"sim-surround\"\n[[plugin]]\nname = \"d\"\nkind = \"downscale\"\ninput = [\"a\", \"a\"]\n",
+        "test.toml:7:9: plugin[0].input: kind `downscale` reads one input (a name, not an array)",
+    ),
+    (
+        "[[source]]\nname = \"a\"\nkind = \"sim-surround\"\n[[plugin]]\nname = \"b\"\nkind = \"bev\"\ninput = [\"a\", \"x\"]\n",
+        "test.toml:7:15: plugin[0].input: no source or plugin is named `x` (defined: a)",
+    ),
+    (
+        "[[source]]\nname = \"a\"\nkind = \"sim-surround\"\ngain = 9.0\n",
+        "test.toml:4:8: source[0].gain: must be between 0.25 and 4 (got 9)",
     ),
 ];
 
@@ -690,7 +785,10 @@ fn registries_are_consistent() {
             "sim-events",
             "test-frames",
             "replay",
-            "davis346"
+            "davis346",
+            "evk4",
+            "uvc",
+            "sim-surround"
         ]
     );
     assert_eq!(
@@ -707,7 +805,9 @@ fn registries_are_consistent() {
             "dewarp",
             "equirect",
             "dual-fisheye",
-            "event-remap"
+            "event-remap",
+            "fault-inject",
+            "bev"
         ]
     );
 }

@@ -10,6 +10,7 @@
 //!   notify);
 //! - [`clock`]: the host clock of every header.
 
+pub mod cleanup;
 pub mod clock;
 pub mod plugin;
 pub mod publish;

@@ -9,6 +9,7 @@ use std::time::{Duration, Instant};
 use anyhow::Context as _;
 use clap::Parser;
 use panoptes_config::Config;
+use panoptes_daemon::cleanup;
 use panoptes_daemon::runtime::{Pipeline, StatusReporter, create_node, status_publisher};
 use sd_notify::NotifyState;
 use tracing::{error, info, warn};
@@ -161,6 +162,8 @@ fn run(mut config: Config, path: Option<PathBuf>) -> anyhow::Result<()> {
     let mut ready_sent = false;
     let mut last_status = Instant::now() - Duration::from_secs(3600);
     let mut last_log = Instant::now();
+    let mut last_sweep = Instant::now();
+    let iox_config = panoptes_client::ipc::iceoryx_config().context("iceoryx2 configuration")?;
     let tick = Duration::from_millis(20);
 
     while !sig.stop.load(Ordering::Relaxed) {
@@ -180,6 +183,14 @@ fn run(mut config: Config, path: Option<PathBuf>) -> anyhow::Result<()> {
         {
             notify(&[NotifyState::Watchdog]);
             last_watchdog = now;
+        }
+        pipeline.replace_stalled(
+            panoptes_daemon::clock::monotonic_ns(),
+            Duration::from_millis(u64::from(config.daemon.stall_timeout_ms)),
+        );
+        if now.duration_since(last_sweep) >= cleanup::SWEEP_EVERY {
+            last_sweep = now;
+            reporter.dead_nodes_cleaned += cleanup::sweep_dead_nodes(&iox_config);
         }
         if now.duration_since(last_status)
             >= Duration::from_millis(u64::from(config.daemon.status_interval_ms))

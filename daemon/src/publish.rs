@@ -8,7 +8,7 @@
 
 use std::mem::MaybeUninit;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
 use iceoryx2::node::Node;
 use iceoryx2::port::notifier::Notifier;
@@ -64,6 +64,12 @@ pub trait WireHeader: Copy + Default + core::fmt::Debug + ZeroCopySend + 'static
     /// Whether losses are counted in payload elements (events, IMU samples) rather than in
     /// whole samples (frames).
     const DROPS_COUNT_ELEMENTS: bool;
+
+    /// Publishers the service admits. Four for data streams: a plugin instance replacing a
+    /// stalled one publishes while the stalled threads (up to three at once) still hold
+    /// their revoked publishers. One for the status service, which is what refuses a second
+    /// daemon in a domain.
+    const MAX_PUBLISHERS: usize = 4;
 }
 
 impl WireHeader for FrameHeader {
@@ -103,6 +109,7 @@ impl WireHeader for RawPacketHeader {
 }
 impl WireHeader for StatusHeader {
     const DROPS_COUNT_ELEMENTS: bool = false;
+    const MAX_PUBLISHERS: usize = 1;
     fn stamp(&mut self, seq: u64, host_ns: u64, len: u64, _dropped: u64) {
         self.seq = seq;
         self.host_ns = host_ns;
@@ -121,6 +128,9 @@ pub struct StreamStats {
     pub elements: AtomicU64,
     /// Deliveries discarded because a subscriber's buffer was full (drop-newest streams only).
     pub drops: AtomicU64,
+    /// Full subscriber queues met during the current send (the backpressure handler's calls;
+    /// an upper bound of that send's drops).
+    pub full_queues: AtomicU64,
     /// Loans that failed (no free sample: subscribers hold too many).
     pub loan_failures: AtomicU64,
     /// Subscribers connected at the last send.
@@ -151,6 +161,36 @@ pub enum CreateError {
         /// iceoryx2's error.
         reason: String,
     },
+    /// The stream's shared memory would not fit in what `/dev/shm` has free: creating it
+    /// would succeed (tmpfs files are sparse) and the process would die of SIGBUS later, when
+    /// a sample touches a page the file system cannot provide.
+    #[error(
+        "{service} needs {} of shared memory ({samples} samples of {} each: max_subscribers x \
+         (buffer + borrowed) + history + max_loaned), but /dev/shm has only {} free{}; lower \
+         that stream's qos or its frame size, or enlarge /dev/shm",
+        human_bytes(*need_bytes),
+        human_bytes(*sample_bytes),
+        human_bytes(*free_bytes),
+        if *committed_bytes > 0 {
+            format!(" after the {} this daemon's other streams will use", human_bytes(*committed_bytes))
+        } else {
+            String::new()
+        }
+    )]
+    SharedMemory {
+        /// Service name.
+        service: String,
+        /// Bytes the stream's sample pool takes.
+        need_bytes: u64,
+        /// Samples in the pool.
+        samples: u64,
+        /// Bytes per sample (header and largest payload).
+        sample_bytes: u64,
+        /// Bytes free in /dev/shm now.
+        free_bytes: u64,
+        /// Bytes of this domain's existing segments not yet backed by memory.
+        committed_bytes: u64,
+    },
     /// A publisher or notifier could not be created.
     #[error(
         "cannot create a publisher on {service}: {reason} (is another panoptesd running in this domain?)"
@@ -163,6 +203,97 @@ pub enum CreateError {
     },
 }
 
+/// `n` bytes as B, KiB, MiB, GiB, TiB or PiB.
+fn human_bytes(n: u64) -> String {
+    const UNITS: [&str; 6] = ["B", "KiB", "MiB", "GiB", "TiB", "PiB"];
+    let mut v = n as f64;
+    let mut unit = 0;
+    while v >= 1024.0 && unit + 1 < UNITS.len() {
+        v /= 1024.0;
+        unit += 1;
+    }
+    if unit == 0 {
+        format!("{n} B")
+    } else {
+        format!("{v:.1} {}", UNITS[unit])
+    }
+}
+
+/// The size of the sample pool iceoryx2 0.10 preallocates for a publisher of `max_len`
+/// elements with `qos`: (samples, bytes per sample).
+#[must_use]
+pub fn pool_size<T, H>(qos: &Qos, max_len: u64) -> (u64, u64) {
+    let borrowed = qos.buffer.clamp(1, 4);
+    let samples =
+        (qos.max_subscribers * (qos.buffer + borrowed) + qos.history + qos.max_loaned) as u64;
+    // Header, payload, and up to 64 bytes of alignment and bookkeeping per chunk.
+    let sample = (size_of::<H>() as u64)
+        .saturating_add(max_len.max(1).saturating_mul(size_of::<T>() as u64))
+        .saturating_add(64);
+    (samples, sample)
+}
+
+/// Refuses a stream whose sample pool would not fit in `/dev/shm` next to the parts of this
+/// domain's existing segments that are not backed by memory yet (tmpfs files are sparse, so
+/// they still claim their size as they fill). Without a `/dev/shm` to inspect, accepts.
+fn check_shared_memory<T, H>(service: &str, qos: &Qos, max_len: u64) -> Result<(), CreateError> {
+    let (samples, sample_bytes) = pool_size::<T, H>(qos, max_len);
+    let need_bytes = samples.saturating_mul(sample_bytes);
+    let Some((free_bytes, committed_bytes)) = shm_free_and_committed() else {
+        return Ok(());
+    };
+    if need_bytes.saturating_add(committed_bytes) > free_bytes {
+        return Err(CreateError::SharedMemory {
+            service: service.to_owned(),
+            need_bytes,
+            samples,
+            sample_bytes,
+            free_bytes,
+            committed_bytes,
+        });
+    }
+    Ok(())
+}
+
+/// Free bytes of `/dev/shm`, and the bytes this domain's segments there still claim beyond
+/// what is already backed by memory.
+fn shm_free_and_committed() -> Option<(u64, u64)> {
+    use std::os::unix::fs::MetadataExt as _;
+    let st = rustix::fs::statvfs("/dev/shm").ok()?;
+    let free = st.f_bavail.saturating_mul(st.f_frsize);
+    let prefix = panoptes_client::ipc::iceoryx_config()
+        .ok()?
+        .global
+        .prefix
+        .as_str()
+        .to_owned();
+    let mut committed = 0u64;
+    for entry in std::fs::read_dir("/dev/shm").ok()?.flatten() {
+        if !entry.file_name().to_string_lossy().starts_with(&prefix) {
+            continue;
+        }
+        if let Ok(meta) = entry.metadata() {
+            committed += meta
+                .size()
+                .saturating_sub(meta.blocks().saturating_mul(512));
+        }
+    }
+    Some((free, committed))
+}
+
+std::thread_local! {
+    /// The flag that revokes the publishers created on this thread (see [`revoke_on`]).
+    static REVOKE: core::cell::RefCell<Option<Arc<AtomicBool>>> =
+        const { core::cell::RefCell::new(None) };
+}
+
+/// Publishers created on the calling thread from now on refuse to send once `flag` is set.
+/// The runtime gives every node thread its stop flag: a plugin instance that stalled and was
+/// replaced can then never publish again, even if it wakes up in the middle of a send.
+pub fn revoke_on(flag: Arc<AtomicBool>) {
+    REVOKE.with(|r| *r.borrow_mut() = Some(flag));
+}
+
 /// Failure on the hot path (`Copy`, no allocation).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
 pub enum PublishError {
@@ -172,6 +303,9 @@ pub enum PublishError {
     /// The sample could not be sent.
     #[error("send failed: {0}")]
     Send(SendError),
+    /// This publisher's node was stopped or replaced (it stalled): it sends nothing more.
+    #[error("the node was stopped or replaced; not sending")]
+    Revoked,
 }
 
 /// Everything needed to create a stream.
@@ -201,6 +335,8 @@ pub struct StreamPublisher<T: Pod, H: WireHeader> {
     seq: u64,
     /// Lost elements not yet reported in a header.
     pending_dropped: u64,
+    /// Set: this publisher sends nothing more (see [`revoke_on`]).
+    revoked: Option<Arc<AtomicBool>>,
 }
 
 /// Frames: `[u8]` + [`FrameHeader`].
@@ -240,7 +376,7 @@ impl<T: Pod, H: WireHeader> StreamPublisher<T, H> {
             .service_builder(&service_name)
             .publish_subscribe::<[T]>()
             .user_header::<H>()
-            .max_publishers(1)
+            .max_publishers(H::MAX_PUBLISHERS)
             .max_subscribers(qos.max_subscribers)
             // Every client subscriber brings its own node; leave room for the daemon's nodes.
             .max_nodes(qos.max_subscribers + 4)
@@ -250,6 +386,7 @@ impl<T: Pod, H: WireHeader> StreamPublisher<T, H> {
             .enable_safe_overflow(qos.overflow == Overflow::DropOldest)
             .open_or_create()
             .map_err(|e| svc_err(&e))?;
+        check_shared_memory::<T, H>(name, qos, max_len)?;
         let stats = Arc::new(StreamStats {
             drops_counted: qos.overflow == Overflow::DropNewest,
             ..StreamStats::default()
@@ -266,7 +403,9 @@ impl<T: Pod, H: WireHeader> StreamPublisher<T, H> {
             builder = builder
                 .backpressure_strategy(BackpressureStrategy::DiscardData)
                 .set_backpressure_handler(move |_info: &iceoryx2::port::BackpressureInfo| {
-                    drops.drops.fetch_add(1, Ordering::Relaxed);
+                    // Only a suspect: iceoryx2 still tries once more after this, and the
+                    // subscriber may have made room meanwhile (see `Loan::send`).
+                    drops.full_queues.fetch_add(1, Ordering::Relaxed);
                     BackpressureAction::DiscardData
                 });
         }
@@ -290,6 +429,7 @@ impl<T: Pod, H: WireHeader> StreamPublisher<T, H> {
             stats,
             seq: 0,
             pending_dropped: 0,
+            revoked: REVOKE.with(|r| r.borrow().clone()),
         })
     }
 
@@ -414,6 +554,14 @@ impl<T: Pod, H: WireHeader> Loan<'_, T, H> {
             owner,
             len,
         } = self;
+        if owner
+            .revoked
+            .as_ref()
+            .is_some_and(|r| r.load(Ordering::Relaxed))
+        {
+            // Dropping the sample returns it to the pool; the sequence number is not spent.
+            return Err(PublishError::Revoked);
+        }
         let seq = owner.seq;
         sample
             .user_header_mut()
@@ -425,7 +573,26 @@ impl<T: Pod, H: WireHeader> Loan<'_, T, H> {
         // The sequence number is spent even if delivery fails part-way (iceoryx2 may have
         // delivered to some subscribers already): a lost sample must show as a gap.
         owner.seq += 1;
-        if let Err(e) = sample.send() {
+        let subscribers_before = owner.factory.dynamic_config().number_of_subscribers();
+        owner.stats.full_queues.store(0, Ordering::Relaxed);
+        let sent = sample.send();
+        let subscribers_after = owner.factory.dynamic_config().number_of_subscribers();
+        let full = owner.stats.full_queues.swap(0, Ordering::Relaxed);
+        if full > 0 {
+            // The handler saw `full` full queues, but iceoryx2 retries each delivery once
+            // after it, and a subscriber that drained meanwhile still gets the sample. The
+            // subscribers that did not get it are those connected minus the recipients; a
+            // subscriber that left during the send is not a drop (the handler never saw it).
+            let recipients = sent.as_ref().map_or(0, |n| *n);
+            let missed = subscribers_before
+                .max(subscribers_after)
+                .saturating_sub(recipients) as u64;
+            owner
+                .stats
+                .drops
+                .fetch_add(full.min(missed), Ordering::Relaxed);
+        }
+        if let Err(e) = sent {
             owner.note_dropped(if H::DROPS_COUNT_ELEMENTS {
                 len as u64
             } else {

@@ -18,6 +18,8 @@ use panoptes_proto::Stream;
 use tracing::{error, info, warn};
 
 use crate::plugin::{self, Input};
+
+mod multi_input;
 use crate::publish::{StatusPublisher, StreamSpec, StreamStats};
 use crate::source::{self, Outputs, SourceContext};
 
@@ -76,6 +78,8 @@ struct NodeShared {
     is_source: bool,
     /// The latest activity statistics of an `activity` plugin.
     activity: Mutex<Option<panoptes_client::ActivityStatus>>,
+    /// Times this plugin stalled and was replaced.
+    stalls: AtomicU64,
 }
 
 impl NodeShared {
@@ -131,6 +135,9 @@ pub struct ReloadSummary {
 #[derive(Debug)]
 pub struct Pipeline {
     nodes: Vec<Running>,
+    /// Threads of plugin instances that stalled and were replaced: stopped and revoked (they
+    /// can publish nothing), joined once they come back.
+    abandoned: Vec<Running>,
 }
 
 /// How long a failed node waits before it is restarted (doubling up to the maximum).
@@ -191,7 +198,9 @@ impl Pipeline {
                 }
                 let input_ok = match &r.def {
                     NodeDef::Source(..) => true,
-                    NodeDef::Plugin(pc) => kept.contains(&pc.input),
+                    NodeDef::Plugin(pc) => {
+                        kept.contains(&pc.input) && pc.inputs.iter().all(|i| kept.contains(i))
+                    }
                 };
                 if input_ok {
                     kept.push(name.clone());
@@ -236,6 +245,18 @@ impl Pipeline {
             let mut i = 0;
             while i < pending.len() {
                 let pc = pending[i];
+                // Multi-input plugins (`input = [..]`): once every input exists.
+                if pc.kind.multi_input() {
+                    if pc.inputs.iter().all(|n| specs.contains_key(n)) {
+                        let outs = self.start_multi_plugin(pc, &specs)?;
+                        specs.insert(pc.name.clone(), outs);
+                        summary.started.push(pc.name.clone());
+                        pending.remove(i);
+                    } else {
+                        i += 1;
+                    }
+                    continue;
+                }
                 if let Some(input_specs) = specs.get(&pc.input) {
                     let want = plugin::input_stream(&pc.kind);
                     let spec = input_specs
@@ -349,12 +370,17 @@ impl Pipeline {
             ctx: SourceContext::new(Arc::clone(&stop)),
             stop,
             activity: Mutex::new(None),
+            stalls: AtomicU64::new(0),
         });
         let (tx, rx) = mpsc::channel::<Result<(), String>>();
         let thread_shared = Arc::clone(&shared);
         let handle = std::thread::Builder::new()
             .name(thread_name)
-            .spawn(move || body(&thread_shared, &tx))
+            .spawn(move || {
+                // The node's publishers stop sending once it is told to stop (or replaced).
+                crate::publish::revoke_on(Arc::clone(&thread_shared.stop));
+                body(&thread_shared, &tx);
+            })
             .map_err(|e| format!("cannot spawn thread: {e}"))?;
         self.nodes.push(Running {
             shared,
@@ -371,7 +397,10 @@ impl Pipeline {
     /// A pipeline with no nodes (a placeholder while one is replaced).
     #[must_use]
     pub fn start_empty() -> Pipeline {
-        Pipeline { nodes: Vec::new() }
+        Pipeline {
+            nodes: Vec::new(),
+            abandoned: Vec::new(),
+        }
     }
 
     /// The names of the running nodes, in start order.
@@ -402,6 +431,101 @@ impl Pipeline {
         })
     }
 
+    /// Replaces every plugin that has been inside one call for longer than `timeout` (its
+    /// heartbeat is older): the stalled thread cannot be killed, so it is abandoned (its stop
+    /// flag set, which also revokes its publishers) and a fresh instance of the same
+    /// definition takes over its streams; subscribers see a publisher restart. The stall is
+    /// logged and counted (`stalls` and `restarts` in the status report). Returns the names of
+    /// the plugins replaced. Also joins abandoned threads that have come back.
+    pub fn replace_stalled(&mut self, now_ns: u64, timeout: Duration) -> Vec<String> {
+        self.abandoned.retain_mut(|r| {
+            let back = r.thread.as_ref().is_none_or(JoinHandle::is_finished);
+            if back {
+                r.stop();
+                info!(node = %r.shared.name, "a replaced (stalled) plugin thread came back and ended");
+            }
+            !back
+        });
+        let limit = timeout.as_nanos() as u64;
+        let stalled: Vec<usize> = self
+            .nodes
+            .iter()
+            .enumerate()
+            .filter(|(_, r)| {
+                let running = r.shared.state.lock().is_ok_and(|s| s.0 == "running");
+                let beat = r.shared.ctx.last_beat_ns();
+                !r.shared.is_source && running && beat != 0 && now_ns.saturating_sub(beat) > limit
+            })
+            .map(|(i, _)| i)
+            .collect();
+        let mut replaced = Vec::new();
+        for i in stalled.into_iter().rev() {
+            let old = self.nodes.remove(i);
+            old.shared.stop.store(true, Ordering::Relaxed);
+            let NodeDef::Plugin(pc) = old.def.clone() else {
+                self.nodes.insert(i, old);
+                continue;
+            };
+            error!(
+                node = %pc.name,
+                "stalled: inside one call for more than {timeout:?}; abandoning its thread \
+                 and starting a fresh instance"
+            );
+            let specs: HashMap<String, Vec<StreamSpec>> = self
+                .nodes
+                .iter()
+                .map(|r| (r.shared.name.clone(), r.specs.clone()))
+                .collect();
+            let started = if pc.kind.multi_input() {
+                self.start_multi_plugin(&pc, &specs).map(|_| ())
+            } else {
+                let want = pc.kind.input_stream();
+                match specs
+                    .get(&pc.input)
+                    .and_then(|v| v.iter().find(|s| s.stream == want))
+                    .cloned()
+                {
+                    Some(spec) => self.start_plugin(&pc, spec).map(|_| ()),
+                    None => Err(StartError::Plugin {
+                        name: pc.name.clone(),
+                        reason: format!("input {} is not running", pc.input),
+                    }),
+                }
+            };
+            match started {
+                Ok(()) => {
+                    // Back in the stalled one's place (stop order), with its counters.
+                    if let Some(new) = self.nodes.pop() {
+                        new.shared.restarts.store(
+                            old.shared.restarts.load(Ordering::Relaxed) + 1,
+                            Ordering::Relaxed,
+                        );
+                        new.shared.stalls.store(
+                            old.shared.stalls.load(Ordering::Relaxed) + 1,
+                            Ordering::Relaxed,
+                        );
+                        self.nodes.insert(i, new);
+                    }
+                    replaced.push(pc.name.clone());
+                }
+                Err(e) => {
+                    // In-process recovery is exhausted (for example three earlier instances
+                    // are still blocked and hold the stream's publisher places): the plugin
+                    // stays listed as failed, which withholds the systemd watchdog ping, so
+                    // systemd restarts the daemon.
+                    error!(node = %pc.name, "replacing the stalled plugin failed: {e}");
+                    old.shared.stalls.fetch_add(1, Ordering::Relaxed);
+                    old.shared
+                        .set_state("failed", Some(format!("stalled; replacing it failed: {e}")));
+                    self.nodes.insert(i, old);
+                    continue;
+                }
+            }
+            self.abandoned.push(old);
+        }
+        replaced
+    }
+
     /// Stops every node and joins its thread (dropping a pipeline does the same).
     pub fn stop(self) {
         drop(self);
@@ -416,6 +540,15 @@ impl Drop for Pipeline {
         }
         for r in self.nodes.iter_mut().rev() {
             r.stop();
+        }
+        for r in &mut self.abandoned {
+            if r.thread.as_ref().is_none_or(JoinHandle::is_finished) {
+                r.stop();
+            } else {
+                // Joining would hang the shutdown: the thread is left to the process exit.
+                warn!(node = %r.shared.name, "a stalled plugin thread is still blocked; not waiting for it");
+                r.thread = None;
+            }
         }
     }
 }
@@ -586,6 +719,8 @@ fn run_plugin(
         |plugin| {
             while !shared.ctx.stopping() {
                 let result = input.process(source::IDLE_TICK, MAX_DRAIN, |inp| {
+                    // One beat per input: the stall check measures single calls.
+                    shared.ctx.beat();
                     match plugin.process(inp, &mut outputs) {
                         // A lost output sample or one odd input: counted, logged, carry on.
                         Err(plugin::PluginError::Publish(e)) => transient.note(&config.name, &e),
@@ -688,6 +823,8 @@ impl InputPort {
 pub struct StatusReporter {
     previous: HashMap<String, (Instant, u64, u64, u64)>,
     seq: u64,
+    /// Dead processes' nodes the daemon cleaned up so far (reported as is).
+    pub dead_nodes_cleaned: u64,
 }
 
 impl StatusReporter {
@@ -737,6 +874,7 @@ impl StatusReporter {
                         subscribers: st.subscribers.load(Ordering::Relaxed),
                         drops: st.drops_counted.then(|| st.drops.load(Ordering::Relaxed)),
                         loan_failures: st.loan_failures.load(Ordering::Relaxed),
+                        source_drops: st.source_drops.load(Ordering::Relaxed),
                     });
                 }
             }
@@ -746,6 +884,7 @@ impl StatusReporter {
                 state,
                 error,
                 restarts: n.restarts.load(Ordering::Relaxed),
+                stalls: n.stalls.load(Ordering::Relaxed),
                 input: n.input.clone(),
                 streams,
                 activity: n.activity.lock().ok().and_then(|a| *a),
@@ -765,6 +904,7 @@ impl StatusReporter {
             host_ns: crate::clock::monotonic_ns(),
             sources,
             plugins,
+            dead_nodes_cleaned: self.dead_nodes_cleaned,
         }
     }
 }

@@ -117,6 +117,39 @@ width = 64
 height = 64
 fps = 1000.0
 
+# The EVK4 driver over its emulator (relative to daemon/, where cargo runs this test; CI lays
+# shared/ beside the clone as here).
+[[source]]
+name = "evk4"
+kind = "evk4"
+emulate = "../../shared/fixtures/events/moving_edges_evt3.raw"
+speed = 1.0
+loop = true
+transfer_kib = 16
+
+[[source]]
+name = "davis"
+kind = "davis346"
+emulate = true
+emulate_rate_mev_s = 1.0
+
+# The user-space UVC driver over its emulator: payload assembly, H.264 decode into the loan.
+# (MJPEG is left out: zune-jpeg allocates its tables and buffers in every decode.)
+[[source]]
+name = "theta"
+kind = "uvc"
+model = "theta-z1"
+width = 1920
+height = 960
+emulate = true
+emulate_loop_frames = 2
+
+# The supervision diagnostic, as a plain pass-through (no fault configured).
+[[plugin]]
+name = "frames-copy"
+kind = "fault-inject"
+input = "frames"
+
 [[plugin]]
 name = "pano-small"
 kind = "downscale"
@@ -189,6 +222,23 @@ input = "dvs"
 period_us = 10000
 "#;
 
+/// Whether an emulated EVK4's recording is there (outside CI a missing fixture skips it).
+fn fixture_present(sc: &panoptes_config::SourceConfig) -> bool {
+    let panoptes_config::SourceKind::Evk4(p) = &sc.kind else {
+        return true;
+    };
+    if std::path::Path::new(&p.emulate).exists() {
+        return true;
+    }
+    assert!(
+        std::env::var("CI").as_deref() != Ok("true"),
+        "fixture {} not found",
+        p.emulate
+    );
+    println!("skipped the evk4 source: fixture {} not found", p.emulate);
+    false
+}
+
 enum Sub {
     Frames(FrameSubscriber),
     Events(EventSubscriber),
@@ -258,7 +308,7 @@ fn steady_state_publishing_allocates_nothing_of_its_own() {
     let options = SubscribeOptions::default();
 
     let mut nodes: Vec<Node> = Vec::new();
-    for sc in &config.sources {
+    for sc in config.sources.iter().filter(|sc| fixture_present(sc)) {
         let src = source::build(sc, None).expect("source");
         let specs = src.streams();
         let outputs = Outputs::create(&node, &sc.name, &specs, &sc.qos).expect("outputs");
@@ -445,4 +495,83 @@ fn a_waiting_subscriber_allocates_nothing() {
         steady.iter().all(|&n| n == 0),
         "allocations per blocking receive: {steady:?}"
     );
+}
+
+#[test]
+fn bev_on_four_cameras_allocates_nothing_of_its_own() {
+    let domain = format!("noallocbev{}", std::process::id());
+    let dir = std::env::temp_dir().join(format!("panoptes-noalloc-bev-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    let rig_path = dir.join("rig.toml");
+    let rig = panoptes_bev::sim::sim_rig(160, 100, 0.08);
+    std::fs::write(&rig_path, rig.to_toml().expect("rig toml")).expect("write rig");
+    let rig_s = rig_path.display().to_string();
+    let mut toml = String::new();
+    for cam in panoptes_bev::sim::CAMERAS {
+        toml += &format!(
+            "[[source]]\nname = \"{cam}\"\nkind = \"sim-surround\"\nrig = \"{rig_s}\"\ncamera = \"{cam}\"\nfps = 240.0\n"
+        );
+    }
+    toml += &format!(
+        "[[plugin]]\nname = \"bev\"\nkind = \"bev\"\ninput = [\"front\", \"left\", \"rear\", \"right\"]\nrig = \"{rig_s}\"\n"
+    );
+    let config = Config::from_str(&toml, "<no-alloc bev test>").expect("valid config");
+    let iox = ipc::iceoryx_config_for(Some(&domain)).expect("domain config");
+    let node =
+        ipc::node_with_signals("no-alloc-bev", &iox, SignalHandlingMode::Disabled).expect("node");
+    let ctx = SourceContext::new(Arc::new(AtomicBool::new(false)));
+    let options = SubscribeOptions::default();
+    let mut cams = Vec::new();
+    let mut specs = Vec::new();
+    for sc in &config.sources {
+        let src = source::build(sc, None).expect("source");
+        let s = src.streams();
+        let outputs = Outputs::create(&node, &sc.name, &s, &sc.qos).expect("outputs");
+        let service = panoptes_proto::service_name(&sc.name, Stream::Frames);
+        let sub = panoptes_client::subscribe_frames(&node, &service, &options).expect("sub");
+        specs.push(s[0].clone());
+        cams.push((src, outputs, sub));
+    }
+    let pc = &config.plugins[0];
+    let mut bev = plugin::bev::build(&pc.name, &pc.kind, &specs).expect("bev");
+    let mut bev_out = Outputs::create(&node, &pc.name, &bev.outputs(), &pc.qos).expect("outputs");
+    let per_loan = bare_iceoryx2_allocations_per_sample(&format!("{domain}b"));
+    let (mut ours, mut sets) = (0u64, 0u64);
+    for round in 0..60 {
+        let mut steps_ours = 0;
+        for (src, outputs, _) in &mut cams {
+            let before = published(outputs);
+            let (r, n) = counted(|| src.step(&ctx, outputs));
+            r.expect("step");
+            steps_ours += n.saturating_sub((published(outputs) - before) * per_loan);
+        }
+        let before = published(&bev_out);
+        let (r, n) = counted(|| -> Result<(), String> {
+            let mut held: [Option<panoptes_client::FrameRef>; 4] = [None, None, None, None];
+            for ((_, _, sub), h) in cams.iter_mut().zip(held.iter_mut()) {
+                *h = sub
+                    .recv_timeout(Duration::from_millis(500))
+                    .map_err(|e| e.to_string())?;
+            }
+            let mut set: [Option<Input<'_>>; 4] = [None; 4];
+            for (s, h) in set.iter_mut().zip(&held) {
+                *s = h.as_ref().map(|f| Input::Frame {
+                    header: f.header(),
+                    data: f.data(),
+                });
+            }
+            bev.process_set(&set, &mut bev_out)
+                .map_err(|e| e.to_string())
+        });
+        r.expect("bev");
+        let bev_sent = published(&bev_out) - before;
+        if round >= 10 {
+            ours += steps_ours + n.saturating_sub(bev_sent * per_loan);
+            sets += bev_sent;
+        }
+    }
+    std::fs::remove_dir_all(&dir).ok();
+    println!("bev: {sets} BEV frames after warm-up, allocations of our own: {ours}");
+    assert!(sets >= 45, "only {sets} BEV frames");
+    assert_eq!(ours, 0, "heap allocations on the bev hot path");
 }

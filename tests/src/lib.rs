@@ -208,6 +208,9 @@ impl Daemon {
                             && (n["role"] == "plugin"
                                 // A replay may hold playback until its subscribers connect.
                                 || n["kind"] == "replay"
+                                // So may an EVK4 (`wait_subscribers`), and its triggers stream
+                                // publishes only when the recording holds triggers.
+                                || n["kind"] == "evk4"
                                 || n["streams"].as_array().is_some_and(|s| {
                                     s.iter().all(|s| s["published"].as_u64() > Some(0))
                                 }))

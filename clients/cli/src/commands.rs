@@ -34,6 +34,9 @@ pub fn run(cli: &Cli) -> anyhow::Result<i32> {
     if matches!(cli.command, Command::Devices) {
         return crate::devices::run(cli.json, &mut std::io::stdout().lock());
     }
+    if let Command::Bev(args) = &cli.command {
+        return crate::bev::run(args, cli.json, &mut std::io::stdout().lock());
+    }
     if matches!(cli.command, Command::Optics { .. } | Command::Dewarp { .. }) {
         return crate::optics::run(&cli.command, cli.json, &mut std::io::stdout().lock());
     }
@@ -83,6 +86,7 @@ pub fn run(cli: &Cli) -> anyhow::Result<i32> {
             &mut out,
         ),
         Command::Events { .. }
+        | Command::Bev(_)
         | Command::Optics { .. }
         | Command::Dewarp { .. }
         | Command::Devices => {
@@ -166,8 +170,8 @@ fn status(node: &Node, json: bool, timeout: Duration, out: &mut impl Write) -> a
     )?;
     writeln!(
         out,
-        "{:<7} {:<16} {:<14} {:<10} {:<32} {:>9} {:>10} {:>8} {:>4}",
-        "ROLE", "NAME", "KIND", "STATE", "SERVICE", "RATE_HZ", "MB/S", "DROPS", "SUBS"
+        "{:<7} {:<16} {:<14} {:<10} {:<32} {:>9} {:>10} {:>8} {:>4} {:>8}",
+        "ROLE", "NAME", "KIND", "STATE", "SERVICE", "RATE_HZ", "MB/S", "DROPS", "SUBS", "RESTARTS"
     )?;
     for (role, n) in all {
         let state = match &n.error {
@@ -177,19 +181,33 @@ fn status(node: &Node, json: bool, timeout: Duration, out: &mut impl Write) -> a
         if n.streams.is_empty() {
             writeln!(out, "{role:<7} {:<16} {:<14} {state:<10}", n.name, n.kind)?;
         }
+        // Restarts, with how many of them were stalls.
+        let restarts = if n.stalls > 0 {
+            format!("{} ({} stalled)", n.restarts, n.stalls)
+        } else {
+            n.restarts.to_string()
+        };
         for s in &n.streams {
             writeln!(
                 out,
-                "{role:<7} {:<16} {:<14} {state:<10} {:<32} {:>9.2} {:>10.3} {:>8} {:>4}",
+                "{role:<7} {:<16} {:<14} {state:<10} {:<32} {:>9.2} {:>10.3} {:>8} {:>4} {:>8}",
                 n.name,
                 n.kind,
                 s.service,
                 s.rate_hz,
                 s.bytes_per_s / 1e6,
                 s.drops.map_or_else(|| "-".to_owned(), |d| d.to_string()),
-                s.subscribers
+                s.subscribers,
+                restarts
             )?;
         }
+    }
+    if report.dead_nodes_cleaned > 0 {
+        writeln!(
+            out,
+            "reclaimed the resources of {} dead client node(s)",
+            report.dead_nodes_cleaned
+        )?;
     }
     Ok(0)
 }

@@ -459,22 +459,27 @@ fn info(file: &Path, json: bool, out: &mut impl Write) -> anyhow::Result<i32> {
         Ok(())
     })?;
     let geometry = opened.reader.geometry();
-    let v = json!({
-        "format": opened.format,
-        "width": geometry.map(|g| g.width),
-        "height": geometry.map(|g| g.height),
-        "count": summary.count,
-        "t_first": summary.t_first,
-        "t_last": summary.t_last,
-        "sum_dt": summary.sum_dt,
-        "sum_x": summary.sum_x,
-        "sum_y": summary.sum_y,
-        "on_count": summary.on_count,
-    });
+    // The sums are exact 128-bit integers; JSON numbers have no size limit, but serde_json's
+    // Value holds 64 bits only (a damaged file's timestamps overflow that), so the line is
+    // written field by field, each value rendered by itself.
+    let opt = |v: Option<String>| v.unwrap_or_else(|| "null".to_owned());
+    let fields: [(&str, String); 10] = [
+        ("format", serde_json::Value::from(opened.format).to_string()),
+        ("width", opt(geometry.map(|g| g.width.to_string()))),
+        ("height", opt(geometry.map(|g| g.height.to_string()))),
+        ("count", summary.count.to_string()),
+        ("t_first", opt(summary.t_first.map(|t| t.to_string()))),
+        ("t_last", opt(summary.t_last.map(|t| t.to_string()))),
+        ("sum_dt", summary.sum_dt.to_string()),
+        ("sum_x", summary.sum_x.to_string()),
+        ("sum_y", summary.sum_y.to_string()),
+        ("on_count", summary.on_count.to_string()),
+    ];
     if json {
-        writeln!(out, "{v}")?;
+        let body: Vec<String> = fields.iter().map(|(k, v)| format!("\"{k}\":{v}")).collect();
+        writeln!(out, "{{{}}}", body.join(","))?;
     } else {
-        for (k, val) in v.as_object().into_iter().flatten() {
+        for (k, val) in &fields {
             writeln!(out, "{k:<9} {val}")?;
         }
     }

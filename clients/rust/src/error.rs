@@ -33,6 +33,22 @@ pub enum OpenError {
     /// The event (wake-up) service exists but could not be opened.
     #[error("opening the event service failed: {0}")]
     Event(EventOpenError),
+    /// The service already has as many subscribers as its publisher allows (the daemon's
+    /// `max_subscribers` QoS of that stream).
+    #[error(
+        "the service already has its maximum of {max} subscribers (raise max_subscribers in \
+         the [<node>.qos.<stream>] table of the daemon's configuration)"
+    )]
+    SubscriberLimit {
+        /// The service's maximum.
+        max: u64,
+    },
+    /// The service already has as many processes attached as it allows.
+    #[error(
+        "the service already has its maximum of attached processes (subscribers plus the \
+         daemon's own; raise max_subscribers in the daemon's configuration)"
+    )]
+    NodeLimit,
     /// The subscriber port could not be created.
     #[error("creating the subscriber failed: {0}")]
     Subscriber(SubscriberCreateError),

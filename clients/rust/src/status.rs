@@ -52,6 +52,10 @@ pub struct StatusReport {
     pub sources: Vec<NodeStatus>,
     /// The configured plugins.
     pub plugins: Vec<NodeStatus>,
+    /// Nodes of dead processes (clients killed with SIGKILL) whose resources the daemon
+    /// reclaimed since it started.
+    #[serde(default)]
+    pub dead_nodes_cleaned: u64,
 }
 
 /// One source or plugin.
@@ -66,8 +70,11 @@ pub struct NodeStatus {
     pub state: String,
     /// The last error, when failed or restarting.
     pub error: Option<String>,
-    /// How often it was restarted.
+    /// How often it was restarted (after a failure, a panic or a stall).
     pub restarts: u64,
+    /// How often it stalled (stayed inside one call longer than the daemon's
+    /// `stall_timeout_ms`) and was replaced by a fresh instance.
+    pub stalls: u64,
     /// For plugins: the input service.
     pub input: Option<String>,
     /// Its output streams.
@@ -128,6 +135,10 @@ pub struct StreamStatus {
     pub drops: Option<u64>,
     /// Loans that failed (no free shared-memory chunk).
     pub loan_failures: u64,
+    /// Samples the source itself lost before publishing (device errors, corrupt frames,
+    /// skipped late frames): the sum of the `dropped_before` it reported.
+    #[serde(default)]
+    pub source_drops: u64,
 }
 
 /// Reads the daemon's latest status report (the service keeps history 1).

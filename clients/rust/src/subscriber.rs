@@ -35,6 +35,7 @@ use std::time::{Duration, Instant};
 
 use iceoryx2::port::ReceiveError;
 use iceoryx2::port::listener::Listener;
+use iceoryx2::port::subscriber::SubscriberCreateError;
 use iceoryx2::prelude::*;
 use iceoryx2::sample::Sample;
 use iceoryx2::service::builder::event::EventOpenError;
@@ -376,6 +377,7 @@ fn open_connection<K: StreamKind>(
         .open()
         .map_err(|e| match e {
             PublishSubscribeOpenError::DoesNotExist => OpenError::DoesNotExist,
+            PublishSubscribeOpenError::ExceedsMaxNumberOfNodes => OpenError::NodeLimit,
             e => OpenError::PublishSubscribe(e),
         })?;
     let event = match node.service_builder(name).event().open() {
@@ -389,7 +391,12 @@ fn open_connection<K: StreamKind>(
         let max = pubsub.static_config().subscriber_max_buffer_size();
         builder = builder.buffer_size(n.clamp(1, max.max(1)));
     }
-    let subscriber = builder.create().map_err(OpenError::Subscriber)?;
+    let subscriber = builder.create().map_err(|e| match e {
+        SubscriberCreateError::ExceedsMaxSupportedSubscribers => OpenError::SubscriberLimit {
+            max: pubsub.static_config().max_subscribers() as u64,
+        },
+        e => OpenError::Subscriber(e),
+    })?;
     let listener = match &event {
         Some(event) => Some(
             event

@@ -5,17 +5,21 @@
 //! PluginKind`), a variant of [`PluginKind`] with its arm in [`PluginKind::meta`], and one line
 //! in [`PLUGIN_KINDS`].
 
+mod bev;
 mod downscale;
 mod event_frame;
 mod event_remap;
+mod fault;
 mod lens;
 mod repr;
 
 use panoptes_proto::Stream;
 
+pub use bev::BevConfig;
 pub use downscale::DownscaleConfig;
 pub use event_frame::EventFrameConfig;
 pub use event_remap::EventRemapConfig;
+pub use fault::FaultInjectConfig;
 pub use lens::{
     DewarpConfig, DualFisheyeConfig, EquirectConfig, Half, SIM_CALIB, ViewSpec, ViewTable,
 };
@@ -41,6 +45,8 @@ pub(crate) const PLUGIN_KINDS: &[Registered<PluginKind>] = &[
     register::<EquirectConfig, PluginKind>(),
     register::<DualFisheyeConfig, PluginKind>(),
     register::<EventRemapConfig, PluginKind>(),
+    register::<FaultInjectConfig, PluginKind>(),
+    register::<BevConfig, PluginKind>(),
 ];
 
 /// One `[[plugin]]` table.
@@ -53,6 +59,9 @@ pub struct PluginConfig {
     /// `input`: the name of the source or plugin whose [`PluginKind::input_stream`] this plugin
     /// reads. Validated to exist, to produce that stream, and not to form a cycle.
     pub input: String,
+    /// Every input: `[input]`, or for a multi-input kind (`bev`) the array
+    /// `input = ["a", "b", ...]` in order (`input` is its first entry).
+    pub inputs: Vec<String>,
     /// `[plugin.qos.<stream>]` tables.
     pub qos: QosTable,
     /// `kind` and the kind's own keys.
@@ -104,6 +113,12 @@ pub enum PluginKind {
     /// `event-remap`: events in, events in a virtual view's pixel grid out, plus the
     /// sensor's per-pixel bearing vectors (frames, published once).
     EventRemap(EventRemapConfig),
+    /// `fault-inject`: frames in, the same frames out; panics or stalls on purpose (a
+    /// diagnostic for the supervision).
+    FaultInject(FaultInjectConfig),
+    /// `bev`: the frames of a surround rig's cameras (several inputs) in, a bird's-eye view
+    /// out.
+    Bev(BevConfig),
 }
 
 impl PluginKind {
@@ -126,6 +141,12 @@ impl PluginKind {
         self.meta().consumes.unwrap_or(Stream::Frames)
     }
 
+    /// Whether this kind reads several inputs (`input = ["a", "b", ...]`).
+    #[must_use]
+    pub fn multi_input(&self) -> bool {
+        self.meta().multi_input
+    }
+
     /// Every known plugin kind name.
     pub fn known_kinds() -> impl Iterator<Item = &'static str> {
         PLUGIN_KINDS.iter().map(|r| r.meta.kind)
@@ -139,6 +160,7 @@ impl PluginKind {
             PluginKind::Equirect(c) => &mut c.calib,
             PluginKind::DualFisheye(c) => &mut c.calib,
             PluginKind::EventRemap(c) => &mut c.calib,
+            PluginKind::Bev(c) => &mut c.rig,
             _ => return,
         };
         lens::resolve(calib, base);
@@ -158,6 +180,8 @@ impl PluginKind {
             PluginKind::Equirect(_) => KindMeta::of::<EquirectConfig>(),
             PluginKind::DualFisheye(_) => KindMeta::of::<DualFisheyeConfig>(),
             PluginKind::EventRemap(_) => KindMeta::of::<EventRemapConfig>(),
+            PluginKind::FaultInject(_) => KindMeta::of::<FaultInjectConfig>(),
+            PluginKind::Bev(_) => KindMeta::of::<BevConfig>(),
         }
     }
 }

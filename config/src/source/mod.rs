@@ -6,19 +6,25 @@
 //! [`SourceKind::meta`], and one line in [`SOURCE_KINDS`].
 
 mod davis346;
+mod evk4;
 mod replay;
 mod sim_events;
 mod sim_panoramic;
+mod sim_surround;
 mod test_frames;
+mod uvc;
 
 use panoptes_proto::Stream;
 use serde::Deserialize;
 
 pub use davis346::Davis346Config;
+pub use evk4::Evk4Config;
 pub use replay::ReplayConfig;
 pub use sim_events::SimEventsConfig;
 pub use sim_panoramic::SimPanoramicConfig;
+pub use sim_surround::{SIM_RIG, SimSurroundConfig};
 pub use test_frames::{TestFrameFormat, TestFramesConfig};
+pub use uvc::{UvcCodec, UvcConfig, UvcEmulatedScene, UvcModel, UvcOutput};
 
 use crate::parse::{KindMeta, Registered, register};
 use crate::qos::{Qos, QosTable};
@@ -30,6 +36,9 @@ pub(crate) const SOURCE_KINDS: &[Registered<SourceKind>] = &[
     register::<TestFramesConfig, SourceKind>(),
     register::<ReplayConfig, SourceKind>(),
     register::<Davis346Config, SourceKind>(),
+    register::<Evk4Config, SourceKind>(),
+    register::<UvcConfig, SourceKind>(),
+    register::<SimSurroundConfig, SourceKind>(),
 ];
 
 /// One `[[source]]` table.
@@ -75,6 +84,13 @@ pub enum SourceKind {
     Replay(ReplayConfig),
     /// `davis346`: an iniVation DAVIS346 event camera over USB (or its emulator).
     Davis346(Davis346Config),
+    /// `sim-surround`: one camera of a simulated surround rig.
+    SimSurround(SimSurroundConfig),
+    /// `evk4`: a Prophesee EVK4 event camera over USB (or its emulator).
+    Evk4(Evk4Config),
+    /// `uvc`: a UVC camera (RICOH THETA, ...) through the user-space UVC driver (or its
+    /// emulator).
+    Uvc(UvcConfig),
 }
 
 impl SourceKind {
@@ -102,6 +118,9 @@ impl SourceKind {
             SourceKind::TestFrames(_) => KindMeta::of::<TestFramesConfig>(),
             SourceKind::Replay(_) => KindMeta::of::<ReplayConfig>(),
             SourceKind::Davis346(_) => KindMeta::of::<Davis346Config>(),
+            SourceKind::SimSurround(_) => KindMeta::of::<SimSurroundConfig>(),
+            SourceKind::Evk4(_) => KindMeta::of::<Evk4Config>(),
+            SourceKind::Uvc(_) => KindMeta::of::<UvcConfig>(),
         }
     }
 }
@@ -115,4 +134,39 @@ pub enum Pattern {
     Scene,
     /// The deterministic test pattern of `panoptes_proto::pattern`, for end-to-end checks.
     Test,
+}
+
+/// `serial` of a USB camera: at most 64 printable ASCII characters without spaces.
+pub(crate) fn check_usb_serial(check: &mut crate::parse::Check<'_>, serial: &str) {
+    if serial.len() > 64 || !serial.bytes().all(|b| b.is_ascii_graphic()) {
+        check.fail(
+            "serial",
+            format!(
+                "invalid serial number {serial:?}: at most 64 printable ASCII characters without spaces"
+            ),
+        );
+    }
+}
+
+/// The emulated cable's schedule of a USB camera: `emulate_unplug_every_ms` (0 = never, else
+/// 10..=3600000) and `emulate_unplugged_ms` (1..=60000, less than half the period).
+pub(crate) fn check_unplug_schedule(
+    check: &mut crate::parse::Check<'_>,
+    every_ms: u32,
+    unplugged_ms: u32,
+) {
+    let every_ok =
+        every_ms == 0 || check.range("emulate_unplug_every_ms", every_ms, 10..=3_600_000);
+    if check.range("emulate_unplugged_ms", unplugged_ms, 1..=60_000)
+        && every_ok
+        && every_ms != 0
+        && unplugged_ms * 2 >= every_ms
+    {
+        check.fail(
+            "emulate_unplugged_ms",
+            format!(
+                "must be less than half of emulate_unplug_every_ms = {every_ms} (got {unplugged_ms})"
+            ),
+        );
+    }
 }

@@ -7,11 +7,13 @@
 //! it. A plugin that panics is contained and rebuilt by the runtime's supervisor.
 
 pub mod baf;
+pub mod bev;
 pub mod dewarp;
 pub mod downscale;
 pub mod dual_fisheye;
 pub mod event_frame;
 pub mod event_remap;
+pub mod fault;
 pub mod lens;
 pub mod repr;
 
@@ -86,5 +88,11 @@ pub fn build(config: &PluginConfig, input: &StreamSpec) -> Result<Box<dyn Plugin
         PluginKind::Equirect(c) => Box::new(dewarp::LensRemap::equirect(c, input)?),
         PluginKind::DualFisheye(c) => Box::new(dual_fisheye::Stitcher::new(c, input)?),
         PluginKind::EventRemap(c) => Box::new(event_remap::EventRemap::new(c, input)?),
+        PluginKind::FaultInject(c) => Box::new(fault::FaultInject::new(c, input)?),
+        PluginKind::Bev(_) => {
+            return Err(PluginError::Input(
+                "bev reads several inputs (the runtime starts it with bev::build)".into(),
+            ));
+        }
     })
 }

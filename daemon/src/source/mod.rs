@@ -6,10 +6,13 @@
 //! wall clock; a USB driver waits for transfers), then writes it straight into loaned samples.
 
 pub mod davis346;
+pub mod evk4;
 pub mod replay;
 pub mod sim_events;
 pub mod sim_panoramic;
+pub mod sim_surround;
 pub mod test_frames;
+pub mod uvc;
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -64,6 +67,9 @@ pub fn build(
         SourceKind::TestFrames(c) => Box::new(test_frames::TestFrames::new(c)),
         SourceKind::Replay(c) => Box::new(replay::Replay::new(c, base)?),
         SourceKind::Davis346(c) => Box::new(davis346::Davis346Source::new(c)?),
+        SourceKind::Evk4(c) => Box::new(evk4::Evk4Source::new(c, base)?),
+        SourceKind::Uvc(c) => Box::new(uvc::UvcSource::new(c)?),
+        SourceKind::SimSurround(c) => Box::new(sim_surround::SimSurround::new(c, base)?),
     })
 }
 

@@ -50,6 +50,20 @@ struct Args {
     /// values.
     #[arg(long)]
     frames_json: bool,
+    /// For frames: keep the last N received frames borrowed; once N are held, print
+    /// `{"holding":N}` and keep holding them until killed (fault tests).
+    #[arg(long)]
+    hold: Option<usize>,
+    /// Sleep this long after each sample (a slow subscriber).
+    #[arg(long, default_value_t = 0)]
+    sleep_ms: u64,
+    /// Receive until this much time has passed instead of a sample count (`--count` is then
+    /// ignored, and success means at least one sample arrived).
+    #[arg(long)]
+    duration_s: Option<f64>,
+    /// The subscriber's buffer size (default: the service's maximum).
+    #[arg(long)]
+    buffer: Option<usize>,
 }
 
 /// Sum, min, max and non-zero count of a `u16` or `f32` payload.
@@ -98,6 +112,8 @@ struct Tally {
     max_xy: Option<(u16, u16)>,
     /// `t_us` of the last frame.
     last_frame_t_us: Option<i64>,
+    /// Sum of the events packets' `dropped_before` (losses the source reported).
+    dropped_before: u64,
 }
 
 impl Tally {
@@ -162,22 +178,43 @@ fn main() -> anyhow::Result<()> {
     let start = Instant::now();
     let options = SubscribeOptions {
         wait_for_service: Some(Duration::from_secs_f64(args.timeout_s)),
+        buffer_size: args.buffer,
         ..SubscribeOptions::default()
     };
-    let deadline = start + Duration::from_secs_f64(args.timeout_s);
+    let deadline = start + Duration::from_secs_f64(args.duration_s.unwrap_or(args.timeout_s));
+    let count = if args.duration_s.is_some() {
+        u64::MAX
+    } else {
+        args.count
+    };
+    let pause = Duration::from_millis(args.sleep_ms);
     let mut t = Tally::default();
     let until_elements = args.until_elements.or(args.until_events);
-    let done = |t: &Tally| match (until_elements, args.until_bytes) {
-        (Some(n), _) => t.elements >= n,
-        (None, Some(n)) => t.bytes >= n,
-        (None, None) => t.received >= args.count,
+    // SIGTERM/SIGINT: stop receiving and print the summary of what arrived.
+    let stopping = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGTERM, signal_hook::consts::SIGINT] {
+        signal_hook::flag::register(sig, std::sync::Arc::clone(&stopping))
+            .context("installing the signal handler")?;
+    }
+    let done = |t: &Tally| {
+        stopping.load(std::sync::atomic::Ordering::Relaxed)
+            || match (until_elements, args.until_bytes) {
+                (Some(n), _) => t.elements >= n,
+                (None, Some(n)) => t.bytes >= n,
+                (None, None) => t.received >= count,
+            }
     };
     match stream {
         Stream::Frames => {
             let mut sub = subscribe_frames(&node, &args.service, &options)?;
+            let mut held = std::collections::VecDeque::new();
             while !done(&t) && Instant::now() < deadline {
-                let Some(f) = sub.recv_timeout(Duration::from_millis(200))? else {
-                    continue;
+                let f = match sub.recv_timeout(Duration::from_millis(200)) {
+                    Ok(Some(f)) => f,
+                    Ok(None) => continue,
+                    // SIGTERM/SIGINT: stop and print the summary.
+                    Err(panoptes_client::RecvError::Interrupted) => break,
+                    Err(e) => return Err(e.into()),
                 };
                 let h = *f.header();
                 t.seq(h.seq);
@@ -218,13 +255,29 @@ fn main() -> anyhow::Result<()> {
                 if args.progress {
                     println!("{{\"progress\":{}}}", t.received);
                 }
+                if let Some(n) = args.hold {
+                    held.push_back(f);
+                    if held.len() >= n {
+                        println!("{{\"holding\":{}}}", held.len());
+                        loop {
+                            std::thread::sleep(Duration::from_secs(1));
+                        }
+                    }
+                } else {
+                    drop(f);
+                }
+                std::thread::sleep(pause);
             }
         }
         Stream::Events => {
             let mut sub = subscribe_events(&node, &args.service, &options)?;
             while !done(&t) && Instant::now() < deadline {
-                let Some(p) = sub.recv_timeout(Duration::from_millis(200))? else {
-                    continue;
+                let p = match sub.recv_timeout(Duration::from_millis(200)) {
+                    Ok(Some(p)) => p,
+                    Ok(None) => continue,
+                    // SIGTERM/SIGINT: stop and print the summary.
+                    Err(panoptes_client::RecvError::Interrupted) => break,
+                    Err(e) => return Err(e.into()),
                 };
                 let h = *p.header();
                 t.seq(h.seq);
@@ -248,6 +301,7 @@ fn main() -> anyhow::Result<()> {
                 }
                 t.elements += ev.len() as u64;
                 t.summary.add(ev);
+                t.dropped_before += h.dropped_before;
                 for e in ev {
                     let m = t.max_xy.get_or_insert((0, 0));
                     *m = (m.0.max(e.x), m.1.max(e.y));
@@ -257,6 +311,7 @@ fn main() -> anyhow::Result<()> {
                 if args.progress {
                     println!("{{\"progress\":{}}}", t.received);
                 }
+                std::thread::sleep(pause);
             }
         }
         Stream::Raw => {
@@ -268,8 +323,12 @@ fn main() -> anyhow::Result<()> {
                 None => None,
             };
             while !done(&t) && Instant::now() < deadline {
-                let Some(p) = sub.recv_timeout(Duration::from_millis(200))? else {
-                    continue;
+                let p = match sub.recv_timeout(Duration::from_millis(200)) {
+                    Ok(Some(p)) => p,
+                    Ok(None) => continue,
+                    // SIGTERM/SIGINT: stop and print the summary.
+                    Err(panoptes_client::RecvError::Interrupted) => break,
+                    Err(e) => return Err(e.into()),
                 };
                 let h = *p.header();
                 t.seq(h.seq);
@@ -326,6 +385,7 @@ fn main() -> anyhow::Result<()> {
             "max_x": t.max_xy.map(|m| m.0),
             "max_y": t.max_xy.map(|m| m.1),
             "last_t_us": t.last_frame_t_us,
+            "dropped_before": t.dropped_before,
         })
     );
     if let Some(n) = until_elements {
@@ -344,6 +404,15 @@ fn main() -> anyhow::Result<()> {
                 "received {} of {n} bytes within {} s",
                 t.bytes,
                 args.timeout_s
+            );
+        }
+        return Ok(());
+    }
+    if args.duration_s.is_some() {
+        if t.received == 0 {
+            bail!(
+                "received nothing within {} s",
+                args.duration_s.unwrap_or(0.0)
             );
         }
         return Ok(());

@@ -1,0 +1,52 @@
+//! `kind = "fault-inject"`: a diagnostic plugin that passes frames through and misbehaves on
+//! purpose (panics, or stalls in its processing), to exercise the daemon's supervision: the
+//! rest of the pipeline keeps running, the plugin is restarted, and the status report counts
+//! it. Also useful to check how a deployment's consumers cope with a restarting stream.
+
+use panoptes_proto::Stream;
+use serde::Deserialize;
+
+use super::PluginKind;
+use crate::parse::{Check, KindParams};
+
+/// Settings of a `fault-inject` plugin.
+#[derive(Debug, Clone, PartialEq, Eq, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct FaultInjectConfig {
+    /// `panic_after`: panic on this input frame (counted from each (re)start), 0..=10^9;
+    /// 0 (default) never panics.
+    pub panic_after: u64,
+    /// `stall_after`: on this input frame (counted from each (re)start) block for `stall_ms`,
+    /// 0..=10^9; 0 (default) never stalls.
+    pub stall_after: u64,
+    /// `stall_ms`: how long a stall blocks, 1..=86400000. Default 60000.
+    pub stall_ms: u64,
+}
+
+impl Default for FaultInjectConfig {
+    fn default() -> FaultInjectConfig {
+        FaultInjectConfig {
+            panic_after: 0,
+            stall_after: 0,
+            stall_ms: 60_000,
+        }
+    }
+}
+
+impl From<FaultInjectConfig> for PluginKind {
+    fn from(config: FaultInjectConfig) -> PluginKind {
+        PluginKind::FaultInject(config)
+    }
+}
+
+impl KindParams for FaultInjectConfig {
+    const KIND: &'static str = "fault-inject";
+    const PRODUCES: &'static [Stream] = &[Stream::Frames];
+    const CONSUMES: Option<Stream> = Some(Stream::Frames);
+
+    fn validate(&self, check: &mut Check<'_>) {
+        check.range("panic_after", self.panic_after, 0..=1_000_000_000);
+        check.range("stall_after", self.stall_after, 0..=1_000_000_000);
+        check.range("stall_ms", self.stall_ms, 1..=86_400_000);
+    }
+}

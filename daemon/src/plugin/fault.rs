@@ -1,0 +1,68 @@
+//! `fault-inject`: passes frames through and misbehaves on purpose (see
+//! [`panoptes_config::FaultInjectConfig`]), so the supervision can be seen and tested: a panic
+//! is caught by the runtime and the plugin rebuilt; a stall is detected by the runtime's stall
+//! check and the plugin replaced. Its counters start again with each (re)build.
+
+use panoptes_config::FaultInjectConfig;
+use panoptes_proto::Stream;
+
+use super::{Input, Plugin, PluginError};
+use crate::publish::StreamSpec;
+use crate::source::Outputs;
+
+/// The misbehaving pass-through.
+#[derive(Debug)]
+pub struct FaultInject {
+    config: FaultInjectConfig,
+    spec: StreamSpec,
+    /// Input frames since this instance was built.
+    seen: u64,
+}
+
+impl FaultInject {
+    /// A pass-through for frames of `input`.
+    pub fn new(config: &FaultInjectConfig, input: &StreamSpec) -> Result<Self, PluginError> {
+        Ok(FaultInject {
+            config: config.clone(),
+            spec: StreamSpec {
+                stream: Stream::Frames,
+                ..input.clone()
+            },
+            seen: 0,
+        })
+    }
+}
+
+impl Plugin for FaultInject {
+    fn outputs(&self) -> Vec<StreamSpec> {
+        vec![self.spec.clone()]
+    }
+
+    fn process(&mut self, input: Input<'_>, out: &mut Outputs) -> Result<(), PluginError> {
+        let Input::Frame { header, data } = input else {
+            return Ok(());
+        };
+        self.seen += 1;
+        if self.config.panic_after != 0 && self.seen == self.config.panic_after {
+            panic!(
+                "fault-inject: panicking on input frame {} as configured",
+                self.seen
+            );
+        }
+        if self.config.stall_after != 0 && self.seen == self.config.stall_after {
+            std::thread::sleep(std::time::Duration::from_millis(self.config.stall_ms));
+        }
+        let len = (header.payload_len as usize).min(data.len());
+        if len as u64 > self.spec.max_len {
+            return Err(PluginError::Input(format!(
+                "a {len}-byte frame is larger than the {} bytes configured",
+                self.spec.max_len
+            )));
+        }
+        let mut loan = out.frames().loan(len)?;
+        *loan.header_mut() = *header;
+        loan.payload_mut().copy_from_slice(&data[..len]);
+        loan.send()?;
+        Ok(())
+    }
+}
