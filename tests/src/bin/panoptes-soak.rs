@@ -18,6 +18,9 @@
 //! ```text
 //! cargo build --release -p panoptes-daemon -p panoptes-tests
 //! target/release/panoptes-soak --minutes 10
+//! # the full rate on a 2-core machine: a recording played 68.34 x (20 Mev/s) and test frames
+//! target/release/panoptes-soak --minutes 10 --test-frames \
+//!     --replay ../shared/fixtures/events/moving_edges_evt3.raw --replay-speed 68.34
 //! ```
 
 use std::path::PathBuf;
@@ -57,12 +60,47 @@ struct Args {
     /// The daemon binary (default: `panoptesd` next to this program).
     #[arg(long)]
     daemon: Option<PathBuf>,
+    /// Play this event recording (looping) instead of simulating events: the replay source
+    /// costs far less CPU than the event simulator, so a 2-core machine reaches the full rate.
+    #[arg(long)]
+    replay: Option<PathBuf>,
+    /// Playback speed of `--replay` (the recording's own rate times this is the event rate).
+    #[arg(long, default_value_t = 1.0)]
+    replay_speed: f64,
+    /// Frames from the deterministic test pattern (`test-frames`, RGB8) instead of rendering
+    /// the simulated panoramic scene.
+    #[arg(long)]
+    test_frames: bool,
     /// Print a progress line to stderr every this many seconds (0: never).
     #[arg(long, default_value_t = 10)]
     progress_s: u64,
 }
 
 fn config(a: &Args) -> String {
+    let frames = if a.test_frames {
+        format!(
+            "kind = \"test-frames\"\nformat = \"rgb8\"\nwidth = {}\nheight = {}\nfps = {}\n",
+            a.width, a.height, a.fps
+        )
+    } else {
+        format!(
+            "kind = \"sim-panoramic\"\nwidth = {}\nheight = {}\nfps = {}\n",
+            a.width, a.height, a.fps
+        )
+    };
+    let events = match &a.replay {
+        // Packets of 1 ms of wall-clock time: `packet_us` is in the recording's time.
+        Some(path) => format!(
+            "kind = \"replay\"\npath = {:?}\nspeed = {}\nloop = true\npacket_us = {}\n",
+            path.display().to_string(),
+            a.replay_speed,
+            (1000.0 * a.replay_speed).round().clamp(100.0, 1_000_000.0) as u32
+        ),
+        None => format!(
+            "kind = \"sim-events\"\nwidth = 1280\nheight = 720\nrate_mev_s = {}\npacket_us = 1000\n",
+            a.rate_mev_s
+        ),
+    };
     format!(
         r#"# panoptes-soak
 [daemon]
@@ -71,19 +109,10 @@ stats_log_interval_s = 30
 
 [[source]]
 name = "pano"
-kind = "sim-panoramic"
-width = {w}
-height = {h}
-fps = {fps}
-
+{frames}
 [[source]]
 name = "dvs"
-kind = "sim-events"
-width = 1280
-height = 720
-rate_mev_s = {rate}
-packet_us = 1000
-
+{events}
 [[plugin]]
 name = "pano-preview"
 kind = "downscale"
@@ -106,11 +135,7 @@ name = "dvs-hist"
 kind = "histogram"
 input = "dvs"
 period_us = 33333
-"#,
-        w = a.width,
-        h = a.height,
-        fps = a.fps,
-        rate = a.rate_mev_s,
+"#
     )
 }
 
@@ -342,7 +367,9 @@ fn main() -> anyhow::Result<()> {
         serde_json::json!({
             "measured_s": measured_s,
             "warmup_s": args.warmup_s,
-            "rate_mev_s_configured": args.rate_mev_s,
+            "rate_mev_s_configured": if args.replay.is_some() { serde_json::Value::Null } else { args.rate_mev_s.into() },
+            "events_from": args.replay.as_ref().map_or_else(|| "sim-events".to_owned(), |p| format!("replay x{} of {}", args.replay_speed, p.display())),
+            "frames_from": if args.test_frames { "test-frames" } else { "sim-panoramic" },
             "events_per_s": ev_rate,
             "frames_per_s": fr_rate,
             "frame": format!("{}x{}", args.width, args.height),
