@@ -57,12 +57,6 @@ pub const MAX_STAGED_EVENTS: usize = 1 << 20;
 const SIDE_CAPACITY: usize = 1024;
 /// Seed of the emulator's scene.
 const EMULATOR_SEED: u64 = 346;
-/// How long an unplugged camera is waited for inside the step before the runtime is told.
-pub const REOPEN_WINDOW: Duration = Duration::from_secs(3);
-/// Reopen attempts of an unplugged emulator.
-pub const REOPEN_POLL_EMULATED: Duration = Duration::from_millis(2);
-/// Reopen attempts of an unplugged USB camera.
-pub const REOPEN_POLL_USB: Duration = Duration::from_millis(200);
 
 /// An opened, streaming camera; dropping it stops the stream in libcaer's order.
 struct Device {
@@ -191,36 +185,30 @@ impl Davis346Source {
         self.reconnects
     }
 
-    /// Reopens an unplugged camera: every [`REOPEN_POLL_EMULATED`] (emulator) or
-    /// [`REOPEN_POLL_USB`] for up to [`REOPEN_WINDOW`], without a node restart; then the
+    /// Reopens an unplugged camera without a node restart (see [`super::reopen`]); then the
     /// runtime is told.
     fn reconnect(&mut self, ctx: &SourceContext) -> Result<(), SourceError> {
         self.device = None;
-        let poll = if self.params.emulate {
-            REOPEN_POLL_EMULATED
-        } else {
-            REOPEN_POLL_USB
-        };
-        let deadline = Instant::now() + REOPEN_WINDOW;
-        let mut last = None;
-        while !ctx.stopping() && Instant::now() < deadline {
-            match self.open() {
-                Ok(()) => {
-                    self.reconnects += 1;
-                    tracing::info!(reconnects = self.reconnects, "davis346 reconnected");
-                    return Ok(());
-                }
-                Err(e) => {
-                    self.device = None;
-                    last = Some(e);
-                }
+        let emulated = self.params.emulate;
+        let reopened = super::reopen(ctx, emulated, || {
+            let r = self.open();
+            if r.is_err() {
+                self.device = None;
             }
-            std::thread::sleep(poll);
+            r
+        });
+        match reopened {
+            Ok(()) => {
+                self.reconnects += 1;
+                tracing::info!(reconnects = self.reconnects, "davis346 reconnected");
+                Ok(())
+            }
+            Err(last) => Err(SourceError::Device(format!(
+                "davis346 unplugged and not back within {:?}: {}",
+                super::REOPEN_WINDOW,
+                last.map_or_else(|| "stopping".to_owned(), |e| e.to_string())
+            ))),
         }
-        Err(SourceError::Device(format!(
-            "davis346 unplugged and not back within {REOPEN_WINDOW:?}: {}",
-            last.map_or_else(|| "stopping".to_owned(), |e| e.to_string())
-        )))
     }
 
     /// Opens, configures and starts the camera.

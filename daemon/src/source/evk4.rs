@@ -50,12 +50,6 @@ pub const HEIGHT: u16 = evk4::registers::HEIGHT;
 pub const WAIT: Duration = Duration::from_millis(10);
 /// Longest time one step keeps taking buffers that are already there.
 const STEP_BUDGET: Duration = Duration::from_millis(20);
-/// How long an unplugged camera is waited for inside the step before the runtime is told.
-pub const REOPEN_WINDOW: Duration = Duration::from_secs(3);
-/// Reopen attempts of an unplugged emulator.
-pub const REOPEN_POLL_EMULATED: Duration = Duration::from_millis(2);
-/// Reopen attempts of an unplugged USB camera.
-pub const REOPEN_POLL_USB: Duration = Duration::from_millis(200);
 /// Staged triggers; a buffer with more publishes them in several packets.
 const TRIGGER_CAPACITY: usize = 4096;
 /// Most CD events one EVT 3.0 word holds (VECT_12).
@@ -320,33 +314,27 @@ impl Evk4Source {
                 s.stop();
             }
         }
-        let poll = if self.recording.is_some() {
-            REOPEN_POLL_EMULATED
-        } else {
-            REOPEN_POLL_USB
-        };
-        let deadline = Instant::now() + REOPEN_WINDOW;
-        let mut last = None;
-        while !ctx.stopping() && Instant::now() < deadline {
-            match self.open().and_then(|()| self.start()) {
-                Ok(()) => {
-                    self.reconnects += 1;
-                    tracing::info!(reconnects = self.reconnects, "evk4 reconnected");
-                    return Ok(());
-                }
-                Err(e) => {
-                    self.device = None;
-                    last = Some(e);
-                }
+        let emulated = self.recording.is_some();
+        let reopened = super::reopen(ctx, emulated, || {
+            let r = self.open().and_then(|()| self.start());
+            if r.is_err() {
+                self.device = None;
             }
-            std::thread::sleep(poll);
+            r
+        });
+        match reopened {
+            Ok(()) => {
+                self.reconnects += 1;
+                tracing::info!(reconnects = self.reconnects, "evk4 reconnected");
+                Ok(())
+            }
+            Err(last) => Err(SourceError::Device(format!(
+                "{} unplugged and not back within {:?}: {}",
+                describe(&self.params.serial),
+                super::REOPEN_WINDOW,
+                last.map_or_else(|| "stopping".to_owned(), |e| e.to_string())
+            ))),
         }
-        Err(SourceError::Device(format!(
-            "{} unplugged and not back within {:?}: {}",
-            describe(&self.params.serial),
-            REOPEN_WINDOW,
-            last.map_or_else(|| "stopping".to_owned(), |e| e.to_string())
-        )))
     }
 
     fn keep(&mut self, r: Result<(), PublishError>) {

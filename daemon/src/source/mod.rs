@@ -281,3 +281,36 @@ impl Outputs {
             .expect("node publishes triggers without declaring the stream")
     }
 }
+
+/// How long a USB camera source waits for an unplugged camera inside its step before the
+/// runtime is told (which then restarts the node with back-off).
+pub const REOPEN_WINDOW: Duration = Duration::from_secs(3);
+/// Reopen attempts of an unplugged emulated camera.
+pub const REOPEN_POLL_EMULATED: Duration = Duration::from_millis(2);
+/// Reopen attempts of an unplugged USB camera.
+pub const REOPEN_POLL_USB: Duration = Duration::from_millis(200);
+
+/// Calls `open` every [`REOPEN_POLL_EMULATED`] (`emulated`) or [`REOPEN_POLL_USB`] until it
+/// succeeds, for up to [`REOPEN_WINDOW`] and while the node is not stopping. The error is
+/// the last attempt's (`None`: stopping before any attempt failed).
+pub fn reopen(
+    ctx: &SourceContext,
+    emulated: bool,
+    mut open: impl FnMut() -> Result<(), SourceError>,
+) -> Result<(), Option<SourceError>> {
+    let poll = if emulated {
+        REOPEN_POLL_EMULATED
+    } else {
+        REOPEN_POLL_USB
+    };
+    let deadline = Instant::now() + REOPEN_WINDOW;
+    let mut last = None;
+    while !ctx.stopping() && Instant::now() < deadline {
+        match open() {
+            Ok(()) => return Ok(()),
+            Err(e) => last = Some(e),
+        }
+        std::thread::sleep(poll);
+    }
+    Err(last)
+}
