@@ -266,7 +266,9 @@ fn main() -> anyhow::Result<()> {
                 } else {
                     drop(f);
                 }
-                std::thread::sleep(pause);
+                if !pause.is_zero() {
+                    std::thread::sleep(pause);
+                }
             }
         }
         Stream::Events => {
@@ -311,7 +313,9 @@ fn main() -> anyhow::Result<()> {
                 if args.progress {
                     println!("{{\"progress\":{}}}", t.received);
                 }
-                std::thread::sleep(pause);
+                if !pause.is_zero() {
+                    std::thread::sleep(pause);
+                }
             }
         }
         Stream::Raw => {
