@@ -15,11 +15,14 @@
 //!   alone with its output in cache;
 //! - `store-only baseline`: only writing that many events into the whole-file buffer (the
 //!   memory-bandwidth bound of this machine for a 16-byte event layout).
+//!
+//! Where the CPU has AVX-512 the EVT 3.0 figures are printed twice: with the run-time-selected
+//! SIMD kernels (the default), then with the scalar code (lines prefixed `scalar`).
 
 use std::time::Instant;
 
 use panoptes_codec::Event;
-use panoptes_codec::evt::{EvtFormat, RawDecoder, RawHeader};
+use panoptes_codec::evt::{EvtFormat, RawDecoder, RawHeader, evt3_simd_active, set_evt3_simd};
 
 /// Bytes per group of the daemon's replay source (`RAW_GROUP` in daemon/src/source/replay.rs).
 const REPLAY_GROUP: usize = 1024;
@@ -57,6 +60,71 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let words = &bytes[n..];
         let format = header.format()?;
         let geometry = header.geometry();
+        let simd = format == EvtFormat::Evt3 && evt3_simd_active();
+        measure(&name, words, format, geometry, "");
+        if simd {
+            set_evt3_simd(false);
+            measure(&name, words, format, geometry, "scalar ");
+            set_evt3_simd(true);
+            alternate(words, format, geometry);
+        }
+    }
+    Ok(())
+}
+
+/// The loan-chunk count + decode and decode alone with the SIMD kernels on and off in
+/// alternating passes (a fair comparison on a machine whose load changes during the run).
+fn alternate(words: &[u8], format: EvtFormat, geometry: Option<panoptes_codec::Geometry>) {
+    let mut loan = vec![Event::default(); LOAN_CHUNK / 2 * 12];
+    let counts: Vec<usize> = {
+        let d = RawDecoder::new(format, geometry);
+        let mut d2 = d.clone();
+        words
+            .chunks(LOAN_CHUNK)
+            .map(|chunk| {
+                let n = d2.count(chunk);
+                d2.decode(chunk, &mut loan[..n]).expect("decode")
+            })
+            .collect()
+    };
+    let count: usize = counts.iter().sum();
+    // best[mode][kernel]: mode 0 count + decode, 1 decode alone; kernel 0 SIMD, 1 scalar.
+    let mut best = [[f64::MAX; 2]; 2];
+    for round in 0..2 * ROUNDS {
+        let simd = round % 2 == 0;
+        set_evt3_simd(simd);
+        for (mode, slot) in best.iter_mut().enumerate() {
+            let start = Instant::now();
+            let mut d = RawDecoder::new(format, geometry);
+            for (chunk, &known) in words.chunks(LOAN_CHUNK).zip(&counts) {
+                let n = if mode == 0 { d.count(chunk) } else { known };
+                d.decode(chunk, &mut loan[..n]).expect("decode");
+                std::hint::black_box(&loan);
+            }
+            let secs = start.elapsed().as_secs_f64();
+            let k = usize::from(!simd);
+            slot[k] = slot[k].min(secs);
+        }
+    }
+    set_evt3_simd(true);
+    let mev = count as f64 / 1e6;
+    println!(
+        "  alternating passes, loan chunks: count+decode {:.0} (SIMD) / {:.0} (scalar) Mev/s, decode alone {:.0} (SIMD) / {:.0} (scalar) Mev/s",
+        mev / best[0][0],
+        mev / best[0][1],
+        mev / best[1][0],
+        mev / best[1][1]
+    );
+}
+
+fn measure(
+    name: &str,
+    words: &[u8],
+    format: EvtFormat,
+    geometry: Option<panoptes_codec::Geometry>,
+    label: &str,
+) {
+    {
         let count = RawDecoder::new(format, geometry).count(words);
         let mut out = vec![Event::default(); count];
 
@@ -130,25 +198,24 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             std::hint::black_box(&mut out);
         });
         let mev = count as f64 / 1e6;
-        println!("  store-only baseline {:.0} Mev/s", mev / best_store);
+        println!("  {label}store-only baseline {:.0} Mev/s", mev / best_store);
         println!(
-            "  stream-replay {:.0} Mev/s ({REPLAY_GROUP} B groups, decode_to_vec into a reused Vec)",
+            "  {label}stream-replay {:.0} Mev/s ({REPLAY_GROUP} B groups, decode_to_vec into a reused Vec)",
             mev / best_replay
         );
         println!(
-            "  stream-loan {:.0} Mev/s ({LOAN_CHUNK} B chunks, count+decode into a reused buffer)",
+            "  {label}stream-loan {:.0} Mev/s ({LOAN_CHUNK} B chunks, count+decode into a reused buffer)",
             mev / best_loan
         );
         println!(
-            "  stream-loan-decode {:.0} Mev/s (the same chunks, decode alone: counts known)",
+            "  {label}stream-loan-decode {:.0} Mev/s (the same chunks, decode alone: counts known)",
             mev / best_loan_decode
         );
         println!(
-            "{name}: {count} events, decode {:.0} Mev/s, count {:.0} Mev/s, count+decode {:.0} Mev/s",
+            "{label}{name}: {count} events, decode {:.0} Mev/s, count {:.0} Mev/s, count+decode {:.0} Mev/s",
             mev / best_decode,
             mev / best_count,
             mev / (best_decode + best_count)
         );
     }
-    Ok(())
 }

@@ -62,12 +62,34 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     );
     let mut voxel = VoxelGrid::new(sensor, 5, VoxelNorm::E2vid)?;
     let mut grid = vec![0f32; voxel.len()];
-    report(
-        "voxel_5_bins",
-        best_of(runs, || voxel.render(&events, &mut grid).expect("voxel")),
+    // `render` (straight into the output) and the same window fed in parts (scratch grid,
+    // transposed at the end, as windows too large for memory are), in alternating passes.
+    let (t0, t1) = (
+        events.first().map_or(0, |e| e.t),
+        events.last().map_or(0, |e| e.t),
     );
+    let (mut direct, mut parts) = (f64::MAX, f64::MAX);
+    for _ in 0..runs {
+        direct = direct.min(best_of(1, || {
+            voxel.render(&events, &mut grid).expect("voxel")
+        }));
+        parts = parts.min(best_of(1, || {
+            voxel.begin();
+            voxel.add(&events, t0, t1);
+            voxel.finish(&mut grid).expect("voxel");
+        }));
+    }
+    report("voxel_5_bins", direct);
+    report("voxel_5_bins_in_parts", parts);
     let mut ts = TimeSurface::new(sensor);
     report("timesurface_update", best_of(runs, || ts.update(&events)));
+    // The same with the SIMD kernels off (where the CPU has them): the scalar code.
+    panoptes_repr::set_simd(false);
+    report(
+        "timesurface_update_scalar",
+        best_of(runs, || ts.update(&events)),
+    );
+    panoptes_repr::set_simd(true);
     let mut surface = vec![0f32; ts.len()];
     let t_end = events.last().map_or(0, |e| e.t);
     let render = best_of(runs, || {
@@ -83,6 +105,26 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         best_of(runs, || {
             acc.reset();
             acc.accumulate(&events);
+        }),
+    );
+    panoptes_repr::set_simd(false);
+    report(
+        "accumulator_scalar",
+        best_of(runs, || {
+            acc.reset();
+            acc.accumulate(&events);
+        }),
+    );
+    panoptes_repr::set_simd(true);
+    // With the surface written out after the accumulation, as dv-processing's
+    // `generateFrame` (which scales it to 8 bits) for a like-for-like with one frame per call.
+    let mut frame = vec![0f32; acc.len()];
+    report(
+        "accumulator_with_frame",
+        best_of(runs, || {
+            acc.reset();
+            acc.accumulate(&events);
+            acc.render(&mut frame).expect("render");
         }),
     );
     let mut baf = BackgroundActivityFilter::new(sensor, 2000)?;

@@ -75,49 +75,20 @@ impl Default for AccumulatorParams {
     }
 }
 
-/// One pixel's state, kept together so that an event touches one cache line.
+/// One pixel's state in 8 bytes, kept together so that an event touches one cache line and
+/// a 1280x720 sensor's state is 7.4 MB.
 #[derive(Debug, Clone, Copy)]
+#[repr(C)]
 struct Cell {
-    /// Time of the last decay, microseconds.
-    t: i64,
     /// Potential.
     v: f32,
+    /// Time of the last decay, microseconds relative to the accumulator's base (saturated at
+    /// +-2^30 us, 17.9 minutes).
+    t: i32,
 }
 
-/// `exp(-dt / tau)` for integer `dt` below 2^24 us as the product of two table entries
-/// (`dt = hi * 4096 + lo`): two L1-resident loads and a multiply per event instead of a
-/// polynomial, within 2 ulp of the exact value.
-#[derive(Debug, Clone)]
-struct DecayTable {
-    lo: Vec<f32>,
-    hi: Vec<f32>,
-}
-
-const TABLE_BITS: u32 = 12;
-const TABLE_LEN: usize = 1 << TABLE_BITS;
-
-impl DecayTable {
-    fn new(tau_us: f64) -> DecayTable {
-        let entry = |dt: f64| (-dt / tau_us).exp() as f32;
-        DecayTable {
-            lo: (0..TABLE_LEN).map(|i| entry(i as f64)).collect(),
-            hi: (0..TABLE_LEN)
-                .map(|i| entry((i * TABLE_LEN) as f64))
-                .collect(),
-        }
-    }
-
-    #[inline]
-    fn factor(&self, dt: i64, tau_us: f32) -> f32 {
-        let d = dt.max(0) as u64;
-        if d < 1 << (2 * TABLE_BITS) {
-            let d = d as usize;
-            self.hi[d >> TABLE_BITS] * self.lo[d & (TABLE_LEN - 1)]
-        } else {
-            fastexp::exp(-(dt as f32) / tau_us)
-        }
-    }
-}
+/// Relative times stay within (-RANGE, RANGE]; the base moves when a time passes RANGE.
+const RANGE: i64 = 1 << 30;
 
 /// The accumulator state.
 #[derive(Debug, Clone)]
@@ -125,8 +96,9 @@ pub struct Accumulator {
     sensor: Sensor,
     params: AccumulatorParams,
     cells: Vec<Cell>,
+    /// Absolute time of relative time 0, microseconds.
+    base_us: i64,
     highest_t: i64,
-    table: Option<DecayTable>,
 }
 
 impl Accumulator {
@@ -152,14 +124,13 @@ impl Accumulator {
             params,
             cells: vec![
                 Cell {
+                    v: params.neutral,
                     t: 0,
-                    v: params.neutral
                 };
                 sensor.pixels()
             ],
+            base_us: 0,
             highest_t: 0,
-            table: (params.decay == Decay::Exponential)
-                .then(|| DecayTable::new(params.decay_param)),
         })
     }
 
@@ -184,32 +155,45 @@ impl Accumulator {
     /// Resets every potential to neutral and every update time to 0.
     pub fn reset(&mut self) {
         self.cells.fill(Cell {
-            t: 0,
             v: self.params.neutral,
+            t: 0,
         });
+        self.base_us = 0;
         self.highest_t = 0;
     }
 
+    /// Moves the base so that times from `from_us` to `to_us` are representable when they
+    /// span less than 2^30 us (else as many as fit from `from_us`): saturated times only
+    /// matter for ages beyond 17.9 minutes.
+    fn rebase_for(&mut self, from_us: i64, to_us: i64) {
+        let fits = |t: i64, base: i64| t - base <= RANGE && t - base > -RANGE;
+        if fits(from_us, self.base_us) && fits(to_us, self.base_us) {
+            return;
+        }
+        let new_base = from_us + RANGE - 1;
+        let delta = new_base - self.base_us;
+        for cell in &mut self.cells {
+            cell.t = (i64::from(cell.t) - delta).clamp(-RANGE + 1, RANGE) as i32;
+        }
+        self.base_us = new_base;
+    }
+
+    /// The factor of an exponential decay over `dt` us (0 when time went backwards):
+    /// [`fastexp::exp`] of `-(dt / tau)` in `f32`, as dv-processing computes it with `expf`.
+    #[inline(always)]
+    fn exp_factor(dt: i32, tau: f32) -> f32 {
+        fastexp::exp(-(dt.max(0) as f32) / tau)
+    }
+
     #[inline]
-    fn decay_to(
-        params: &AccumulatorParams,
-        table: Option<&DecayTable>,
-        v: f32,
-        from: i64,
-        to: i64,
-    ) -> f32 {
-        let dt = to - from;
+    fn decay_to(params: &AccumulatorParams, v: f32, dt: i32) -> f32 {
         match params.decay {
             Decay::Exponential => {
-                let tau = params.decay_param as f32;
-                let f = match table {
-                    Some(t) => t.factor(dt, tau),
-                    None => fastexp::exp(-(dt as f32) / tau),
-                };
+                let f = Self::exp_factor(dt, params.decay_param as f32);
                 (v - params.neutral) * f + params.neutral
             }
             Decay::Linear => {
-                let d = (dt as f64 * params.decay_param) as f32;
+                let d = (f64::from(dt) * params.decay_param) as f32;
                 if v >= params.neutral {
                     (v - d).max(params.neutral)
                 } else {
@@ -222,35 +206,37 @@ impl Accumulator {
 
     /// Adds `events` (time-ordered).
     pub fn accumulate(&mut self, events: &[Event]) {
+        self.accumulate_with(events, true);
+    }
+
+    /// [`Self::accumulate`], with the SIMD kernel where it applies when `simd`.
+    fn accumulate_with(&mut self, events: &[Event], simd: bool) {
+        let (Some(first), Some(last)) = (events.first(), events.last()) else {
+            return;
+        };
+        if last.t - first.t >= RANGE {
+            // More than 2^30 us in one call: in parts that each fit the relative times.
+            let cut = events.partition_point(|e| e.t - first.t < RANGE).max(1);
+            self.accumulate_with(&events[..cut], simd);
+            self.accumulate_with(&events[cut..], simd);
+            return;
+        }
+        self.rebase_for(first.t, last.t);
         let p = self.params;
-        let decays = matches!(p.decay, Decay::Exponential | Decay::Linear);
-        let table = self.table.as_ref();
+        let base = self.base_us;
+        #[cfg(target_arch = "x86_64")]
+        let events = if simd && p.decay == Decay::Exponential && x86::available(self.cells.len()) {
+            // SAFETY: `available` checked the CPU features and that indices fit i32.
+            #[allow(unsafe_code)]
+            let done = unsafe { x86::accumulate(&mut self.cells, self.sensor, &p, base, events) };
+            &events[done..]
+        } else {
+            events
+        };
         for e in events {
-            let Some(i) = self.sensor.index(e) else {
-                continue;
-            };
-            let cell = &mut self.cells[i];
-            let mut v = cell.v;
-            if decays {
-                v = Self::decay_to(&p, table, v, cell.t, e.t);
-                cell.t = e.t;
-            }
-            // Branch-free sign (polarity is unpredictable).
-            let sign = i32::from(p.ignore_polarity || e.p != 0) * 2 - 1;
-            let c = p.contribution * sign as f32;
-            let v = v + c;
-            // Comparisons rather than f32::max/min: no NaN fix-ups on the hot path.
-            cell.v = if v > p.max {
-                p.max
-            } else if v < p.min {
-                p.min
-            } else {
-                v
-            };
+            one(&mut self.cells, self.sensor, &p, base, e);
         }
-        if let Some(last) = events.last() {
-            self.highest_t = last.t;
-        }
+        self.highest_t = last.t;
     }
 
     /// Writes the potential surface into `out` (applying synchronous decay or the step reset
@@ -260,8 +246,10 @@ impl Accumulator {
         let p = self.params;
         if p.synchronous_decay && matches!(p.decay, Decay::Exponential | Decay::Linear) {
             let to = self.highest_t;
+            self.rebase_for(to, to);
+            let to = (to - self.base_us) as i32;
             for cell in &mut self.cells {
-                cell.v = Self::decay_to(&p, self.table.as_ref(), cell.v, cell.t, to);
+                cell.v = Self::decay_to(&p, cell.v, to.saturating_sub(cell.t));
                 cell.t = to;
             }
         }
@@ -274,6 +262,265 @@ impl Accumulator {
             }
         }
         Ok(())
+    }
+}
+
+/// Decays (for the decaying functions) and contributes one event whose time relative to `base`
+/// fits `i32`.
+#[inline(always)]
+fn one(cells: &mut [Cell], sensor: Sensor, p: &AccumulatorParams, base: i64, e: &Event) {
+    let Some(i) = sensor.index(e) else {
+        return;
+    };
+    let cell = &mut cells[i];
+    let mut v = cell.v;
+    if matches!(p.decay, Decay::Exponential | Decay::Linear) {
+        let t = (e.t - base) as i32;
+        v = Accumulator::decay_to(p, v, t.saturating_sub(cell.t));
+        cell.t = t;
+    }
+    // Branch-free sign (polarity is unpredictable).
+    let sign = i32::from(p.ignore_polarity || e.p != 0) * 2 - 1;
+    let c = p.contribution * sign as f32;
+    cell.v = clamp(v + c, p.min, p.max);
+}
+
+/// The AVX-512 kernel of the exponential decay: 16 events per step (cells gathered, decayed
+/// with [`fastexp::exp`]'s exact operations, contributed, clamped and scattered back), or the
+/// scalar [`one`] for a step where two events inside the sensor share a pixel. Bit-identical
+/// to the scalar code.
+#[cfg(target_arch = "x86_64")]
+mod x86 {
+    use std::arch::x86_64::{
+        __m512, __m512i, _CMP_GT_OQ, _CMP_LT_OQ, _mm512_add_epi32, _mm512_add_ps, _mm512_and_si512,
+        _mm512_castps_si512, _mm512_castsi512_ps, _mm512_castsi512_si256, _mm512_cmp_ps_mask,
+        _mm512_cmplt_epu32_mask, _mm512_conflict_epi32, _mm512_cvtepi32_ps, _mm512_div_ps,
+        _mm512_extracti64x4_epi64, _mm512_loadu_si512, _mm512_mask_i32gather_epi64,
+        _mm512_mask_i32scatter_epi64, _mm512_mask_mov_epi32, _mm512_mask_mov_ps, _mm512_max_epi32,
+        _mm512_max_ps, _mm512_min_ps, _mm512_mul_ps, _mm512_mullo_epi32, _mm512_permutex2var_epi32,
+        _mm512_set1_epi32, _mm512_set1_ps, _mm512_setr_epi32, _mm512_setzero_ps,
+        _mm512_setzero_si512, _mm512_shuffle_i64x2, _mm512_slli_epi32, _mm512_srli_epi32,
+        _mm512_sub_epi32, _mm512_sub_ps, _mm512_test_epi32_mask, _mm512_xor_si512,
+    };
+
+    use std::arch::x86_64::{
+        _MM_HINT_T0, _mm_prefetch, _mm512_maskz_mov_epi32, _mm512_storeu_si512,
+    };
+
+    use super::{AccumulatorParams, Cell, one};
+
+    /// Steps of 16 events between a prefetch and the gather it serves.
+    const PREFETCH: usize = 4;
+    use crate::fastexp as fx;
+    use crate::{Event, Sensor};
+
+    /// Whether [`accumulate`] can run: the CPU has AVX-512F and CD and cell indices fit `i32`.
+    #[inline]
+    pub(super) fn available(cells: usize) -> bool {
+        cells <= i32::MAX as usize
+            && crate::simd_on()
+            && std::is_x86_feature_detected!("avx512f")
+            && std::is_x86_feature_detected!("avx512cd")
+    }
+
+    /// [`crate::fastexp::exp`] of 16 lanes, operation for operation.
+    #[target_feature(enable = "avx512f")]
+    #[inline]
+    fn exp16(x: __m512) -> __m512 {
+        let ps = _mm512_set1_ps;
+        let xc = _mm512_min_ps(_mm512_max_ps(x, ps(fx::MIN_X)), ps(fx::MAX_X));
+        let round = ps(fx::ROUND);
+        let big = _mm512_add_ps(_mm512_mul_ps(xc, ps(fx::LOG2_E)), round);
+        let n = _mm512_sub_ps(big, round);
+        let n_int = _mm512_sub_epi32(
+            _mm512_castps_si512(big),
+            _mm512_set1_epi32(fx::ROUND.to_bits() as i32),
+        );
+        let r = _mm512_sub_ps(
+            _mm512_sub_ps(xc, _mm512_mul_ps(n, ps(fx::LN2_HI))),
+            _mm512_mul_ps(n, ps(fx::LN2_LO)),
+        );
+        let c = fx::C;
+        let r2 = _mm512_mul_ps(r, r);
+        let r4 = _mm512_mul_ps(r2, r2);
+        let lin = |a: f32, b: f32| _mm512_add_ps(ps(a), _mm512_mul_ps(ps(b), r));
+        let (p01, p23, p45, p67) = (
+            lin(c[0], c[1]),
+            lin(c[2], c[3]),
+            lin(c[4], c[5]),
+            lin(c[6], c[7]),
+        );
+        let p = _mm512_add_ps(
+            _mm512_add_ps(p01, _mm512_mul_ps(p23, r2)),
+            _mm512_mul_ps(_mm512_add_ps(p45, _mm512_mul_ps(p67, r2)), r4),
+        );
+        let scale = _mm512_castsi512_ps(_mm512_slli_epi32::<23>(_mm512_add_epi32(
+            n_int,
+            _mm512_set1_epi32(127),
+        )));
+        let below = _mm512_cmp_ps_mask::<_CMP_LT_OQ>(x, ps(fx::MIN_X));
+        _mm512_mask_mov_ps(_mm512_mul_ps(p, scale), below, _mm512_setzero_ps())
+    }
+
+    /// Accumulates the events of whole 16-event steps (exponential decay; every time relative
+    /// to `base` fits `i32`, as the caller has rebased); returns how many events it consumed.
+    #[target_feature(enable = "avx512f,avx512cd")]
+    pub(super) fn accumulate(
+        cells: &mut [Cell],
+        sensor: Sensor,
+        p: &AccumulatorParams,
+        base_us: i64,
+        events: &[Event],
+    ) -> usize {
+        let (chunks, _) = events.as_chunks::<16>();
+        let (w, h) = (sensor.width, sensor.height);
+        // Dwords of an event: t low, t high, x | y << 16, p | padding.
+        let pick_t_xy =
+            _mm512_setr_epi32(0, 4, 8, 12, 16, 20, 24, 28, 2, 6, 10, 14, 18, 22, 26, 30);
+        let pick_p = _mm512_setr_epi32(3, 7, 11, 15, 19, 23, 27, 31, 3, 7, 11, 15, 19, 23, 27, 31);
+        let even = _mm512_setr_epi32(0, 2, 4, 6, 8, 10, 12, 14, 16, 18, 20, 22, 24, 26, 28, 30);
+        let odd = _mm512_setr_epi32(1, 3, 5, 7, 9, 11, 13, 15, 17, 19, 21, 23, 25, 27, 29, 31);
+        let lo_pairs = _mm512_setr_epi32(0, 16, 1, 17, 2, 18, 3, 19, 4, 20, 5, 21, 6, 22, 7, 23);
+        let hi_pairs =
+            _mm512_setr_epi32(8, 24, 9, 25, 10, 26, 11, 27, 12, 28, 13, 29, 14, 30, 15, 31);
+        // Lanes outside the sensor get distinct negative indices (never a false conflict).
+        let outside = _mm512_setr_epi32(
+            -1, -2, -3, -4, -5, -6, -7, -8, -9, -10, -11, -12, -13, -14, -15, -16,
+        );
+        let base = _mm512_set1_epi32(base_us as i32);
+        let (wv, hv) = (_mm512_set1_epi32(w as i32), _mm512_set1_epi32(h as i32));
+        let low16 = _mm512_set1_epi32(0xFFFF);
+        let byte = _mm512_set1_epi32(0xFF);
+        let sign = _mm512_set1_epi32(i32::MIN);
+        let tau = _mm512_set1_ps(p.decay_param as f32);
+        let neutral = _mm512_set1_ps(p.neutral);
+        let (min, max) = (_mm512_set1_ps(p.min), _mm512_set1_ps(p.max));
+        let plus = _mm512_set1_ps(p.contribution);
+        let minus = _mm512_set1_ps(-p.contribution);
+        let all_on = if p.ignore_polarity { u16::MAX } else { 0 };
+        let ptr = cells.as_mut_ptr().cast::<i64>();
+        let mut ahead = [0i32; 16];
+        for (n, chunk) in chunks.iter().enumerate() {
+            // Prefetch the cells of the step PREFETCH steps ahead (the state of a large
+            // sensor is beyond the caches, and the gathers below wait for their misses).
+            if let Some(next) = chunks.get(n + PREFETCH) {
+                let src = next.as_ptr().cast::<__m512i>();
+                // SAFETY: `next` is 16 events, 256 readable bytes; `loadu` needs no alignment.
+                #[allow(unsafe_code)]
+                let [z0, z1, z2, z3] = unsafe {
+                    [
+                        _mm512_loadu_si512(src),
+                        _mm512_loadu_si512(src.add(1)),
+                        _mm512_loadu_si512(src.add(2)),
+                        _mm512_loadu_si512(src.add(3)),
+                    ]
+                };
+                let xy = _mm512_shuffle_i64x2::<0xEE>(
+                    _mm512_permutex2var_epi32(z0, pick_t_xy, z1),
+                    _mm512_permutex2var_epi32(z2, pick_t_xy, z3),
+                );
+                let x = _mm512_and_si512(xy, low16);
+                let y = _mm512_srli_epi32::<16>(xy);
+                let inside = _mm512_cmplt_epu32_mask(x, wv) & _mm512_cmplt_epu32_mask(y, hv);
+                let idx =
+                    _mm512_maskz_mov_epi32(inside, _mm512_add_epi32(_mm512_mullo_epi32(y, wv), x));
+                // SAFETY: `ahead` is 64 writable bytes; `storeu` needs no alignment.
+                #[allow(unsafe_code)]
+                unsafe {
+                    _mm512_storeu_si512(ahead.as_mut_ptr().cast::<__m512i>(), idx);
+                }
+                for &i in &ahead {
+                    // A prefetch is a hint: it never faults, and `i` < `cells.len()` anyway.
+                    let at = cells.as_ptr().wrapping_add(i as usize).cast::<i8>();
+                    _mm_prefetch::<_MM_HINT_T0>(at);
+                }
+            }
+            let src = chunk.as_ptr().cast::<__m512i>();
+            // SAFETY: `chunk` is 16 events, 256 readable bytes; `loadu` needs no alignment.
+            #[allow(unsafe_code)]
+            let [z0, z1, z2, z3] = unsafe {
+                [
+                    _mm512_loadu_si512(src),
+                    _mm512_loadu_si512(src.add(1)),
+                    _mm512_loadu_si512(src.add(2)),
+                    _mm512_loadu_si512(src.add(3)),
+                ]
+            };
+            let a = _mm512_permutex2var_epi32(z0, pick_t_xy, z1);
+            let b = _mm512_permutex2var_epi32(z2, pick_t_xy, z3);
+            let pa = _mm512_permutex2var_epi32(z0, pick_p, z1);
+            let pb = _mm512_permutex2var_epi32(z2, pick_p, z3);
+            let t = _mm512_sub_epi32(_mm512_shuffle_i64x2::<0x44>(a, b), base);
+            let xy = _mm512_shuffle_i64x2::<0xEE>(a, b);
+            let pol = _mm512_shuffle_i64x2::<0x44>(pa, pb);
+            let x = _mm512_and_si512(xy, low16);
+            let y = _mm512_srli_epi32::<16>(xy);
+            let inside = _mm512_cmplt_epu32_mask(x, wv) & _mm512_cmplt_epu32_mask(y, hv);
+            let idx = _mm512_add_epi32(_mm512_mullo_epi32(y, wv), x);
+            let idx = _mm512_mask_mov_epi32(outside, inside, idx);
+            let dup = _mm512_conflict_epi32(idx);
+            if _mm512_test_epi32_mask(dup, dup) != 0 {
+                for e in chunk {
+                    one(cells, sensor, p, base_us, e);
+                }
+                continue;
+            }
+            let (i0, i1) = (
+                _mm512_castsi512_si256(idx),
+                _mm512_extracti64x4_epi64::<1>(idx),
+            );
+            let (k0, k1) = (inside as u8, (inside >> 8) as u8);
+            let zero = _mm512_setzero_si512();
+            // SAFETY: only lanes inside the sensor are read, whose index y * w + x is below
+            // w * h = `cells.len()`; a `Cell` is 8 bytes (`repr(C)`: v, then t).
+            #[allow(unsafe_code)]
+            let (g0, g1) = unsafe {
+                (
+                    _mm512_mask_i32gather_epi64::<8>(zero, k0, i0, ptr.cast_const()),
+                    _mm512_mask_i32gather_epi64::<8>(zero, k1, i1, ptr.cast_const()),
+                )
+            };
+            let v = _mm512_castsi512_ps(_mm512_permutex2var_epi32(g0, even, g1));
+            let t_cell = _mm512_permutex2var_epi32(g0, odd, g1);
+            let dt = _mm512_max_epi32(_mm512_sub_epi32(t, t_cell), zero);
+            let arg = _mm512_div_ps(
+                _mm512_castsi512_ps(_mm512_xor_si512(
+                    _mm512_castps_si512(_mm512_cvtepi32_ps(dt)),
+                    sign,
+                )),
+                tau,
+            );
+            let f = exp16(arg);
+            let v = _mm512_add_ps(_mm512_mul_ps(_mm512_sub_ps(v, neutral), f), neutral);
+            let on = _mm512_test_epi32_mask(pol, byte) | all_on;
+            let v = _mm512_add_ps(v, _mm512_mask_mov_ps(minus, on, plus));
+            let v = _mm512_mask_mov_ps(v, _mm512_cmp_ps_mask::<_CMP_LT_OQ>(v, min), min);
+            let v = _mm512_mask_mov_ps(v, _mm512_cmp_ps_mask::<_CMP_GT_OQ>(v, max), max);
+            let v = _mm512_castps_si512(v);
+            let q0 = _mm512_permutex2var_epi32(v, lo_pairs, t);
+            let q1 = _mm512_permutex2var_epi32(v, hi_pairs, t);
+            // SAFETY: as for the gathers; no two written lanes share a cell (no conflict), and
+            // `cells` is exclusively borrowed.
+            #[allow(unsafe_code)]
+            unsafe {
+                _mm512_mask_i32scatter_epi64::<8>(ptr, k0, i0, q0);
+                _mm512_mask_i32scatter_epi64::<8>(ptr, k1, i1, q1);
+            }
+        }
+        chunks.len() * 16
+    }
+}
+
+/// `v` clamped to [`min`, `max`] by comparisons (no NaN fix-ups on the hot path), as the
+/// SIMD kernel does it.
+#[inline(always)]
+fn clamp(v: f32, min: f32, max: f32) -> f32 {
+    if v > max {
+        max
+    } else if v < min {
+        min
+    } else {
+        v
     }
 }
 
@@ -306,6 +553,62 @@ mod tests {
         }
         a.render(&mut out).expect("render");
         assert_eq!(out[0], 1.0, "clamped at max");
+    }
+
+    #[test]
+    fn simd_kernel_is_bit_identical_to_the_scalar_code() {
+        // Random events: a hot pixel (repeats within one 16-event step), addresses outside
+        // the sensor, p values other than 0/1, epoch times with gaps up to seconds and one
+        // past the 2^30 us relative range, for several parameter sets.
+        let sensor = Sensor::new(41, 23).expect("sensor");
+        let mut s = 0x2545_f491_4f6c_dd1du64;
+        let mut rnd = move |n: u64| {
+            s ^= s << 13;
+            s ^= s >> 7;
+            s ^= s << 17;
+            s % n
+        };
+        let mut t = 1_589_163_147_368_868i64;
+        let events: Vec<Event> = (0..40_000)
+            .map(|i| {
+                t += match rnd(100) {
+                    0 => rnd(3_000_000) as i64,
+                    _ if i == 20_000 => 3 * RANGE,
+                    _ => rnd(40) as i64,
+                };
+                let hot = rnd(8) == 0;
+                let x = if hot { 7 } else { rnd(44) as u16 };
+                let y = if hot { 3 } else { rnd(25) as u16 };
+                Event::new(t, x, y, [0, 1, 2, 255][rnd(4) as usize])
+            })
+            .collect();
+        let variants = [
+            AccumulatorParams::default(),
+            AccumulatorParams {
+                decay_param: 3_000.0,
+                contribution: 0.04,
+                neutral: 0.5,
+                min: -1.0,
+                ..AccumulatorParams::default()
+            },
+            AccumulatorParams {
+                ignore_polarity: true,
+                decay_param: 1e5,
+                ..AccumulatorParams::default()
+            },
+        ];
+        for p in variants {
+            let mut simd = Accumulator::new(sensor, p).expect("accumulator");
+            let mut scalar = simd.clone();
+            for part in events.chunks(1000) {
+                simd.accumulate_with(part, true);
+                scalar.accumulate_with(part, false);
+            }
+            for (a, b) in simd.cells.iter().zip(&scalar.cells) {
+                assert_eq!((a.v.to_bits(), a.t), (b.v.to_bits(), b.t), "{p:?}");
+            }
+            assert!(simd.cells.iter().any(|c| c.v != p.neutral));
+        }
     }
 
     #[test]

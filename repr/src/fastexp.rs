@@ -7,14 +7,26 @@
 //! built from its exponent bits. Maximum error measured in the tests: 2 ulp against `f64::exp`
 //! on [-87, 88]. Below -87.3 (where `e^x` leaves the normal `f32` range) the result is 0.
 
-const LOG2_E: f32 = std::f32::consts::LOG2_E;
+pub(crate) const LOG2_E: f32 = std::f32::consts::LOG2_E;
 /// ln 2 in two parts: the high part has trailing zero bits so `n * LN2_HI` is exact.
-const LN2_HI: f32 = 0.693_359_4;
-const LN2_LO: f32 = -2.121_944_4e-4;
+pub(crate) const LN2_HI: f32 = 0.693_359_4;
+pub(crate) const LN2_LO: f32 = -2.121_944_4e-4;
 /// Adding and subtracting 1.5 * 2^23 rounds an `f32` of magnitude below 2^22 to an integer.
-const ROUND: f32 = 12_582_912.0;
-const MIN_X: f32 = -87.3;
-const MAX_X: f32 = 88.0;
+pub(crate) const ROUND: f32 = 12_582_912.0;
+pub(crate) const MIN_X: f32 = -87.3;
+pub(crate) const MAX_X: f32 = 88.0;
+
+/// The Taylor coefficients of `e^r`.
+pub(crate) const C: [f32; 8] = [
+    1.0,
+    1.0,
+    0.5,
+    1.0 / 6.0,
+    1.0 / 24.0,
+    1.0 / 120.0,
+    1.0 / 720.0,
+    1.0 / 5040.0,
+];
 
 /// `e^x`, within 2 ulp for `x` in [-87.3, 88]; 0 below, `e^88` above (clamped); NaN for NaN.
 #[inline]
@@ -28,16 +40,6 @@ pub fn exp(x: f32) -> f32 {
     // The low mantissa bits of `big` hold n: no float-to-int conversion needed.
     let n_int = big.to_bits().wrapping_sub(ROUND.to_bits()) as i32;
     let r = (xc - n * LN2_HI) - n * LN2_LO;
-    const C: [f32; 8] = [
-        1.0,
-        1.0,
-        0.5,
-        1.0 / 6.0,
-        1.0 / 24.0,
-        1.0 / 120.0,
-        1.0 / 720.0,
-        1.0 / 5040.0,
-    ];
     // Estrin's scheme: the same polynomial with a short dependency chain (no FMA on the
     // baseline x86-64 target, so Horner's 7 dependent multiply-adds would dominate).
     let r2 = r * r;

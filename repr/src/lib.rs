@@ -34,6 +34,21 @@ pub use panoptes_proto::Event;
 pub use timesurface::TimeSurface;
 pub use voxel::{VoxelGrid, VoxelNorm};
 
+static SIMD_OFF: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+/// Turns the run-time-selected SIMD (AVX-512) kernels off, or back on, for the whole process.
+/// Results are identical either way; this is for benchmarks and comparisons.
+pub fn set_simd(enabled: bool) {
+    SIMD_OFF.store(!enabled, std::sync::atomic::Ordering::Relaxed);
+}
+
+/// Whether SIMD kernels may run (see [`set_simd`]; each also checks the CPU).
+#[inline]
+#[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
+pub(crate) fn simd_on() -> bool {
+    !SIMD_OFF.load(std::sync::atomic::Ordering::Relaxed)
+}
+
 /// A representation could not be built or rendered.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 pub enum ReprError {

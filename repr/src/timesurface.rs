@@ -96,11 +96,24 @@ impl TimeSurface {
         let plane = self.sensor.pixels();
         let base = self.base_us;
         let (w, h) = (self.sensor.width, self.sensor.height);
-        let (off, on) = self.last.split_at_mut(plane);
         if events[0].t - base > -RANGE {
             // Every time is representable (time-ordered, the last one is after the rebase):
             // no clamp; the two planes are separate slices so the store is a select, not a
             // polarity branch.
+            #[cfg(target_arch = "x86_64")]
+            let events = if x86::available(self.last.len()) {
+                let (chunks, rest) = events.as_chunks::<16>();
+                // SAFETY: `available` checked that this CPU has AVX-512F and that the cell
+                // indices fit the kernel's 32-bit lanes.
+                #[allow(unsafe_code)]
+                unsafe {
+                    x86::update(&mut self.last, chunks, base, w, h);
+                }
+                rest
+            } else {
+                events
+            };
+            let (off, on) = self.last.split_at_mut(plane);
             for e in events {
                 let (x, y) = (u32::from(e.x), u32::from(e.y));
                 if x < w && y < h {
@@ -112,6 +125,7 @@ impl TimeSurface {
                 }
             }
         } else {
+            let (off, on) = self.last.split_at_mut(plane);
             for e in events {
                 if let Some(i) = self.sensor.index(e) {
                     let plane = if e.p != 0 { &mut *on } else { &mut *off };
@@ -143,6 +157,78 @@ impl TimeSurface {
     }
 }
 
+/// The AVX-512 update: 16 events per step, their cells written by one scatter.
+#[cfg(target_arch = "x86_64")]
+mod x86 {
+    use std::arch::x86_64::{
+        __m512i, _mm512_add_epi32, _mm512_and_si512, _mm512_cmplt_epu32_mask, _mm512_loadu_si512,
+        _mm512_mask_add_epi32, _mm512_mask_i32scatter_epi32, _mm512_mullo_epi32,
+        _mm512_permutex2var_epi32, _mm512_set1_epi32, _mm512_setr_epi32, _mm512_shuffle_i64x2,
+        _mm512_srli_epi32, _mm512_sub_epi32, _mm512_test_epi32_mask,
+    };
+
+    use crate::Event;
+
+    /// Whether [`update`] can run: the CPU has AVX-512F and `cells` indices fit in `i32`.
+    #[inline]
+    pub(super) fn available(cells: usize) -> bool {
+        cells <= i32::MAX as usize && crate::simd_on() && std::is_x86_feature_detected!("avx512f")
+    }
+
+    /// Stores `t - base` (which the caller has checked to fit `i32` for every event) at the
+    /// cell (p, y, x) of `last` for every event inside `w` x `h`, in event order (the
+    /// scatter writes overlapping lanes from the lowest to the highest, so the latest event
+    /// of a cell wins, as in the scalar loop).
+    #[target_feature(enable = "avx512f")]
+    pub(super) fn update(last: &mut [i32], chunks: &[[Event; 16]], base: i64, w: u32, h: u32) {
+        let plane = (w as usize * h as usize) as i32;
+        // Dwords of an event: t low, t high, x | y << 16, p | padding.
+        let pick_t_xy =
+            _mm512_setr_epi32(0, 4, 8, 12, 16, 20, 24, 28, 2, 6, 10, 14, 18, 22, 26, 30);
+        let pick_p = _mm512_setr_epi32(3, 7, 11, 15, 19, 23, 27, 31, 3, 7, 11, 15, 19, 23, 27, 31);
+        let base = _mm512_set1_epi32(base as i32);
+        let (wv, hv) = (_mm512_set1_epi32(w as i32), _mm512_set1_epi32(h as i32));
+        let low16 = _mm512_set1_epi32(0xFFFF);
+        let byte = _mm512_set1_epi32(0xFF);
+        let planev = _mm512_set1_epi32(plane);
+        let ptr = last.as_mut_ptr();
+        for chunk in chunks {
+            let src = chunk.as_ptr().cast::<__m512i>();
+            // SAFETY: `chunk` is 16 events, 256 readable bytes; `loadu` needs no alignment.
+            #[allow(unsafe_code)]
+            let [z0, z1, z2, z3] = unsafe {
+                [
+                    _mm512_loadu_si512(src),
+                    _mm512_loadu_si512(src.add(1)),
+                    _mm512_loadu_si512(src.add(2)),
+                    _mm512_loadu_si512(src.add(3)),
+                ]
+            };
+            let a = _mm512_permutex2var_epi32(z0, pick_t_xy, z1);
+            let b = _mm512_permutex2var_epi32(z2, pick_t_xy, z3);
+            let pa = _mm512_permutex2var_epi32(z0, pick_p, z1);
+            let pb = _mm512_permutex2var_epi32(z2, pick_p, z3);
+            let t = _mm512_shuffle_i64x2::<0x44>(a, b);
+            let xy = _mm512_shuffle_i64x2::<0xEE>(a, b);
+            let p = _mm512_shuffle_i64x2::<0x44>(pa, pb);
+            let x = _mm512_and_si512(xy, low16);
+            let y = _mm512_srli_epi32::<16>(xy);
+            let inside = _mm512_cmplt_epu32_mask(x, wv) & _mm512_cmplt_epu32_mask(y, hv);
+            let idx = _mm512_add_epi32(_mm512_mullo_epi32(y, wv), x);
+            let idx = _mm512_mask_add_epi32(idx, _mm512_test_epi32_mask(p, byte), idx, planev);
+            // (t - base) as i32 is the difference of the low 32 bits, wrapping.
+            let rel = _mm512_sub_epi32(t, base);
+            // SAFETY: only lanes inside the sensor are written, whose index
+            // p * plane + y * w + x is below 2 * w * h = `last.len()` (and fits i32, checked
+            // by `available`); `last` is exclusively borrowed.
+            #[allow(unsafe_code)]
+            unsafe {
+                _mm512_mask_i32scatter_epi32::<4>(ptr, inside, idx, rel);
+            }
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -170,6 +256,53 @@ mod tests {
         ts.reset();
         ts.render(400, 10.0, &mut out).expect("render");
         assert!(out.iter().all(|&v| v == 0.0));
+    }
+
+    #[test]
+    fn update_keeps_the_latest_event_of_every_cell() {
+        // Random events (repeated cells within one 16-event step, both polarities, p values
+        // other than 0/1, addresses outside the sensor), checked cell by cell against a plain
+        // model: whichever kernel runs on this CPU must give its results.
+        let (w, h) = (37u32, 11u32);
+        let sensor = Sensor::new(w, h).expect("sensor");
+        let mut s = 0x2545_f491_4f6c_dd1du64;
+        let mut rnd = move |n: u64| {
+            s ^= s << 13;
+            s ^= s >> 7;
+            s ^= s << 17;
+            s % n
+        };
+        let t0 = 1_589_163_147_368_868i64;
+        let mut t = t0;
+        let events: Vec<Event> = (0..5_003)
+            .map(|_| {
+                t += rnd(3) as i64;
+                let hot = rnd(4) == 0;
+                let x = if hot { 3 } else { rnd(u64::from(w) + 3) as u16 };
+                let y = if hot { 5 } else { rnd(u64::from(h) + 2) as u16 };
+                Event::new(t, x, y, [0, 1, 2, 255][rnd(4) as usize])
+            })
+            .collect();
+        let mut want = vec![None; 2 * sensor.pixels()];
+        for e in &events {
+            if let Some(i) = sensor.index(e) {
+                want[usize::from(e.p != 0) * sensor.pixels() + i] = Some(e.t);
+            }
+        }
+        for piece in [events.len(), 16, 7, 100] {
+            let mut ts = TimeSurface::new(sensor);
+            for part in events.chunks(piece) {
+                ts.update(part);
+            }
+            for on in [false, true] {
+                for y in 0..h {
+                    for x in 0..w {
+                        let i = usize::from(on) * sensor.pixels() + (y * w + x) as usize;
+                        assert_eq!(ts.last_t(on, x, y), want[i], "({on}, {x}, {y}), {piece}");
+                    }
+                }
+            }
+        }
     }
 
     #[test]

@@ -34,11 +34,15 @@ impl VoxelNorm {
     }
 }
 
+/// Events between a cell's prefetch and its update.
+const PREFETCH: usize = 24;
+
 /// Builds voxel grids of `bins` temporal bins.
 ///
-/// Accumulation goes to a pixel-major scratch grid (the `bins` values of a pixel side by side,
-/// so an event's two bins share a cache line), transposed into the (bins, H, W) output at the
-/// end.
+/// [`VoxelGrid::render`] accumulates straight into the (bins, H, W) output (rows of events
+/// fill neighbouring cells of each plane). Windows fed in parts ([`VoxelGrid::begin`],
+/// [`VoxelGrid::add`], [`VoxelGrid::finish`]) go to a pixel-major scratch grid (the `bins`
+/// values of a pixel side by side), transposed into the output at the end.
 #[derive(Debug, Clone)]
 pub struct VoxelGrid {
     sensor: Sensor,
@@ -83,14 +87,21 @@ impl VoxelGrid {
         false
     }
 
-    /// Writes the grid of `events` (one window, time-ordered) into `out`, overwriting it.
+    /// Writes the grid of `events` (one window, time-ordered) into `out`, overwriting it:
+    /// accumulated straight into `out`'s (bins, H, W) layout (no scratch grid, no transpose;
+    /// the same additions in the same order as [`add`], so the same values).
+    ///
+    /// [`add`]: VoxelGrid::add
     pub fn render(&mut self, events: &[Event], out: &mut [f32]) -> Result<(), ReprError> {
         check_len(self.len(), out.len())?;
-        self.begin();
+        out.fill(0.0);
         if let (Some(first), Some(last)) = (events.first(), events.last()) {
-            self.add(events, first.t, last.t);
+            let plane = self.sensor.pixels();
+            self.add_to(out, events, first.t, last.t, |i, bin| {
+                (bin * plane + i, plane)
+            });
         }
-        self.finish(out)
+        Ok(())
     }
 
     /// Starts a window (for windows too large to hold in memory: a first pass finds the
@@ -105,6 +116,25 @@ impl VoxelGrid {
 
     /// Adds `events` of a window whose first and last events are at `t_first` and `t_last`.
     pub fn add(&mut self, events: &[Event], t_first: i64, t_last: i64) {
+        let bins = self.bins as usize;
+        let mut grid = std::mem::take(&mut self.scratch);
+        self.add_to(&mut grid, events, t_first, t_last, |i, bin| {
+            (i * bins + bin, 1)
+        });
+        self.scratch = grid;
+    }
+
+    /// Adds `events` into `grid`, where `at(pixel, bin)` gives the cell of a pixel's bin and
+    /// the distance to its next bin.
+    #[inline(always)]
+    fn add_to(
+        &self,
+        grid: &mut [f32],
+        events: &[Event],
+        t_first: i64,
+        t_last: i64,
+        at: impl Fn(usize, usize) -> (usize, usize),
+    ) {
         let span = t_last - t_first;
         let span = if span == 0 { 1.0 } else { span as f64 };
         let scale = match self.norm {
@@ -112,8 +142,24 @@ impl VoxelGrid {
             VoxelNorm::Tonic => f64::from(self.bins),
         } / span;
         let bins = self.bins as usize;
-        let grid = &mut self.scratch;
-        for e in events {
+        let w = self.sensor.width as usize;
+        for (n, e) in events.iter().enumerate() {
+            // The grid of a large sensor is beyond the caches: ask for the cells of the event
+            // PREFETCH places ahead now (a hint only: the address is never dereferenced).
+            #[cfg(target_arch = "x86_64")]
+            if let Some(a) = events.get(n + PREFETCH) {
+                use std::arch::x86_64::{_MM_HINT_T0, _mm_prefetch};
+                let bin = ((a.t - t_first) as f64 * scale) as usize;
+                let (cell, next) = at(usize::from(a.y) * w + usize::from(a.x), bin);
+                let cell = grid.as_ptr().wrapping_add(cell);
+                // SAFETY: SSE is part of every x86-64 target; a prefetch never faults and
+                // reads nothing, whatever the address.
+                #[allow(unsafe_code)]
+                unsafe {
+                    _mm_prefetch::<_MM_HINT_T0>(cell.cast::<i8>());
+                    _mm_prefetch::<_MM_HINT_T0>(cell.wrapping_add(next).cast::<i8>());
+                }
+            }
             let Some(i) = self.sensor.index(e) else {
                 continue;
             };
@@ -121,10 +167,10 @@ impl VoxelGrid {
             let bin = ts as usize;
             let frac = ts - bin as f64;
             let p = f64::from(i32::from(e.p != 0) * 2 - 1);
-            let cell = i * bins + bin;
+            let (cell, next) = at(i, bin);
             if bin + 1 < bins {
                 grid[cell] += (p * (1.0 - frac)) as f32;
-                grid[cell + 1] += (p * frac) as f32;
+                grid[cell + next] += (p * frac) as f32;
             } else if bin < bins {
                 grid[cell] += (p * (1.0 - frac)) as f32;
             }
@@ -165,6 +211,47 @@ mod tests {
             .expect("render");
         assert_eq!(out[5], -1.0);
         assert_eq!(out.iter().filter(|&&v| v != 0.0).count(), 1);
+    }
+
+    #[test]
+    fn render_and_windows_in_parts_give_the_same_grid() {
+        // Random events (outside ones included) over two bin counts: `render` (straight into
+        // the output) and begin / add in parts / finish (scratch, transposed) agree bit for bit.
+        let sensor = Sensor::new(17, 9).expect("sensor");
+        let mut s = 0x2545_f491_4f6c_dd1du64;
+        let mut rnd = move |n: u64| {
+            s ^= s << 13;
+            s ^= s >> 7;
+            s ^= s << 17;
+            s % n
+        };
+        let mut t = 1000i64;
+        let ev: Vec<Event> = (0..3000)
+            .map(|_| {
+                t += rnd(5) as i64;
+                Event::new(t, rnd(19) as u16, rnd(10) as u16, rnd(2) as u8)
+            })
+            .collect();
+        for (bins, norm) in [
+            (5, VoxelNorm::E2vid),
+            (3, VoxelNorm::Tonic),
+            (1, VoxelNorm::E2vid),
+        ] {
+            let mut g = VoxelGrid::new(sensor, bins, norm).expect("grid");
+            let mut a = vec![7.0; g.len()];
+            g.render(&ev, &mut a).expect("render");
+            let mut b = vec![7.0; g.len()];
+            g.begin();
+            for part in ev.chunks(333) {
+                g.add(part, ev[0].t, t);
+            }
+            g.finish(&mut b).expect("finish");
+            assert!(
+                a.iter().zip(&b).all(|(x, y)| x.to_bits() == y.to_bits()),
+                "{bins}"
+            );
+            assert!(a.iter().any(|&v| v != 0.0));
+        }
     }
 
     #[test]

@@ -69,6 +69,13 @@ def main():
 
     report("dv-processing", "accumulator", best(runs, acc))
 
+    def acc_frame():
+        a = dv.Accumulator(res)
+        a.accept(store)
+        a.generateFrame()
+
+    report("dv-processing", "accumulator_with_frame", best(runs, acc_frame))
+
     def baf():
         f = dv.noise.BackgroundActivityNoiseFilter(
             res, backgroundActivityDuration=datetime.timedelta(microseconds=2000))

@@ -1,19 +1,24 @@
 #!/usr/bin/env bash
-# Representation and filter speed, ours and the peers', in the same run, pinned to CPU 0.
+# Representation and filter speed, ours and the peers', in the same run, pinned to one CPU
+# (PIN_CPU, default 1), ROUNDS rounds (default 3).
 # Needs the peers' virtualenv (.ci/run makes it in target/peers-venv) or PANOPTES_PEERS_PYTHON.
-# Output: one JSON line per measurement (see BENCHMARKS.md, "Event representations").
+# Output: one JSON line per measurement (see BENCHMARKS.md, "Event representations"); ours
+# include `*_scalar` lines where a run-time-selected SIMD kernel exists (the same code with it
+# off).
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 PY="${PANOPTES_PEERS_PYTHON:-target/peers-venv/bin/python}"
 FIX="${PANOPTES_FIXTURES:-$(cd .. && pwd)/shared/fixtures}"
 TARGET="${CARGO_TARGET_DIR:-target}"
+ROUNDS="${ROUNDS:-3}"
+PIN=(taskset -c "${PIN_CPU:-1}")
 cargo build --release -q -p panoptes-repr --example repr_speed
-for round in 1 2; do
-    echo "# round $round" >&2
+for round in $(seq 1 "$ROUNDS"); do
+    echo "# round $round: $(uptime)" >&2
     # A DAVIS-class sensor (320x240, 473 k events) and a 1280x720 one (2.34 M events).
-    taskset -c 0 "$TARGET/release/examples/repr_speed" "$FIX/events/dvs.csv"
-    taskset -c 0 "$PY" tests/peers/bench_repr.py "$FIX/events/dvs.csv" 320 240 5
-    taskset -c 0 "$TARGET/release/examples/repr_speed" "$FIX/events/moving_edges.npy"
-    taskset -c 0 "$PY" tests/peers/bench_repr.py "$FIX/events/moving_edges.npy" 1280 720 \
+    "${PIN[@]}" "$TARGET/release/examples/repr_speed" "$FIX/events/dvs.csv"
+    "${PIN[@]}" "$PY" tests/peers/bench_repr.py "$FIX/events/dvs.csv" 320 240 5
+    "${PIN[@]}" "$TARGET/release/examples/repr_speed" "$FIX/events/moving_edges.npy"
+    "${PIN[@]}" "$PY" tests/peers/bench_repr.py "$FIX/events/moving_edges.npy" 1280 720 \
         "$FIX/events/moving_edges_dv.aedat4" 5
 done

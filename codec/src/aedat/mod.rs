@@ -7,9 +7,12 @@
 //!
 //! [`Aedat4Reader`] streams packet by packet with bounded memory (one packet in memory):
 //! [`Aedat4Reader::next_packet`] gives every packet ([`Packet`]), the [`EventReader`] impl only
-//! the events. [`Aedat4Writer`] writes events, frames, IMU samples and triggers with LZ4 (or
-//! zstd, or no compression), the XML description dv-processing and faery expect, and the file
-//! data table.
+//! the events; [`Aedat4Reader::read_events_parallel`] reads the remaining events with the
+//! decompression spread over worker threads (same events, order and errors, bounded memory).
+//! Event records are normalised in place in the decompressed packet and used as [`Event`]s
+//! (the file's record layout is ours), not converted one by one. [`Aedat4Writer`] writes
+//! events, frames, IMU samples and triggers with LZ4 (or zstd, or no compression), the XML
+//! description dv-processing and faery expect, and the file data table.
 //!
 //! ```
 //! use panoptes_codec::aedat::{Aedat4Reader, Aedat4Writer, StreamKind};
@@ -613,6 +616,21 @@ impl<R: Read> Aedat4Reader<R> {
     /// Reads the next packet and decompresses it into `self.buf`. Returns its stream id and
     /// the offset of its header, `None` at the end.
     fn next_raw(&mut self) -> Result<Option<(i32, u64)>, CodecError> {
+        let mut raw = std::mem::take(&mut self.raw);
+        let read = self.read_packet(&mut raw);
+        self.raw = raw;
+        let Some((stream, at)) = read? else {
+            return Ok(None);
+        };
+        self.done = true;
+        self.buf_len = decompress(self.compression, &self.raw, &mut self.buf, at)?;
+        self.done = false;
+        Ok(Some((stream, at)))
+    }
+
+    /// Reads the next packet's compressed bytes into `raw` and checks its header. Returns its
+    /// stream id and the offset of its header, `None` at the end.
+    fn read_packet(&mut self, raw: &mut Vec<u8>) -> Result<Option<(i32, u64)>, CodecError> {
         if self.done {
             return Ok(None);
         }
@@ -632,7 +650,7 @@ impl<R: Read> Aedat4Reader<R> {
             u64::try_from(size).map_err(|_| corrupt(at, format!("negative packet size {size}")))?;
         // Any failure from here on ends the stream: the reader cannot resynchronise.
         self.done = true;
-        read_exact_into(&mut self.input, &mut self.raw, size, at, "packet")?;
+        read_exact_into(&mut self.input, raw, size, at, "packet")?;
         self.offset = at + 8 + size;
         if let Some(dtp) = self.data_table_position
             && self.offset > dtp
@@ -642,9 +660,127 @@ impl<R: Read> Aedat4Reader<R> {
         if self.kind_of(stream).is_none() {
             return Err(corrupt(at, format!("packet of undeclared stream {stream}")));
         }
-        self.buf_len = decompress(self.compression, &self.raw, &mut self.buf, at)?;
         self.done = false;
         Ok(Some((stream, at)))
+    }
+
+    /// Reads every remaining event, packet by packet in file order, decompressing and
+    /// converting the packets on `threads` worker threads (the calling thread reads the input
+    /// and calls `f`), and returns the number of events given to `f`. `f` gets the events of
+    /// one packet per call (events an earlier [`EventReader::read`] left unread first), exactly
+    /// the events and in the order that [`EventReader::read`] gives; memory stays bounded (at
+    /// most [`PARALLEL_PACKETS_PER_THREAD`] packets in flight per thread, buffers reused).
+    /// `threads <= 1` decodes on the calling thread. Packets of other streams are decompressed
+    /// (as `read` does) and skipped.
+    ///
+    /// # Errors
+    /// The first error in file order, the one [`EventReader::read`] would give after the same
+    /// events (the reader then stops).
+    pub fn read_events_parallel<F: FnMut(&[Event])>(
+        &mut self,
+        threads: usize,
+        mut f: F,
+    ) -> Result<u64, CodecError> {
+        let mut total = 0u64;
+        // Events an earlier `read` left: the rest of the current packet.
+        let mut left = Vec::new();
+        if self.pending_pos < self.pending.len() || !self.unread.is_empty() {
+            let n = self.pending.len() - self.pending_pos + self.unread.len() / 16;
+            self.read(&mut left, n)?;
+            total += left.len() as u64;
+            f(&left);
+        }
+        if threads <= 1 {
+            while self.next_events()? {
+                // The events straight from the decompressed packet when they are aligned.
+                let unread = std::mem::take(&mut self.unread);
+                let records = &mut self.buf[..self.buf_len][unread];
+                let events = if normalise_in_place(records)
+                    && let Some(events) = events_view(records)
+                {
+                    events
+                } else {
+                    left.clear();
+                    convert_events(records, &mut left);
+                    &left
+                };
+                total += events.len() as u64;
+                if !events.is_empty() {
+                    f(events);
+                }
+            }
+            return Ok(total);
+        }
+        let compression = self.compression;
+        let depth = PARALLEL_PACKETS_PER_THREAD;
+        std::thread::scope(|scope| {
+            let mut jobs = Vec::with_capacity(threads);
+            let mut results = Vec::with_capacity(threads);
+            for _ in 0..threads {
+                let (job_tx, job_rx) = std::sync::mpsc::sync_channel::<Job>(depth);
+                let (res_tx, res_rx) = std::sync::mpsc::sync_channel::<Done>(depth);
+                scope.spawn(move || {
+                    for mut job in job_rx {
+                        let result = decode_job(compression, &mut job);
+                        if res_tx.send((job, result)).is_err() {
+                            break;
+                        }
+                    }
+                });
+                jobs.push(job_tx);
+                results.push(res_rx);
+            }
+            let mut free: Vec<Job> = Vec::new();
+            let (mut submitted, mut collected) = (0usize, 0usize);
+            let mut read_error = None;
+            let mut end = false;
+            loop {
+                while !end && submitted - collected < threads * depth {
+                    let mut job = free.pop().unwrap_or_default();
+                    match self.read_packet(&mut job.raw) {
+                        Ok(Some((stream, at))) => {
+                            job.at = at;
+                            job.events_packet = self.kind_of(stream) == Some(&StreamKind::Events);
+                            // A worker only stops when its receiver is dropped, which is below.
+                            let _ = jobs[submitted % threads].send(job);
+                            submitted += 1;
+                        }
+                        Ok(None) => end = true,
+                        Err(e) => {
+                            read_error = Some(e);
+                            end = true;
+                        }
+                    }
+                }
+                if collected == submitted {
+                    break;
+                }
+                let Ok((job, result)) = results[collected % threads].recv() else {
+                    // Only when a worker panicked (the scope then re-raises the panic).
+                    self.done = true;
+                    return Err(CodecError::Invalid("an AEDAT4 worker thread failed".into()));
+                };
+                collected += 1;
+                if let Err(e) = result {
+                    self.done = true;
+                    return Err(e);
+                }
+                let events = job.events();
+                total += events.len() as u64;
+                if !events.is_empty() {
+                    f(events);
+                }
+                free.push(job);
+            }
+            drop(jobs);
+            match read_error {
+                Some(e) => {
+                    self.done = true;
+                    Err(e)
+                }
+                None => Ok(total),
+            }
+        })
     }
 
     /// The next packet of any stream, `None` at the end of the packets.
@@ -722,8 +858,15 @@ impl<R: Read> EventReader for Aedat4Reader<R> {
                 // Convert straight from the decompressed packet, only what fits.
                 let n = (self.unread.len() / 16).min(max - appended);
                 let end = self.unread.start + n * 16;
-                out.reserve(n);
-                convert_events(&self.buf[..self.buf_len][self.unread.start..end], out);
+                let records = &mut self.buf[..self.buf_len][self.unread.start..end];
+                if normalise_in_place(records)
+                    && let Some(events) = events_view(records)
+                {
+                    out.extend_from_slice(events);
+                } else {
+                    out.reserve(n);
+                    convert_events(records, out);
+                }
                 self.unread.start = end;
                 appended += n;
                 continue;
@@ -736,6 +879,86 @@ impl<R: Read> EventReader for Aedat4Reader<R> {
         }
         Ok(appended)
     }
+}
+
+/// Packets in flight per worker thread of [`Aedat4Reader::read_events_parallel`].
+pub const PARALLEL_PACKETS_PER_THREAD: usize = 4;
+
+/// One packet for a worker of [`Aedat4Reader::read_events_parallel`], with the buffers it
+/// reuses.
+#[derive(Default)]
+struct Job {
+    raw: Vec<u8>,
+    at: u64,
+    events_packet: bool,
+    /// The decompressed packet; its event records, normalised in place, are `buf[records]`
+    /// when they are aligned as [`Event`]s, else converted into `events`.
+    buf: Vec<u8>,
+    records: Range<usize>,
+    events: Vec<Event>,
+}
+
+impl Job {
+    fn events(&self) -> &[Event] {
+        if self.records.is_empty() {
+            &self.events
+        } else {
+            events_view(&self.buf[self.records.clone()]).unwrap_or(&[])
+        }
+    }
+}
+
+type Done = (Job, Result<(), CodecError>);
+
+/// Decompresses a job's packet into `job.buf` and points `job.records` at its event records
+/// normalised in place (or converts them into `job.events` when they are not aligned as
+/// [`Event`]s), with the errors of the sequential reader.
+fn decode_job(compression: Compression, job: &mut Job) -> Result<(), CodecError> {
+    job.events.clear();
+    job.records = 0..0;
+    let n = decompress(compression, &job.raw, &mut job.buf, job.at)?;
+    if !job.events_packet {
+        return Ok(());
+    }
+    let range = event_records(&job.buf[..n], job.at)?;
+    let records = &mut job.buf[range.clone()];
+    if normalise_in_place(records) {
+        job.records = range;
+    } else {
+        convert_events(records, &mut job.events);
+    }
+    Ok(())
+}
+
+/// Turns whole 16-byte event records (dv-processing's `Event`: `i64` t, `i16` x, `i16` y,
+/// `bool` polarity, 3 padding bytes) into [`Event`]s in place: polarity 0 or 1, padding zero.
+/// Returns false (and changes nothing) when `bytes` is not aligned as [`Event`]s.
+fn normalise_in_place(bytes: &mut [u8]) -> bool {
+    if cfg!(target_endian = "big") || !bytes.as_ptr().addr().is_multiple_of(align_of::<Event>()) {
+        return false;
+    }
+    let (records, _) = bytes.as_chunks_mut::<16>();
+    for r in records {
+        // Bytes 12..16: polarity and padding.
+        let tail = u32::from_le_bytes([r[12], r[13], r[14], r[15]]);
+        r[12..16].copy_from_slice(&u32::from(tail & 0xFF != 0).to_le_bytes());
+    }
+    true
+}
+
+/// The whole 16-byte records of `bytes` as [`Event`]s, when `bytes` is aligned as [`Event`]s
+/// (little-endian targets only: the file's integers are little-endian).
+fn events_view(bytes: &[u8]) -> Option<&[Event]> {
+    if cfg!(target_endian = "big") {
+        return None;
+    }
+    let whole = &bytes[..bytes.len() / 16 * 16];
+    #[allow(unsafe_code)]
+    // SAFETY: `Event` is `#[repr(C)]` of 16 bytes (i64, u16, u16, u8, [u8; 3]) without
+    // padding, so every byte pattern is a valid `Event`; `align_to` only yields the aligned
+    // middle part, which covers the whole slice when the prefix is empty.
+    let (prefix, events, suffix) = unsafe { whole.align_to::<Event>() };
+    (prefix.is_empty() && suffix.is_empty()).then_some(events)
 }
 
 fn decode_events(buf: &[u8], at: u64, out: &mut Vec<Event>) -> Result<(), CodecError> {
@@ -1385,4 +1608,46 @@ fn description_xml(geometry: Geometry, streams: &[StreamKind], compression: Comp
     }
     x += "    </node>\n</dv>\n";
     x
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Records of the file layout with polarity bytes other than 0/1 and non-zero padding.
+    fn records() -> Vec<u8> {
+        let mut bytes = Vec::new();
+        for (i, p) in [0u8, 1, 2, 255].into_iter().enumerate() {
+            bytes.extend_from_slice(&(1_000 + i as i64).to_le_bytes());
+            bytes.extend_from_slice(&(10 + i as u16).to_le_bytes());
+            bytes.extend_from_slice(&(20 + i as u16).to_le_bytes());
+            bytes.extend_from_slice(&[p, 0xAA, 0xBB, 0xCC]);
+        }
+        bytes
+    }
+
+    #[test]
+    fn in_place_events_equal_the_converted_ones() {
+        let bytes = records();
+        let mut converted = Vec::new();
+        convert_events(&bytes, &mut converted);
+        assert_eq!(converted[3], Event::new(1_003, 13, 23, 1));
+        // An 8-aligned copy and one at an odd address.
+        let mut storage = vec![0u8; bytes.len() + 8];
+        let skip = storage.as_ptr().addr().next_multiple_of(8) - storage.as_ptr().addr();
+        let aligned = &mut storage[skip..skip + bytes.len()];
+        aligned.copy_from_slice(&bytes);
+        assert!(normalise_in_place(aligned));
+        assert_eq!(events_view(aligned), Some(&converted[..]));
+        let mut odd = vec![0u8; bytes.len() + 1];
+        let odd = if odd.as_ptr().addr().is_multiple_of(2) {
+            &mut odd[1..]
+        } else {
+            &mut odd[..bytes.len()]
+        };
+        odd.copy_from_slice(&bytes);
+        assert!(!normalise_in_place(odd));
+        assert!(events_view(odd).is_none());
+        assert_eq!(odd, &bytes[..], "unaligned records are left unchanged");
+    }
 }

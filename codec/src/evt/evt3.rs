@@ -18,6 +18,28 @@ const EXT_TRIGGER: u16 = 0xA;
 /// Largest base x kept (VECT words advance it; corrupt streams must not overflow it).
 const BASE_X_CAP: u32 = 1 << 16;
 
+#[cfg(target_arch = "x86_64")]
+mod x86;
+
+/// Turns the EVT 3.0 decoder's SIMD kernels (AVX-512, chosen at run time where the CPU has
+/// them) off, or back on, for the whole process. Results are identical either way; this is for
+/// benchmarks and comparisons.
+pub fn set_evt3_simd(enabled: bool) {
+    #[cfg(target_arch = "x86_64")]
+    x86::set_enabled(enabled);
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = enabled;
+}
+
+/// Whether the EVT 3.0 decoder uses its SIMD kernels (this CPU has them and they are on).
+#[must_use]
+pub fn evt3_simd_active() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    return x86::available();
+    #[cfg(not(target_arch = "x86_64"))]
+    false
+}
+
 /// EVT 3.0 decoder state: row, vector base and polarity, time (loop, high, low).
 #[derive(Debug, Clone, Copy)]
 pub struct Evt3State {
@@ -108,8 +130,22 @@ impl WordFormat for Evt3State {
             words = &words[i..];
             self.started = true;
         }
+        #[cfg(target_arch = "x86_64")]
+        if x86::available() {
+            // SAFETY: `available` has checked at run time that this CPU has every feature the
+            // AVX-512 functions are compiled with.
+            #[allow(unsafe_code)]
+            return unsafe {
+                if WRITE {
+                    x86::decode_words(self, words, out, n, triggers)
+                } else {
+                    *n += x86::count_words(self, words);
+                    Ok(())
+                }
+            };
+        }
         if WRITE {
-            self.decode_words(words, out, n, triggers)
+            self.decode_words_with::<false>(words, out, n, triggers)
         } else {
             *n += self.count_words(words);
             Ok(())
@@ -138,7 +174,7 @@ fn inside_bits(room: u32) -> u32 {
 impl Evt3State {
     /// Counts the CD events of `words` (after the start), keeping only what counting needs
     /// (row, its validity, the vector base): one branch-free step per word.
-    #[inline]
+    #[inline(always)]
     fn count_words(&mut self, words: &[[u8; 2]]) -> usize {
         let (width, height) = (self.width, self.height);
         let mut y = self.y;
@@ -175,9 +211,11 @@ impl Evt3State {
     }
 
     /// Decodes `words` (after the start) into `out[*n..]`. On [`OutOfSpace`] the state is
-    /// left half-updated: the caller restores its saved copy.
-    #[inline]
-    fn decode_words(
+    /// left half-updated: the caller restores its saved copy. With `AVX`, vector words with
+    /// room for 12 events are written by the AVX-512 kernel (only called from a function
+    /// compiled with AVX-512 after run-time detection), the rest by the scalar code.
+    #[inline(always)]
+    fn decode_words_with<const AVX: bool>(
         &mut self,
         words: &[[u8; 2]],
         out: &mut [Event],
@@ -199,7 +237,18 @@ impl Evt3State {
             let w = u16::from_le_bytes(*w);
             match w >> 12 {
                 VECT_12 => {
-                    vector::<12>(u32::from(w & 0xFFF), t, row, lim, &mut base, out, &mut k)
+                    let mask = u32::from(w & 0xFFF);
+                    #[cfg(target_arch = "x86_64")]
+                    if AVX && base + 12 <= lim && k + 12 <= out.len() {
+                        // SAFETY: `AVX` is only set by `x86::decode_words`, which runs after
+                        // `x86::available`; room for 12 events at `k` is checked above.
+                        #[allow(unsafe_code)]
+                        unsafe {
+                            x86::vector_inside::<12>(mask, t, row, &mut base, out, &mut k);
+                        }
+                        continue;
+                    }
+                    vector::<12>(mask, t, row, lim, &mut base, out, &mut k)
                         .map_err(|()| OutOfSpace)
                         .map(|d| dropped += d)?;
                 }
@@ -213,7 +262,18 @@ impl Evt3State {
                     row = (row & 0xFFFF_FFFF) | u64::from((w >> 11) & 1) << 32;
                 }
                 VECT_8 => {
-                    vector::<8>(u32::from(w & 0xFF), t, row, lim, &mut base, out, &mut k)
+                    let mask = u32::from(w & 0xFF);
+                    #[cfg(target_arch = "x86_64")]
+                    if AVX && base + 8 <= lim && k + 12 <= out.len() {
+                        // SAFETY: `AVX` is only set by `x86::decode_words`, which runs after
+                        // `x86::available`; room for 12 events at `k` is checked above.
+                        #[allow(unsafe_code)]
+                        unsafe {
+                            x86::vector_inside::<8>(mask, t, row, &mut base, out, &mut k);
+                        }
+                        continue;
+                    }
+                    vector::<8>(mask, t, row, lim, &mut base, out, &mut k)
                         .map_err(|()| OutOfSpace)
                         .map(|d| dropped += d)?;
                 }
