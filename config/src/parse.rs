@@ -41,6 +41,9 @@ pub(crate) trait KindParams: DeserializeOwned + Default {
     const CONSUMES: Option<Stream>;
     /// Whether a plugin of this kind reads several inputs (`input = ["a", "b", ...]`).
     const MULTI_INPUT: bool = false;
+    /// Most inputs `input = [...]` may list (a kind that is not multi-input but accepts an
+    /// array of up to this many is started as a multi-input plugin when given more than one).
+    const MAX_INPUTS: usize = if Self::MULTI_INPUT { usize::MAX } else { 1 };
     /// Range and cross-field checks; report problems through `check`.
     fn validate(&self, check: &mut Check<'_>);
 }
@@ -52,6 +55,7 @@ pub(crate) struct KindMeta {
     pub(crate) produces: &'static [Stream],
     pub(crate) consumes: Option<Stream>,
     pub(crate) multi_input: bool,
+    pub(crate) max_inputs: usize,
 }
 
 impl KindMeta {
@@ -61,6 +65,7 @@ impl KindMeta {
             produces: T::PRODUCES,
             consumes: T::CONSUMES,
             multi_input: T::MULTI_INPUT,
+            max_inputs: T::MAX_INPUTS,
         }
     }
 }
@@ -632,15 +637,24 @@ impl<'a> Parser<'a> {
                     join(&path, "input"),
                     "must be a node name or a non-empty array of node names",
                 );
-            } else if listed.len() > 1 && !meta.is_some_and(|m| m.multi_input) {
+            } else if listed.len() > meta.map_or(1, |m| m.max_inputs) {
+                let max = meta.map_or(1, |m| m.max_inputs);
                 self.error(
                     ErrorKind::Invalid,
                     at,
                     join(&path, "input"),
-                    format!(
-                        "kind `{}` reads one input (a name, not an array)",
-                        meta.map_or("?", |m| m.kind)
-                    ),
+                    if max == 1 {
+                        format!(
+                            "kind `{}` reads one input (a name, not an array)",
+                            meta.map_or("?", |m| m.kind)
+                        )
+                    } else {
+                        format!(
+                            "kind `{}` reads at most {max} inputs (got {})",
+                            meta.map_or("?", |m| m.kind),
+                            listed.len()
+                        )
+                    },
                 );
             } else {
                 input = listed.first().cloned();

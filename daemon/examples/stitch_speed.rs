@@ -24,7 +24,7 @@ fn main() -> anyhow::Result<()> {
             height: h,
             fov_deg: 195.0,
         },
-        scene.texture_size(),
+        &scene,
     )?;
     let mut rgb = vec![0u8; r.frame_len()];
     r.render(&scene, &mut rgb)?;

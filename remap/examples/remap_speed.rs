@@ -9,7 +9,13 @@
 //!   (pixels beyond 97.5 degrees from the axis get the border colour);
 //! * `rotate-rgb`: rotation by 10 degrees and scale 0.9 of a 3840x1920 RGB8 source;
 //! * `dual-nv12`: equirect from a 3840x1920 NV12 frame holding two 1920x1920 195-degree lenses
-//!   (front, back), converted to RGB8 in the same pass.
+//!   (front, back), converted to RGB8 in the same pass;
+//! * `seam-nv12`: the same frame stitched the way the `dual-fisheye` plugin does
+//!   ([`Remapper::remap_seam`]): each lens's map over its whole 195 degrees, the overlap
+//!   feathered (`w0 = d0 / (d0 + d1)`, `d` the angle from each lens's edge), gains applied to
+//!   lens 1 (1.1) and the overlap statistics summed, all in one pass. Dumps `map_seam0.npy`,
+//!   `map_seam1.npy`, `w0_seam.npy` (float32 (H, W), 0 where lens 0 does not see, 1 where only
+//!   lens 0 does) for the peer.
 //!
 //! `--case NAME` runs one case only. `--dump DIR` writes the maps (`map_<case>.npy`, float32 (H, W, 2)), sources
 //! (`src_<case>.npy`) and our outputs (`out_<case>.npy`) for `tests/peers/bench_remap.py`.
@@ -19,7 +25,7 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use panoptes_remap::{Lut, PixelFormat, RemapOptions, Remapper, SrcImage};
+use panoptes_remap::{Lut, PixelFormat, RemapOptions, Remapper, SeamTable, SrcImage};
 
 const OW: usize = 3840;
 const OH: usize = 1920;
@@ -68,6 +74,27 @@ fn map_dual() -> Vec<[f32; 2]> {
             p.unwrap_or([f32::NAN; 2])
         })
         .collect()
+}
+
+/// The two lens maps of the seam case and lens 0's weight.
+fn maps_seam() -> (Vec<[f32; 2]>, Vec<[f32; 2]>, Vec<f32>) {
+    let n = OW * OH;
+    let (mut m0, mut m1, mut w0) = (Vec::with_capacity(n), Vec::with_capacity(n), Vec::new());
+    for i in 0..n {
+        let (x, y, z) = ray(i % OW, i / OW);
+        let a = fisheye(x, y, z, LENS as f64 / 2.0);
+        let b = fisheye(-x, y, -z, LENS as f64 * 1.5);
+        let d0 = (HALF_FOV - x.hypot(y).atan2(z)).max(0.0);
+        let d1 = (HALF_FOV - x.hypot(y).atan2(-z)).max(0.0);
+        w0.push(match (a.is_some(), b.is_some()) {
+            (true, true) if d0 + d1 > 0.0 => (d0 / (d0 + d1)) as f32,
+            (true, _) => 1.0,
+            _ => 0.0,
+        });
+        m0.push(a.unwrap_or([f32::NAN; 2]));
+        m1.push(b.unwrap_or([f32::NAN; 2]));
+    }
+    (m0, m1, w0)
 }
 
 fn map_rotate(sw: usize, sh: usize) -> Vec<[f32; 2]> {
@@ -298,6 +325,39 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             &nv12,
         )?;
         write_npy(&d.join("out_dual-nv12.npy"), "|u1", &[OH, OW, 3], &out)?;
+    }
+
+    // The dual-fisheye stitch in one pass.
+    let (m0, m1, w0) = maps_seam();
+    let t = Instant::now();
+    let table = SeamTable::from_maps([&m0, &m1], |i| w0[i], OW, OH, 2 * LENS, LENS)?;
+    let build_ms = t.elapsed().as_secs_f64() * 1e3;
+    let gains = [[1.0; 4], [1.1; 4]];
+    let seam = |r: &mut Remapper, out: &mut [u8]| {
+        r.remap_seam(&table, [&src, &src], &gains, out, OW * 3)
+            .expect("seam")
+    };
+    let ms1 = best_ms(runs, || {
+        seam(&mut one, &mut out);
+    });
+    let ms2 = best_ms(runs, || {
+        seam(&mut two, &mut out);
+    });
+    let stats = seam(&mut two, &mut out);
+    println!(
+        "{:12} src {fw}x{fh} NV12->RGB8, {} blended px: 1 thread {ms1:6.2} ms ({:.1} fps) | 2 threads {ms2:6.2} ms ({:.1} fps) | table build {build_ms:.0} ms | {} pixels in the statistics",
+        "seam-nv12",
+        table.blended_pixels(),
+        1e3 / ms1,
+        1e3 / ms2,
+        stats.count
+    );
+    if let Some(d) = &dump {
+        dump_map(d, "seam0", &m0)?;
+        dump_map(d, "seam1", &m1)?;
+        let bytes: Vec<u8> = w0.iter().flat_map(|v| v.to_le_bytes()).collect();
+        write_npy(&d.join("w0_seam.npy"), "<f4", &[OH, OW], &bytes)?;
+        write_npy(&d.join("out_seam-nv12.npy"), "|u1", &[OH, OW, 3], &out)?;
     }
     Ok(())
 }

@@ -43,6 +43,7 @@ mod kernels;
 mod lut;
 mod pool;
 mod remapper;
+mod seam;
 #[cfg(target_arch = "x86_64")]
 mod simd;
 mod yuv;
@@ -50,6 +51,7 @@ mod yuv;
 pub use blend::{BlendAccumulator, WEIGHT_ONE, normalize_weights};
 pub use lut::{FRAC_BITS, Lut};
 pub use remapper::{MAX_THREADS, RemapOptions, Remapper};
+pub use seam::{STATS_EVERY, SeamStats, SeamTable};
 pub use yuv::YuvMatrix;
 
 /// Errors of LUT construction and remapping.

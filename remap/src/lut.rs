@@ -97,37 +97,13 @@ impl Lut {
                 "source {src_width}x{src_height}: each side must be in 2..=65535"
             )));
         }
-        let max_x = (src_width as i64 - 1) * ONE as i64;
-        let max_y = (src_height as i64 - 1) * ONE as i64;
-        let lim_x = src_width as f64 - 0.5;
-        let lim_y = src_height as f64 - 0.5;
         let mut border_pixels = 0;
         let entries = map
             .iter()
             .map(|&[x, y]| {
-                let (x, y) = (f64::from(x), f64::from(y));
-                // NaN fails every comparison, so it lands in the border branch.
-                let inside = x >= -0.5 && x <= lim_x && y >= -0.5 && y <= lim_y;
-                if !inside {
-                    border_pixels += 1;
-                    return Entry { xy: BORDER, f: 0 };
-                }
-                let (x0, fx) = split(((x * ONE as f64).round() as i64).clamp(0, max_x));
-                let (y0, fy) = split(((y * ONE as f64).round() as i64).clamp(0, max_y));
-                let (x0, fx) = if x0 as usize == src_width - 1 {
-                    (x0 - 1, ONE)
-                } else {
-                    (x0, fx)
-                };
-                let (y0, fy) = if y0 as usize == src_height - 1 {
-                    (y0 - 1, ONE)
-                } else {
-                    (y0, fy)
-                };
-                Entry {
-                    xy: x0 | (y0 << 16),
-                    f: fx | (fy << 16),
-                }
+                let e = encode(x, y, src_width, src_height);
+                border_pixels += usize::from(e.xy == BORDER);
+                e
             })
             .collect();
         Ok(Lut {
@@ -186,6 +162,37 @@ impl Lut {
             e.x0() as f64 + f64::from(e.fx()) / s,
             e.y0() as f64 + f64::from(e.fy()) / s,
         ))
+    }
+}
+
+/// The entry of map position `(x, y)` for a `src_width x src_height` source (at least 2x2),
+/// following the border rule of [`Lut`].
+pub(crate) fn encode(x: f32, y: f32, src_width: usize, src_height: usize) -> Entry {
+    let max_x = (src_width as i64 - 1) * ONE as i64;
+    let max_y = (src_height as i64 - 1) * ONE as i64;
+    let lim_x = src_width as f64 - 0.5;
+    let lim_y = src_height as f64 - 0.5;
+    let (x, y) = (f64::from(x), f64::from(y));
+    // NaN fails every comparison, so it lands in the border branch.
+    let inside = x >= -0.5 && x <= lim_x && y >= -0.5 && y <= lim_y;
+    if !inside {
+        return Entry { xy: BORDER, f: 0 };
+    }
+    let (x0, fx) = split(((x * ONE as f64).round() as i64).clamp(0, max_x));
+    let (y0, fy) = split(((y * ONE as f64).round() as i64).clamp(0, max_y));
+    let (x0, fx) = if x0 as usize == src_width - 1 {
+        (x0 - 1, ONE)
+    } else {
+        (x0, fx)
+    };
+    let (y0, fy) = if y0 as usize == src_height - 1 {
+        (y0 - 1, ONE)
+    } else {
+        (y0, fy)
+    };
+    Entry {
+        xy: x0 | (y0 << 16),
+        f: fx | (fy << 16),
     }
 }
 

@@ -49,10 +49,10 @@ impl Default for RemapOptions {
 /// then call [`Remapper::remap`] per frame: no allocation, no thread spawn per call.
 #[derive(Debug)]
 pub struct Remapper {
-    opts: RemapOptions,
-    pool: Option<Pool>,
-    coeffs: Coeffs,
-    simd: bool,
+    pub(crate) opts: RemapOptions,
+    pub(crate) pool: Option<Pool>,
+    pub(crate) coeffs: Coeffs,
+    pub(crate) simd: bool,
 }
 
 impl Remapper {
@@ -111,7 +111,7 @@ impl Remapper {
         out: &mut [u8],
         out_stride: usize,
     ) -> Result<(), RemapError> {
-        let k = validate_src(lut, src)?;
+        let k = validate_src(lut.src_width, lut.src_height, src)?;
         let (ow, oh) = (lut.out_width, lut.out_height);
         let obpp = src.format.output_bytes_per_pixel();
         check_plane("output", out, ow * obpp, oh, out_stride)?;
@@ -133,37 +133,7 @@ impl Remapper {
                         // The segment's output runs to the end of the row, so kernels may write a few
                         // bytes past the segment (rewritten by the next segment).
                         let o = &mut band[i * out_stride + c0 * obpp..i * out_stride + ow * obpp];
-                        match k {
-                            Src::Packed {
-                                data,
-                                stride,
-                                channels,
-                            } => match channels {
-                                1 => kernels::row_packed::<1>(entries, data, stride, o, &border),
-                                3 => packed_row::<3>(simd, entries, data, stride, o, &border),
-                                _ => packed_row::<4>(simd, entries, data, stride, o, &border),
-                            },
-                            #[cfg(target_arch = "x86_64")]
-                            Src::Nv12 {
-                                y,
-                                ys,
-                                uv,
-                                uvs,
-                                cw,
-                                ch,
-                            } if simd => {
-                                let s = crate::simd::Nv12 {
-                                    y,
-                                    ys,
-                                    uv,
-                                    uvs,
-                                    cw,
-                                    ch,
-                                };
-                                crate::simd::row_nv12_avx2(entries, &s, &coeffs, o, &border);
-                            }
-                            _ => kernels::row_yuv(entries, &k, &coeffs, o, &border),
-                        }
+                        row_dispatch(&k, simd, &coeffs, entries, o, &border);
                     }
                 }
             }
@@ -195,7 +165,7 @@ impl Remapper {
         src: &SrcImage<'_>,
         gain: &[f32],
     ) -> Result<(), RemapError> {
-        let k = validate_src(lut, src)?;
+        let k = validate_src(lut.src_width, lut.src_height, src)?;
         let (ow, oh) = (lut.out_width, lut.out_height);
         let ch = src.format.output_channels();
         if acc.width != ow || acc.height != oh || acc.channels != ch {
@@ -289,13 +259,61 @@ fn packed_row<const C: usize>(
     kernels::row_packed::<C>(entries, src, stride, out, border);
 }
 
-fn validate_src<'a>(lut: &Lut, src: &SrcImage<'a>) -> Result<Src<'a>, RemapError> {
-    if src.width != lut.src_width || src.height != lut.src_height {
+/// One output row (or a segment of one: `o` may extend past it, to the end of the row) of
+/// `entries` from source `k`.
+#[inline]
+pub(crate) fn row_dispatch(
+    k: &Src<'_>,
+    simd: bool,
+    coeffs: &Coeffs,
+    entries: &[crate::lut::Entry],
+    o: &mut [u8],
+    border: &[u8; 4],
+) {
+    match *k {
+        Src::Packed {
+            data,
+            stride,
+            channels,
+        } => match channels {
+            1 => kernels::row_packed::<1>(entries, data, stride, o, border),
+            3 => packed_row::<3>(simd, entries, data, stride, o, border),
+            _ => packed_row::<4>(simd, entries, data, stride, o, border),
+        },
+        #[cfg(target_arch = "x86_64")]
+        Src::Nv12 {
+            y,
+            ys,
+            uv,
+            uvs,
+            cw,
+            ch,
+        } if simd => {
+            let s = crate::simd::Nv12 {
+                y,
+                ys,
+                uv,
+                uvs,
+                cw,
+                ch,
+            };
+            crate::simd::row_nv12_avx2(entries, &s, coeffs, o, border);
+        }
+        _ => kernels::row_yuv(entries, k, coeffs, o, border),
+    }
+}
+
+pub(crate) fn validate_src<'a>(
+    src_width: usize,
+    src_height: usize,
+    src: &SrcImage<'a>,
+) -> Result<Src<'a>, RemapError> {
+    if src.width != src_width || src.height != src_height {
         return Err(RemapError::SourceSize {
             got_w: src.width,
             got_h: src.height,
-            lut_w: lut.src_width,
-            lut_h: lut.src_height,
+            lut_w: src_width,
+            lut_h: src_height,
         });
     }
     let [p0, p1] = src.planes;
@@ -350,7 +368,7 @@ type BandFn<'f, T> = dyn Fn(Range<usize>, &mut [T]) + Sync + 'f;
 
 /// Splits `out` (`rows` rows of `stride` elements, the last possibly shorter) into contiguous
 /// bands and runs `f(rows, band)` on each, in parallel when a pool is given. No allocation.
-fn run_bands<T: Send>(
+pub(crate) fn run_bands<T: Send>(
     pool: Option<&Pool>,
     threads: usize,
     rows: usize,

@@ -29,7 +29,7 @@ fn fisheye(c: &mut Criterion) {
         height: FISHEYE_H,
         fov_deg: 195.0,
     };
-    let renderer = DualFisheyeRenderer::new(params, scene.texture_size()).expect("renderer");
+    let renderer = DualFisheyeRenderer::new(params, &scene).expect("renderer");
     let mut frame = vec![0u8; renderer.frame_len()];
     let mut g = c.benchmark_group("fisheye");
     g.throughput(Throughput::Bytes(frame.len() as u64));

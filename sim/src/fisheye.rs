@@ -27,14 +27,17 @@
 //! - back lens: camera `z -> -x`, camera `x -> +y`, camera `y -> -z`,
 //!   `R = [[0, 0, -1], [1, 0, 0], [0, -1, 0]]` (the front lens turned by pi about `z`).
 //!
-//! Colours are sampled with the nearest texel of the direction (see
-//! [`crate::scene::lon_lat_to_texel`]), so a rendered pixel equals the truth texture exactly.
+//! Each pixel is the scene's colour at the pixel's exact direction
+//! ([`PanoramaScene::color_at_direction`]), a point sample of the band-limited scene; the
+//! texture is the same function at the texel centres, so resampling the fisheye at the
+//! texture's directions (bilinear at about one pixel per texel) reproduces the texture to
+//! within interpolation error, with no aliasing.
 //!
 //! ```
 //! use panoptes_sim::{DualFisheyeParams, DualFisheyeRenderer, PanoramaScene};
 //! let scene = PanoramaScene::new(7, 512, 256)?;
 //! let r = DualFisheyeRenderer::new(DualFisheyeParams { width: 256, height: 128, fov_deg: 195.0 },
-//!     scene.texture_size())?;
+//!     &scene)?;
 //! let front = r.lens(0);
 //! assert_eq!((front.cx, front.x_offset), (63.5, 0));
 //! let d = front.pixel_to_world(front.cx, front.cy).unwrap();
@@ -47,7 +50,9 @@
 use core::ops::Range;
 
 use crate::SimError;
-use crate::scene::{PanoramaScene, direction_to_lon_lat, lon_lat_to_texel};
+use crate::scene::PanoramaScene;
+#[cfg(test)]
+use crate::scene::{direction_to_lon_lat, lon_lat_to_texel};
 
 /// Parameters of a [`DualFisheyeRenderer`].
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -159,28 +164,29 @@ const R_FRONT: [[f64; 3]; 3] = [[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0
 /// Back lens: camera z -> world -x, camera x -> world +y, camera y -> world -z.
 const R_BACK: [[f64; 3]; 3] = [[0.0, 0.0, -1.0], [1.0, 0.0, 0.0], [0.0, -1.0, 0.0]];
 
-/// Renders a [`PanoramaScene`] as a dual-fisheye frame through a lookup table built once.
+/// Renders a [`PanoramaScene`] as a dual-fisheye frame.
+///
+/// Built once for one scene: the static background is evaluated at every pixel's exact
+/// direction ([`PanoramaScene::background_at_direction`]), so each pixel is a point sample of
+/// the band-limited scene (no texture lookup, no interpolation error). Per frame the background
+/// frame is copied and the moving objects are composited only inside their footprints (a
+/// bounding box per object and lens).
 #[derive(Debug, Clone)]
 pub struct DualFisheyeRenderer {
     params: DualFisheyeParams,
     tex_size: (u32, u32),
+    seed: u64,
     lenses: [LensGeometry; 2],
-    /// Per row: lens-local columns `x0..x1` inside the image circle (same for both lenses).
-    spans: Vec<(u32, u32)>,
-    /// Per row: index of the row's first entry in `lut`.
-    row_start: Vec<usize>,
-    /// Texture byte offsets of the in-circle pixels, row by row, lens 0 then lens 1.
-    lut: Vec<u32>,
+    /// The background frame (`frame_len()` bytes).
+    background: Vec<u8>,
 }
 
 impl DualFisheyeRenderer {
-    /// Validates `params` and builds the lookup table for a scene texture of `scene_tex_size`
-    /// (`(width, height)`, as [`PanoramaScene::texture_size`] returns).
+    /// Validates `params` and renders the static background of `scene` (the expensive part).
     ///
     /// # Errors
-    /// [`SimError::InvalidFisheyeSize`], [`SimError::InvalidFov`], or
-    /// [`SimError::InvalidTextureSize`] for a texture that no [`PanoramaScene`] can have.
-    pub fn new(params: DualFisheyeParams, scene_tex_size: (u32, u32)) -> Result<Self, SimError> {
+    /// [`SimError::InvalidFisheyeSize`] or [`SimError::InvalidFov`].
+    pub fn new(params: DualFisheyeParams, scene: &PanoramaScene) -> Result<Self, SimError> {
         let DualFisheyeParams {
             width,
             height,
@@ -191,13 +197,6 @@ impl DualFisheyeRenderer {
         }
         if !fov_deg.is_finite() || !(90.0..=250.0).contains(&fov_deg) {
             return Err(SimError::InvalidFov { fov_deg });
-        }
-        let (tw, th) = scene_tex_size;
-        if !(8..=32768).contains(&tw) || !tw.is_multiple_of(2) || th != tw / 2 {
-            return Err(SimError::InvalidTextureSize {
-                width: tw,
-                height: th,
-            });
         }
         let half = f64::from(height) / 2.0;
         let f = half / (fov_deg.to_radians() / 2.0);
@@ -214,42 +213,23 @@ impl DualFisheyeRenderer {
             rotation_world_from_lens,
         };
         let lenses = [lens(0, R_FRONT), lens(height, R_BACK)];
-
-        let mut spans = Vec::with_capacity(height as usize);
-        let mut row_start = Vec::with_capacity(height as usize + 1);
-        let mut lut = Vec::new();
-        for v in 0..height {
-            let vf = f64::from(v);
-            let inside: Vec<u32> = (0..height)
-                .filter(|&u| lenses[0].inside_circle(f64::from(u), vf))
-                .collect();
-            let span = match (inside.first(), inside.last()) {
-                (Some(&a), Some(&b)) => (a, b + 1),
-                _ => (0, 0),
-            };
-            spans.push(span);
-            row_start.push(lut.len());
-            for l in &lenses {
-                for u in span.0..span.1 {
-                    let d = l
-                        .pixel_to_world(f64::from(u), vf)
-                        .unwrap_or([1.0, 0.0, 0.0]);
-                    let (lon, lat) = direction_to_lon_lat(d);
-                    let (col, row) = lon_lat_to_texel(lon, lat, tw, th);
-                    // At most 32768 * 16384 * 3 < 2^32 bytes: fits (saturate defensively).
-                    let off = (u64::from(row) * u64::from(tw) + u64::from(col)) * 3;
-                    lut.push(u32::try_from(off).unwrap_or(u32::MAX));
+        let stride = width as usize * 3;
+        let mut background = vec![0u8; stride * height as usize];
+        for (v, row) in background.chunks_exact_mut(stride).enumerate() {
+            for (x, px) in row.chunks_exact_mut(3).enumerate() {
+                let l = &lenses[usize::from(x >= height as usize)];
+                let u = (x - l.x_offset as usize) as f64;
+                if let Some(d) = l.pixel_to_world(u, v as f64) {
+                    px.copy_from_slice(&scene.background_at_direction(d));
                 }
             }
         }
-        row_start.push(lut.len());
         Ok(Self {
             params,
-            tex_size: scene_tex_size,
+            tex_size: scene.texture_size(),
+            seed: scene.seed(),
             lenses,
-            spans,
-            row_start,
-            lut,
+            background,
         })
     }
 
@@ -277,14 +257,36 @@ impl DualFisheyeRenderer {
         self.lenses[i.min(1)]
     }
 
-    /// Renders the whole frame into `out` (`frame_len()` bytes), writing every byte and reading
-    /// none. Allocates nothing.
+    /// Renders the whole frame at the scene's current time ([`PanoramaScene::t_us`]) into
+    /// `out` (`frame_len()` bytes), writing every byte and reading none. Allocates nothing.
     ///
     /// # Errors
-    /// [`SimError::OutputSizeMismatch`] or [`SimError::TextureSizeMismatch`]; `out` is left
-    /// untouched then.
+    /// [`SimError::OutputSizeMismatch`] or [`SimError::TextureSizeMismatch`] (another scene
+    /// than the renderer was built for); `out` is left untouched then.
     pub fn render(&self, scene: &PanoramaScene, out: &mut [u8]) -> Result<(), SimError> {
         self.render_rows(scene, 0..self.params.height, out)
+    }
+
+    /// Renders the whole frame at time `t_us` (whatever the scene's texture time: the renderer
+    /// needs no texture, so a caller that only renders need not [`PanoramaScene::update`]).
+    ///
+    /// # Errors
+    /// As [`Self::render`].
+    pub fn render_at(
+        &self,
+        scene: &PanoramaScene,
+        t_us: i64,
+        out: &mut [u8],
+    ) -> Result<(), SimError> {
+        if out.len() != self.frame_len() {
+            return Err(SimError::OutputSizeMismatch {
+                expected: self.frame_len(),
+                actual: out.len(),
+            });
+        }
+        self.check_scene(scene)?;
+        self.paint(scene, t_us, 0..self.params.height, None, out);
+        Ok(())
     }
 
     /// Renders frame rows `rows` into `out`, which holds exactly those rows
@@ -315,7 +317,45 @@ impl DualFisheyeRenderer {
                 actual: out.len(),
             });
         }
-        if scene.texture_size() != self.tex_size {
+        self.check_scene(scene)?;
+        self.paint(scene, scene.t_us(), rows, None, out);
+        Ok(())
+    }
+
+    /// Renders lens `lens` (0 front, 1 back) alone at time `t_us` (as [`Self::render_at`]) into
+    /// `out`, a square `height x height` RGB8 image (`height * height * 3` bytes, stride `3 * height`): one camera of a pair.
+    ///
+    /// # Errors
+    /// As [`Self::render`], and [`SimError::InvalidRowRange`] for a lens index above 1.
+    pub fn render_lens(
+        &self,
+        scene: &PanoramaScene,
+        t_us: i64,
+        lens: usize,
+        out: &mut [u8],
+    ) -> Result<(), SimError> {
+        let h = self.params.height;
+        if lens > 1 {
+            return Err(SimError::InvalidRowRange {
+                start: lens as u32,
+                end: lens as u32,
+                height: 2,
+            });
+        }
+        let expected = h as usize * h as usize * 3;
+        if out.len() != expected {
+            return Err(SimError::OutputSizeMismatch {
+                expected,
+                actual: out.len(),
+            });
+        }
+        self.check_scene(scene)?;
+        self.paint(scene, t_us, 0..h, Some(lens), out);
+        Ok(())
+    }
+
+    fn check_scene(&self, scene: &PanoramaScene) -> Result<(), SimError> {
+        if scene.texture_size() != self.tex_size || scene.seed() != self.seed {
             return Err(SimError::TextureSizeMismatch {
                 expected_width: self.tex_size.0,
                 expected_height: self.tex_size.1,
@@ -323,64 +363,112 @@ impl DualFisheyeRenderer {
                 actual_height: scene.texture_size().1,
             });
         }
-        let tex = scene.texture();
-        let lens_bytes = h as usize * 3;
-        for (row_out, v) in out.chunks_exact_mut(stride).zip(rows) {
-            let (x0, x1) = self.spans[v as usize];
-            let (x0, x1) = (x0 as usize * 3, x1 as usize * 3);
-            let n = (x1 - x0) / 3;
-            let lut = &self.lut[self.row_start[v as usize]..self.row_start[v as usize + 1]];
-            let (lut0, lut1) = lut.split_at(n);
-            for (lens_out, lut) in row_out.chunks_exact_mut(lens_bytes).zip([lut0, lut1]) {
-                lens_out[..x0].fill(0);
-                lens_out[x1..].fill(0);
-                gather(&mut lens_out[x0..x1], lut, tex);
-            }
-        }
         Ok(())
     }
+
+    /// Background rows `rows`, then the objects; `only`: one lens into a square image.
+    fn paint(
+        &self,
+        scene: &PanoramaScene,
+        t_us: i64,
+        rows: Range<u32>,
+        only: Option<usize>,
+        out: &mut [u8],
+    ) {
+        let full = self.stride();
+        let h = self.params.height as usize;
+        let (stride, x0) = match only {
+            None => (full, 0),
+            Some(l) => (h * 3, self.lenses[l].x_offset as usize * 3),
+        };
+        for (k, row) in out.chunks_exact_mut(stride).enumerate() {
+            let b = (rows.start as usize + k) * full + x0;
+            row.copy_from_slice(&self.background[b..b + stride]);
+        }
+        let places = scene.placements(t_us);
+        let n = scene.objects().len().min(crate::scene::MAX_OBJECTS);
+        for p in &places[..n] {
+            let reach_rad = p.reach_deg(scene.soft_deg()).to_radians();
+            for (li, l) in self.lenses.iter().enumerate() {
+                if only.is_some_and(|o| o != li) {
+                    continue;
+                }
+                let Some((u0, u1, v0, v1)) = footprint(l, p.dir, reach_rad) else {
+                    continue;
+                };
+                let (v0, v1) = (v0.max(rows.start), v1.min(rows.end));
+                let shift = if only.is_some() { 0 } else { l.x_offset };
+                for v in v0..v1 {
+                    let row = (v - rows.start) as usize * stride;
+                    let bg_row = v as usize * full;
+                    for u in u0..u1 {
+                        let Some(d) = l.pixel_to_world(f64::from(u), f64::from(v)) else {
+                            continue;
+                        };
+                        let b = bg_row + (l.x_offset + u) as usize * 3;
+                        let bg = &self.background[b..b + 3];
+                        let c = scene.composite(&places[..n], d, [bg[0], bg[1], bg[2]]);
+                        let i = row + (shift + u) as usize * 3;
+                        out[i..i + 3].copy_from_slice(&c);
+                    }
+                }
+            }
+        }
+    }
 }
 
-/// `out[3k..3k+3] = tex[lut[k]..lut[k]+3]`, four pixels at a time: four 4-byte loads packed
-/// into three 4-byte stores (fewer instructions per pixel keeps more texture loads in flight).
-#[inline(always)]
-fn gather(out: &mut [u8], lut: &[u32], tex: &[u8]) {
-    let mut out_quads = out.chunks_exact_mut(12);
-    let mut lut_quads = lut.chunks_exact(4);
-    for (o, l) in (&mut out_quads).zip(&mut lut_quads) {
-        let p = [
-            load4(tex, l[0]),
-            load4(tex, l[1]),
-            load4(tex, l[2]),
-            load4(tex, l[3]),
-        ];
-        let w0 = (p[0] & 0x00FF_FFFF) | (p[1] << 24);
-        let w1 = ((p[1] >> 8) & 0xFFFF) | (p[2] << 16);
-        let w2 = ((p[2] >> 16) & 0xFF) | (p[3] << 8);
-        o[0..4].copy_from_slice(&w0.to_le_bytes());
-        o[4..8].copy_from_slice(&w1.to_le_bytes());
-        o[8..12].copy_from_slice(&w2.to_le_bytes());
+/// The lens-local pixel box `(u0, u1, v0, v1)` (half-open, clipped to the lens square) that
+/// holds every pixel within `reach_rad` of world direction `dir`, `None` when the lens cannot
+/// see any of it.
+fn footprint(l: &LensGeometry, dir: [f64; 3], reach_rad: f64) -> Option<(u32, u32, u32, u32)> {
+    use core::f64::consts::{FRAC_PI_2, PI};
+    let r = &l.rotation_world_from_lens;
+    let ray: [f64; 3] =
+        core::array::from_fn(|c| r[0][c] * dir[0] + r[1][c] * dir[1] + r[2][c] * dir[2]);
+    let theta_c = ray[2].clamp(-1.0, 1.0).acos();
+    let half_fov = l.fov_deg.to_radians() / 2.0;
+    if theta_c - reach_rad > half_fov {
+        return None;
     }
-    for (px, &o) in out_quads
-        .into_remainder()
-        .chunks_exact_mut(3)
-        .zip(lut_quads.remainder())
-    {
-        px.copy_from_slice(&load4(tex, o).to_le_bytes()[..3]);
+    let r_min = (theta_c - reach_rad).max(0.0) * l.fx;
+    let r_max = (theta_c + reach_rad).min(half_fov) * l.fx;
+    let (mut x0, mut x1, mut y0, mut y1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
+    let mut add = |rad: f64, phi: f64| {
+        let (x, y) = (l.cx + rad * phi.cos(), l.cy + rad * phi.sin());
+        x0 = x0.min(x);
+        x1 = x1.max(x);
+        y0 = y0.min(y);
+        y1 = y1.max(y);
+    };
+    let full =
+        theta_c <= reach_rad || theta_c + reach_rad >= PI || reach_rad.sin() >= theta_c.sin();
+    if full {
+        add(r_max, 0.0);
+        add(r_max, PI);
+        add(r_max, FRAC_PI_2);
+        add(r_max, -FRAC_PI_2);
+    } else {
+        let phi_c = ray[1].atan2(ray[0]);
+        let dphi = (reach_rad.sin() / theta_c.sin()).asin();
+        const STEPS: u32 = 32;
+        for k in 0..=STEPS {
+            let phi = phi_c - dphi + 2.0 * dphi * f64::from(k) / f64::from(STEPS);
+            add(r_min, phi);
+            add(r_max, phi);
+        }
+        // The arcs' extremes along the axes.
+        for axis in [0.0, FRAC_PI_2, PI, -FRAC_PI_2, -PI] {
+            let off = (axis - phi_c + PI).rem_euclid(2.0 * PI) - PI;
+            if off.abs() <= dphi {
+                add(r_max, axis);
+            }
+        }
     }
-}
-
-/// The 3 bytes of texture at byte offset `o` in the low 24 bits (black when out of range).
-#[inline]
-fn load4(tex: &[u8], o: u32) -> u32 {
-    let o = o as usize;
-    match tex.get(o..o + 4) {
-        Some(b) => u32::from_le_bytes([b[0], b[1], b[2], b[3]]),
-        None => match tex.get(o..o + 3) {
-            Some(b) => u32::from_le_bytes([b[0], b[1], b[2], 0]),
-            None => 0,
-        },
-    }
+    let n = f64::from(l.height);
+    let clip = |a: f64| a.clamp(0.0, n) as u32;
+    let (u0, u1) = (clip((x0 - 2.0).floor()), clip((x1 + 3.0).ceil()));
+    let (v0, v1) = (clip((y0 - 2.0).floor()), clip((y1 + 3.0).ceil()));
+    (u0 < u1 && v0 < v1).then_some((u0, u1, v0, v1))
 }
 
 #[cfg(test)]
@@ -395,7 +483,7 @@ mod tests {
             height: h,
             fov_deg,
         };
-        let r = DualFisheyeRenderer::new(params, scene.texture_size()).unwrap();
+        let r = DualFisheyeRenderer::new(params, &scene).unwrap();
         let mut frame = vec![0xAB; r.frame_len()];
         r.render(&scene, &mut frame).unwrap();
         (scene, r, frame)
@@ -408,26 +496,29 @@ mod tests {
 
     #[test]
     fn validates_params() {
-        let t = (1024, 512);
+        let scene = PanoramaScene::new(0, 1024, 512).unwrap();
         let p = |width, height, fov_deg| DualFisheyeParams {
             width,
             height,
             fov_deg,
         };
-        assert!(DualFisheyeRenderer::new(p(100, 51, 195.0), t).is_err());
-        assert!(DualFisheyeRenderer::new(p(100, 60, 195.0), t).is_err());
-        assert!(DualFisheyeRenderer::new(p(100, 50, 89.0), t).is_err());
-        assert!(DualFisheyeRenderer::new(p(100, 50, 251.0), t).is_err());
-        assert!(DualFisheyeRenderer::new(p(100, 50, f64::NAN), t).is_err());
-        assert!(DualFisheyeRenderer::new(p(100, 50, 195.0), (100, 49)).is_err());
-        assert!(DualFisheyeRenderer::new(p(100, 50, 250.0), t).is_ok());
-        let r = DualFisheyeRenderer::new(p(100, 50, 195.0), t).unwrap();
-        let scene = PanoramaScene::new(0, 512, 256).unwrap();
+        assert!(DualFisheyeRenderer::new(p(100, 51, 195.0), &scene).is_err());
+        assert!(DualFisheyeRenderer::new(p(100, 60, 195.0), &scene).is_err());
+        assert!(DualFisheyeRenderer::new(p(100, 50, 89.0), &scene).is_err());
+        assert!(DualFisheyeRenderer::new(p(100, 50, 251.0), &scene).is_err());
+        assert!(DualFisheyeRenderer::new(p(100, 50, f64::NAN), &scene).is_err());
+        assert!(DualFisheyeRenderer::new(p(100, 50, 250.0), &scene).is_ok());
+        let r = DualFisheyeRenderer::new(p(100, 50, 195.0), &scene).unwrap();
         let mut out = vec![0; r.frame_len()];
-        assert!(matches!(
-            r.render(&scene, &mut out),
-            Err(SimError::TextureSizeMismatch { .. })
-        ));
+        for other in [
+            PanoramaScene::new(0, 512, 256).unwrap(),
+            PanoramaScene::new(1, 1024, 512).unwrap(),
+        ] {
+            assert!(matches!(
+                r.render(&other, &mut out),
+                Err(SimError::TextureSizeMismatch { .. })
+            ));
+        }
         assert!(matches!(
             r.render(&scene, &mut out[1..]),
             Err(SimError::OutputSizeMismatch { .. })
@@ -459,37 +550,94 @@ mod tests {
     }
 
     #[test]
-    fn geometry_matches_truth_texture() {
+    fn pixels_are_the_scene_at_their_direction() {
         let (h, fov) = (256, 195.0);
-        let (scene, _, frame) = setup(h, fov);
-        let (tw, th) = scene.texture_size();
-        let truth = scene.truth_texture_at(0);
-        let mut checked = 0;
-        for y in (0..h).step_by(3) {
-            for x in (0..2 * h).step_by(5) {
-                let got = px(&frame, 2 * h, x, y);
-                let Some(d) = analytic_direction(h, fov, x, y) else {
-                    assert_eq!(got, [0, 0, 0], "outside the circle at ({x}, {y})");
+        let mut scene = PanoramaScene::new(11, 1024, 512).unwrap();
+        let params = DualFisheyeParams {
+            width: 2 * h,
+            height: h,
+            fov_deg: fov,
+        };
+        let r = DualFisheyeRenderer::new(params, &scene).unwrap();
+        let mut frame = vec![0xAB; r.frame_len()];
+        for t_us in [0, 1_234_567] {
+            scene.update(t_us);
+            r.render(&scene, &mut frame).unwrap();
+            let mut checked = 0;
+            for y in 0..h {
+                for x in 0..2 * h {
+                    let got = px(&frame, 2 * h, x, y);
+                    let Some(d) = analytic_direction(h, fov, x, y) else {
+                        assert_eq!(got, [0, 0, 0], "outside the circle at ({x}, {y})");
+                        continue;
+                    };
+                    assert_eq!(got, scene.color_at_direction(t_us, d), "pixel ({x}, {y})");
+                    checked += 1;
+                }
+            }
+            assert!(checked > 90_000);
+        }
+    }
+
+    /// Bilinear at a fractional position of an RGB8 image (edge-clamped), as f64.
+    fn bilinear(img: &[u8], w: usize, h: usize, x: f64, y: f64, c: usize) -> f64 {
+        let (x, y) = (x.clamp(0.0, (w - 1) as f64), y.clamp(0.0, (h - 1) as f64));
+        let (x0, y0) = (
+            (x.floor() as usize).min(w - 2),
+            (y.floor() as usize).min(h - 2),
+        );
+        let (fx, fy) = (x - x0 as f64, y - y0 as f64);
+        let at = |xx: usize, yy: usize| f64::from(img[(yy * w + xx) * 3 + c]);
+        let top = at(x0, y0) * (1.0 - fx) + at(x0 + 1, y0) * fx;
+        let bot = at(x0, y0 + 1) * (1.0 - fx) + at(x0 + 1, y0 + 1) * fx;
+        top * (1.0 - fy) + bot * fy
+    }
+
+    /// The goal of the band-limited scene: resampling the rendered fisheye bilinearly at every
+    /// texel's direction (about one pixel per texel, as the stitcher does) reproduces the truth
+    /// texture, here to better than 35 dB, even where the moving objects are.
+    #[test]
+    fn bilinear_resampling_of_the_fisheye_reproduces_the_texture() {
+        let h = 554u32;
+        let mut scene = PanoramaScene::new(5, 1024, 512).unwrap();
+        scene.update(750_000);
+        let params = DualFisheyeParams {
+            width: 2 * h,
+            height: h,
+            fov_deg: 195.0,
+        };
+        let r = DualFisheyeRenderer::new(params, &scene).unwrap();
+        let mut frame = vec![0; r.frame_len()];
+        r.render(&scene, &mut frame).unwrap();
+        let truth = scene.truth_texture_at(750_000);
+        let (mut se, mut n) = (0.0f64, 0u64);
+        for row in 0..512 {
+            for col in 0..1024 {
+                let (lon, lat) = crate::scene::texel_center_lon_lat(col, row, 1024, 512);
+                let d = crate::scene::lon_lat_to_direction(lon, lat);
+                // The lens that sees it furthest from its edge: 2 pixels clear of the circle.
+                let l = if d[0] >= 0.0 { r.lens(0) } else { r.lens(1) };
+                let Some((u, v)) = l.world_to_pixel(d) else {
                     continue;
                 };
-                let lon = (-d[1]).atan2(d[0]);
-                let lat = d[2].clamp(-1.0, 1.0).asin();
-                let uu = (lon + core::f64::consts::PI) / core::f64::consts::TAU * f64::from(tw);
-                let vv =
-                    (core::f64::consts::FRAC_PI_2 - lat) / core::f64::consts::PI * f64::from(th);
-                // Skip directions within rounding distance of a texel boundary.
-                let near = |a: f64| (a - a.round()).abs() < 1e-6;
-                if near(uu) || near(vv) {
+                let (du, dv) = (u - l.cx, v - l.cy);
+                if (du * du + dv * dv).sqrt() > l.circle_radius_px() - 2.0 {
                     continue;
                 }
-                let col = (uu.floor() as i64).rem_euclid(i64::from(tw)) as usize;
-                let row = (vv.floor() as i64).clamp(0, i64::from(th) - 1) as usize;
-                let i = (row * tw as usize + col) * 3;
-                assert_eq!(got, truth[i..i + 3], "pixel ({x}, {y})");
-                checked += 1;
+                let x = u + f64::from(l.x_offset);
+                let i = (row as usize * 1024 + col as usize) * 3;
+                for c in 0..3 {
+                    let got = bilinear(&frame, 2 * h as usize, h as usize, x, v, c);
+                    let e = got - f64::from(truth[i + c]);
+                    se += e * e;
+                    n += 1;
+                }
             }
         }
-        assert!(checked > 5000);
+        let psnr = 10.0 * (255.0f64 * 255.0 / (se / n as f64)).log10();
+        assert!(n > 1024 * 512 * 3 * 9 / 10, "{n}");
+        assert!(psnr >= 35.0, "PSNR {psnr:.2} dB");
+        eprintln!("bilinear resampling of the fisheye: {psnr:.2} dB");
     }
 
     #[test]
@@ -516,9 +664,19 @@ mod tests {
         // A pixel right of the back lens' centre sees +y (the back lens looks along -x).
         let d = back.pixel_to_world(200.0, back.cy).unwrap();
         assert!(d[1] > 0.0 && d[0] < 0.0);
+        // Pixel (128, 128) holds the scene's colour along its direction, which is close to the
+        // texel there (the scene is smooth).
+        let d = front.pixel_to_world(128.0, 128.0).unwrap();
+        assert_eq!(px(&frame, 2 * h, 128, 128), scene.color_at_direction(0, d));
+        let (lon, lat) = direction_to_lon_lat(d);
         let (c, rr) = lon_lat_to_texel(lon, lat, tw, th);
         let i = (rr as usize * tw as usize + c as usize) * 3;
-        assert_eq!(px(&frame, 2 * h, 128, 128), scene.texture()[i..i + 3]);
+        let texel = &scene.texture()[i..i + 3];
+        let near = px(&frame, 2 * h, 128, 128)
+            .iter()
+            .zip(texel)
+            .all(|(a, b)| a.abs_diff(*b) <= 100);
+        assert!(near, "{texel:?}");
         // Top of the front lens circle sees up, at theta = fov/2 > 90 degrees: behind the zenith.
         let d = front.pixel_to_world(front.cx, 0.0).unwrap();
         assert!(d[2] > 0.99 && d[0] < 0.0);
@@ -544,6 +702,30 @@ mod tests {
         r.render_rows(&scene, 20..30, &mut band).unwrap();
         assert_eq!(band, frame[20 * stride..30 * stride]);
         assert!(r.render_rows(&scene, 60..65, &mut band).is_err());
+    }
+
+    #[test]
+    fn render_lens_is_one_half_of_the_frame() {
+        let (mut scene, r, _) = setup(64, 200.0);
+        scene.update(2_500_000);
+        let mut frame = vec![0u8; r.frame_len()];
+        r.render(&scene, &mut frame).unwrap();
+        for lens in 0..2 {
+            let mut one = vec![0xAB; 64 * 64 * 3];
+            r.render_lens(&scene, 2_500_000, lens, &mut one).unwrap();
+            for (y, row) in one.chunks_exact(64 * 3).enumerate() {
+                let f = y * r.stride() + lens * 64 * 3;
+                assert_eq!(row, &frame[f..f + 64 * 3], "lens {lens} row {y}");
+            }
+        }
+        let mut one = vec![0u8; 64 * 64 * 3];
+        assert!(r.render_lens(&scene, 0, 2, &mut one).is_err());
+        assert!(r.render_lens(&scene, 0, 0, &mut one[1..]).is_err());
+        // render_at needs no texture update.
+        let mut at = vec![0u8; r.frame_len()];
+        let fresh = PanoramaScene::new(11, 1024, 512).unwrap();
+        r.render_at(&fresh, 2_500_000, &mut at).unwrap();
+        assert_eq!(at, frame);
     }
 
     #[test]

@@ -21,7 +21,7 @@ use panoptes_sim::{DualFisheyeParams, DualFisheyeRenderer, EventSim, EventSimPar
 // A small panorama seen by a small dual fisheye.
 let mut scene = PanoramaScene::new(42, 256, 128)?;
 let params = DualFisheyeParams { width: 128, height: 64, fov_deg: 195.0 };
-let renderer = DualFisheyeRenderer::new(params, scene.texture_size())?;
+let renderer = DualFisheyeRenderer::new(params, &scene)?;
 let mut frame = vec![0u8; renderer.frame_len()];
 scene.update(33_333);
 renderer.render(&scene, &mut frame)?;

@@ -20,12 +20,19 @@
 //! `i = floor((lon + pi) / 2pi * W) mod W`, `j = clamp(floor((pi/2 - lat) / pi * H), 0, H-1)`
 //! ([`lon_lat_to_texel`]). One degree is `W / 360` texels along both axes.
 //!
-//! **Content** (deterministic from the seed): smooth colour gradients; grid lines every 10
-//! degrees of longitude and latitude (the meridian at longitude 0 is red, +-90 blue, 180 magenta,
-//! the other meridians white; the equator green, the other parallels near-black), about
-//! `1.5 * W / 4096` texels either side of the exact line; a few black-and-white checker patches
-//! on top; and a few moving [`MovingObject`]s (discs and squares in texture space) on top of
-//! everything.
+//! **Content** (deterministic from the seed), defined as a function of the direction and
+//! *band-limited*: every edge is a smooth ramp ([`soft_step`]) of [`SOFT_TEXELS`] texels either
+//! side, measured on the sphere, so that any sampling at about one sample per texel or finer
+//! (the texture itself, the fisheye renderer, a bilinear resampling of either) is a proper
+//! sampling without aliasing. Smooth colour gradients; grid lines every 10 degrees of longitude
+//! and latitude (the meridian at longitude 0 is red, +-90 blue, 180 magenta, the other
+//! meridians white; the equator green, the other parallels near-black), `0.13` degrees (at
+//! least half a texel) either side of the exact line before softening; a few black-and-white
+//! checker patches on top; uniform grey polar caps above [`POLAR_CAP_DEG`] (where meridians
+//! converge); and a few moving [`MovingObject`]s (discs and squares, measured on the sphere)
+//! composited on top of everything by their coverage. A texel holds the colour at its centre
+//! ([`PanoramaScene::color_at_direction`]): the background quantised to 8 bits, then the
+//! objects composited on it.
 //!
 //! ```
 //! use panoptes_sim::PanoramaScene;
@@ -78,9 +85,10 @@ pub fn lon_lat_to_direction(lon_rad: f64, lat_rad: f64) -> [f64; 3] {
 /// Shape of a [`MovingObject`], measured in texture space.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Shape {
-    /// Texels whose centre lies within `radius` of the object's centre.
+    /// Directions within `radius` of the object's centre (a longitude difference counts
+    /// `cos(latitude)` times), edges softened by [`SOFT_TEXELS`].
     Disc,
-    /// Texels whose centre lies within `radius` of the centre along both axes.
+    /// Directions within `radius` of the centre along both axes (longitude as for `Disc`).
     Square,
 }
 
@@ -123,13 +131,60 @@ impl MovingObject {
     }
 }
 
-/// Where an object is in texel units at one time.
+/// Softness of every edge of the scene (lines, checkers, patch borders, objects, the polar
+/// caps), in texels of the texture at the equator: each edge is a C1 ramp ([`soft_step`]) over
+/// `2 * SOFT_TEXELS` texels, measured on the sphere (a longitude difference counts
+/// `cos(latitude)` times), so the scene is band-limited for any sampling at about one sample
+/// per texel or finer.
+pub const SOFT_TEXELS: f64 = 2.0;
+
+/// Latitude, degrees, at which the polar caps (uniform grey) are half opaque.
+pub const POLAR_CAP_DEG: f64 = 83.0;
+
+/// Colour of the polar caps.
+const CAP_COLOR: [f64; 3] = [128.0, 128.0, 128.0];
+
+/// Coverage of an edge at signed distance `d` (positive inside) with softness `s` (same unit):
+/// 0 below `-s`, 1 above `s`, `3t^2 - 2t^3` of `t = (d + s) / 2s` between (C1).
+#[must_use]
+pub fn soft_step(d: f64, s: f64) -> f64 {
+    let t = ((d + s) / (2.0 * s)).clamp(0.0, 1.0);
+    t * t * (3.0 - 2.0 * t)
+}
+
+/// `a` wrapped into `[-180, 180)` degrees.
+fn wrap_deg(a: f64) -> f64 {
+    (a + 180.0).rem_euclid(360.0) - 180.0
+}
+
+fn lerp(c: &mut [f64; 3], to: [f64; 3], a: f64) {
+    for (v, t) in c.iter_mut().zip(to) {
+        *v += a * (t - *v);
+    }
+}
+
+fn quantize(c: [f64; 3]) -> [u8; 3] {
+    c.map(|v| (v + 0.5).clamp(0.0, 255.0) as u8)
+}
+
+/// Where an object is at one time: centre in degrees, half-size in degrees.
 #[derive(Debug, Clone, Copy)]
-struct Placement {
-    /// Centre, continuous texture coordinates (texel centres at half-integers).
-    u: f64,
-    v: f64,
-    r: f64,
+pub(crate) struct Placement {
+    lon_deg: f64,
+    lat_deg: f64,
+    r_deg: f64,
+    /// Unit direction of the centre.
+    pub(crate) dir: [f64; 3],
+    /// Cosine of [`Placement::reach_deg`] (nothing covered at a larger angle).
+    cos_reach: f64,
+}
+
+impl Placement {
+    /// Angular radius (degrees) outside which the object covers nothing.
+    pub(crate) fn reach_deg(&self, soft_deg: f64) -> f64 {
+        // The square's corners are sqrt(2) r from the centre.
+        self.r_deg * core::f64::consts::SQRT_2 + soft_deg + 0.5
+    }
 }
 
 /// A texel rectangle; columns may wrap (`u0` may be negative or `u1 > W`).
@@ -141,11 +196,126 @@ struct Region {
     v1: u32,
 }
 
+/// The static background as a function of direction (band-limited, see [`SOFT_TEXELS`]).
+#[derive(Debug, Clone)]
+pub(crate) struct Background {
+    phase: [f64; 4],
+    patches: Vec<Patch>,
+    soft_deg: f64,
+    line_half_deg: f64,
+}
+
+#[derive(Debug, Clone)]
+struct Patch {
+    lon_deg: f64,
+    lat_deg: f64,
+    half_deg: f64,
+    cell_deg: f64,
+}
+
+/// Signed distance (degrees) of `x` to the nearest edge of a square wave of cell `cell`:
+/// positive in even cells, negative in odd ones.
+fn square_wave_distance(x: f64, cell: f64) -> f64 {
+    let m = x.rem_euclid(2.0 * cell);
+    if m < cell {
+        m.min(cell - m)
+    } else {
+        -((m - cell).min(2.0 * cell - m))
+    }
+}
+
+impl Background {
+    fn new(seed: u64, width: u32) -> Self {
+        let mut rng = SplitMix64::derived(seed, 1);
+        let phase: [f64; 4] = core::array::from_fn(|_| rng.uniform(0.0, TAU));
+        let n_patches = 4 + rng.below(3) as usize;
+        let patches: Vec<Patch> = (0..n_patches)
+            .map(|_| Patch {
+                lon_deg: rng.uniform(-170.0, 170.0),
+                lat_deg: rng.uniform(-50.0, 50.0),
+                half_deg: rng.uniform(5.0, 9.0),
+                cell_deg: rng.uniform(1.0, 2.0),
+            })
+            .collect();
+        let texel_deg = 360.0 / f64::from(width);
+        Self {
+            phase,
+            patches,
+            soft_deg: SOFT_TEXELS * texel_deg,
+            line_half_deg: (1.5f64 * 360.0 / 4096.0).max(0.5 * texel_deg),
+        }
+    }
+
+    /// Colour (0..255, unquantised) at `(lon, lat)` in radians.
+    fn color(&self, lon: f64, lat: f64) -> [f64; 3] {
+        let p = &self.phase;
+        let mut c = [
+            120.0 + 80.0 * (lon + p[0]).sin(),
+            120.0 + 80.0 * (2.0 * lat + p[1]).sin() + 30.0 * (3.0 * lon + p[2]).cos(),
+            120.0 + 80.0 * (lon - lat + p[3]).cos(),
+        ];
+        let (lon_deg, lat_deg) = (lon.to_degrees(), lat.to_degrees());
+        let (s, hw) = (self.soft_deg, self.line_half_deg);
+        let cos_lat = lat.cos().max(0.0);
+        // Parallels every 10 degrees (the two nearest), then meridians on top.
+        let k0 = (lat_deg / 10.0).floor();
+        for k in [k0, k0 + 1.0] {
+            let par = k * 10.0;
+            if par.abs() >= 90.0 {
+                continue;
+            }
+            let a = soft_step(hw - (lat_deg - par).abs(), s);
+            if a > 0.0 {
+                let col = if k == 0.0 {
+                    [0.0, 255.0, 0.0]
+                } else {
+                    [20.0, 20.0, 20.0]
+                };
+                lerp(&mut c, col, a);
+            }
+        }
+        let m0 = (lon_deg / 10.0).floor();
+        for k in [m0, m0 + 1.0] {
+            let mer = k * 10.0;
+            let a = soft_step(hw - ((lon_deg - mer) * cos_lat).abs(), s);
+            if a > 0.0 {
+                let col = match wrap_deg(mer).round() as i64 {
+                    0 => [255.0, 0.0, 0.0],
+                    90 | -90 => [0.0, 0.0, 255.0],
+                    -180 => [255.0, 0.0, 255.0],
+                    _ => [255.0, 255.0, 255.0],
+                };
+                lerp(&mut c, col, a);
+            }
+        }
+        for pt in &self.patches {
+            let dlon = wrap_deg(lon_deg - pt.lon_deg) * cos_lat;
+            let dlat = lat_deg - pt.lat_deg;
+            let a = soft_step(pt.half_deg - dlon.abs(), s) * soft_step(pt.half_deg - dlat.abs(), s);
+            if a > 0.0 {
+                let sx =
+                    2.0 * soft_step(square_wave_distance(dlon + pt.half_deg, pt.cell_deg), s) - 1.0;
+                let sy =
+                    2.0 * soft_step(square_wave_distance(dlat + pt.half_deg, pt.cell_deg), s) - 1.0;
+                let v = 127.5 * (1.0 - sx * sy);
+                lerp(&mut c, [v, v, v], a);
+            }
+        }
+        let cap = soft_step(lat_deg.abs() - POLAR_CAP_DEG, 1.5);
+        if cap > 0.0 {
+            lerp(&mut c, CAP_COLOR, cap);
+        }
+        c
+    }
+}
+
 /// The procedural panorama. See the [module docs](self) for conventions.
 #[derive(Debug, Clone)]
 pub struct PanoramaScene {
+    seed: u64,
     width: u32,
     height: u32,
+    bg: Background,
     background: Vec<u8>,
     texture: Vec<u8>,
     objects: Vec<MovingObject>,
@@ -168,11 +338,21 @@ impl PanoramaScene {
                 height: tex_height,
             });
         }
-        let background = render_background(seed, tex_width, tex_height);
+        let bg = Background::new(seed, tex_width);
+        let w = tex_width as usize;
+        let mut background = vec![0u8; w * tex_height as usize * 3];
+        for (j, row) in background.chunks_exact_mut(w * 3).enumerate() {
+            for (i, px) in row.chunks_exact_mut(3).enumerate() {
+                let (lon, lat) = texel_center_lon_lat(i as u32, j as u32, tex_width, tex_height);
+                px.copy_from_slice(&quantize(bg.color(lon, lat)));
+            }
+        }
         let objects = make_objects(seed);
         let mut scene = Self {
+            seed,
             width: tex_width,
             height: tex_height,
+            bg,
             texture: background.clone(),
             background,
             objects,
@@ -183,6 +363,12 @@ impl PanoramaScene {
             scene.paint_region(region, 0);
         }
         Ok(scene)
+    }
+
+    /// The seed the scene was built from.
+    #[must_use]
+    pub fn seed(&self) -> u64 {
+        self.seed
     }
 
     /// Texture `(width, height)` in pixels.
@@ -214,6 +400,92 @@ impl PanoramaScene {
     #[must_use]
     pub fn background(&self) -> &[u8] {
         &self.background
+    }
+
+    /// Edge softness in degrees ([`SOFT_TEXELS`] texels of this texture).
+    #[must_use]
+    pub fn soft_deg(&self) -> f64 {
+        self.bg.soft_deg
+    }
+
+    /// The background colour (quantised) seen along world direction `d` (need not be unit).
+    #[must_use]
+    pub fn background_at_direction(&self, d: [f64; 3]) -> [u8; 3] {
+        let (lon, lat) = direction_to_lon_lat(d);
+        quantize(self.bg.color(lon, lat))
+    }
+
+    /// The exact colour the scene has along world direction `d` at time `t_us`: the quantised
+    /// background there with the objects composited on top by their coverage. A texel is this
+    /// function at its centre; the fisheye renderer writes it at each pixel's direction.
+    #[must_use]
+    pub fn color_at_direction(&self, t_us: i64, d: [f64; 3]) -> [u8; 3] {
+        let places = self.placements(t_us);
+        let n = self.objects.len().min(MAX_OBJECTS);
+        self.composite(&places[..n], d, self.background_at_direction(d))
+    }
+
+    /// Every object's placement at `t_us` (the first `objects().len()` entries are used).
+    pub(crate) fn placements(&self, t_us: i64) -> [Placement; MAX_OBJECTS] {
+        let mut places = [Placement {
+            lon_deg: 0.0,
+            lat_deg: 0.0,
+            r_deg: -1.0,
+            dir: [1.0, 0.0, 0.0],
+            cos_reach: 2.0,
+        }; MAX_OBJECTS];
+        for (k, p) in places.iter_mut().enumerate().take(self.objects.len()) {
+            *p = self.placement(k, t_us);
+        }
+        places
+    }
+
+    /// `base` with the objects at `places` composited on top along direction `d`.
+    pub(crate) fn composite(&self, places: &[Placement], d: [f64; 3], base: [u8; 3]) -> [u8; 3] {
+        // Cheap rejection first: the angle to every object's centre beyond its reach.
+        let n2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2];
+        let near = places.iter().any(|p| {
+            let dot = p.dir[0] * d[0] + p.dir[1] * d[1] + p.dir[2] * d[2];
+            dot > p.cos_reach * n2.sqrt()
+        });
+        if !near {
+            return base;
+        }
+        let (lon, lat) = direction_to_lon_lat(d);
+        self.composite_lon_lat(places, lon, lat, base)
+    }
+
+    /// As [`Self::composite`] for a direction given as `(lon, lat)` in radians.
+    fn composite_lon_lat(
+        &self,
+        places: &[Placement],
+        lon: f64,
+        lat: f64,
+        base: [u8; 3],
+    ) -> [u8; 3] {
+        let (lon_deg, lat_deg) = (lon.to_degrees(), lat.to_degrees());
+        let cos_lat = lat.cos().max(0.0);
+        let s = self.bg.soft_deg;
+        let mut c = base.map(f64::from);
+        let mut any = false;
+        for (o, p) in self.objects.iter().zip(places) {
+            let dlat = lat_deg - p.lat_deg;
+            if dlat.abs() > p.reach_deg(s) {
+                continue;
+            }
+            let dlon = wrap_deg(lon_deg - p.lon_deg) * cos_lat;
+            let a = match o.shape {
+                Shape::Disc => soft_step(p.r_deg - (dlon * dlon + dlat * dlat).sqrt(), s),
+                Shape::Square => {
+                    soft_step(p.r_deg - dlon.abs(), s) * soft_step(p.r_deg - dlat.abs(), s)
+                }
+            };
+            if a > 0.0 {
+                lerp(&mut c, o.color.map(f64::from), a);
+                any = true;
+            }
+        }
+        if any { quantize(c) } else { base }
     }
 
     /// Brings the texture to time `t_us` (any time, forwards or backwards), repainting only
@@ -250,13 +522,12 @@ impl PanoramaScene {
     /// The exact colour of texel `(col, row)` at time `t_us`.
     #[must_use]
     pub fn truth_texel_at(&self, t_us: i64, col: u32, row: u32) -> [u8; 3] {
-        let places: Vec<Placement> = (0..self.objects.len())
-            .map(|k| self.placement(k, t_us))
-            .collect();
-        self.compose(&places, col, row)
+        let places = self.placements(t_us);
+        let n = self.objects.len().min(MAX_OBJECTS);
+        self.texel(&places[..n], col, row)
     }
 
-    /// The exact colour seen along world direction `d` at time `t_us` (nearest texel).
+    /// The colour of the texel nearest to world direction `d` at time `t_us`.
     #[must_use]
     pub fn truth_color_at_direction(&self, t_us: i64, d: [f64; 3]) -> [u8; 3] {
         let (lon, lat) = direction_to_lon_lat(d);
@@ -266,22 +537,36 @@ impl PanoramaScene {
 
     fn placement(&self, k: usize, t_us: i64) -> Placement {
         let o = &self.objects[k];
-        let (lon, lat) = o.center_deg(t_us);
-        let px_per_deg = f64::from(self.width) / 360.0;
-        Placement {
-            u: (lon + 180.0) * px_per_deg,
-            v: (90.0 - lat) * px_per_deg,
-            r: o.radius_deg * px_per_deg,
-        }
+        let (lon_deg, lat_deg) = o.center_deg(t_us);
+        let mut p = Placement {
+            lon_deg,
+            lat_deg,
+            r_deg: o.radius_deg,
+            dir: lon_lat_to_direction(lon_deg.to_radians(), lat_deg.to_radians()),
+            cos_reach: -1.0,
+        };
+        p.cos_reach = p.reach_deg(self.bg.soft_deg).to_radians().cos();
+        p
     }
 
     fn region(&self, p: Placement) -> Region {
+        let px_per_deg = f64::from(self.width) / 360.0;
         let h = i64::from(self.height);
+        let reach = p.reach_deg(self.bg.soft_deg);
+        let u = (p.lon_deg + 180.0) * px_per_deg;
+        let v = (90.0 - p.lat_deg) * px_per_deg;
+        let far_lat = (p.lat_deg.abs() + reach).min(90.0);
+        let half_u = if far_lat >= 89.0 {
+            f64::from(self.width)
+        } else {
+            (reach / far_lat.to_radians().cos() * px_per_deg).min(f64::from(self.width))
+        };
+        let half_v = reach * px_per_deg;
         Region {
-            u0: (p.u - p.r - 2.0).floor() as i64,
-            u1: (p.u + p.r + 2.0).ceil() as i64,
-            v0: ((p.v - p.r - 2.0).floor() as i64).clamp(0, h) as u32,
-            v1: ((p.v + p.r + 2.0).ceil() as i64).clamp(0, h) as u32,
+            u0: (u - half_u - 2.0).floor() as i64,
+            u1: (u + half_u + 2.0).ceil() as i64,
+            v0: ((v - half_v - 2.0).floor() as i64).clamp(0, h) as u32,
+            v1: ((v + half_v + 2.0).ceil() as i64).clamp(0, h) as u32,
         }
     }
 
@@ -300,31 +585,24 @@ impl PanoramaScene {
         })
     }
 
-    /// Colour of texel `(col, row)` given every object's placement (the last object on top).
-    fn compose(&self, places: &[Placement], col: u32, row: u32) -> [u8; 3] {
-        let w = f64::from(self.width);
-        let uc = f64::from(col) + 0.5;
-        let vc = f64::from(row) + 0.5;
-        for (o, p) in self.objects.iter().zip(places).rev() {
-            let mut du = (uc - p.u).rem_euclid(w);
-            if du >= w / 2.0 {
-                du -= w;
-            }
-            let dv = vc - p.v;
-            let inside = match o.shape {
-                Shape::Disc => du * du + dv * dv <= p.r * p.r,
-                Shape::Square => du.abs() <= p.r && dv.abs() <= p.r,
-            };
-            if inside {
-                return o.color;
-            }
-        }
+    /// Colour of texel `(col, row)` given every object's placement.
+    fn texel(&self, places: &[Placement], col: u32, row: u32) -> [u8; 3] {
         let i = (row as usize * self.width as usize + col as usize) * 3;
-        [
+        let base = [
             self.background[i],
             self.background[i + 1],
             self.background[i + 2],
-        ]
+        ];
+        let (lon, lat) = texel_center_lon_lat(col, row, self.width, self.height);
+        let d = lon_lat_to_direction(lon, lat);
+        let near = places
+            .iter()
+            .any(|p| p.dir[0] * d[0] + p.dir[1] * d[1] + p.dir[2] * d[2] > p.cos_reach);
+        if near {
+            self.composite_lon_lat(places, lon, lat, base)
+        } else {
+            base
+        }
     }
 
     fn paint_region(&mut self, region: Region, t_us: i64) {
@@ -335,21 +613,14 @@ impl PanoramaScene {
 
     fn paint_into(&self, tex: &mut [u8], region: Region, t_us: i64) {
         // At most a handful of objects: a fixed array keeps this allocation-free.
-        let mut places = [Placement {
-            u: 0.0,
-            v: 0.0,
-            r: -1.0,
-        }; MAX_OBJECTS];
+        let places = self.placements(t_us);
         let n = self.objects.len().min(MAX_OBJECTS);
-        for (k, p) in places.iter_mut().enumerate().take(n) {
-            *p = self.placement(k, t_us);
-        }
         let w = i64::from(self.width);
         let u1 = region.u1.min(region.u0 + w);
         for row in region.v0..region.v1 {
             for u in region.u0..u1 {
                 let col = u.rem_euclid(w) as u32;
-                let c = self.compose(&places[..n], col, row);
+                let c = self.texel(&places[..n], col, row);
                 let i = (row as usize * self.width as usize + col as usize) * 3;
                 tex[i..i + 3].copy_from_slice(&c);
             }
@@ -357,7 +628,8 @@ impl PanoramaScene {
     }
 }
 
-const MAX_OBJECTS: usize = 8;
+/// Most moving objects a scene has.
+pub(crate) const MAX_OBJECTS: usize = 8;
 
 fn make_objects(seed: u64) -> Vec<MovingObject> {
     let mut rng = SplitMix64::derived(seed, 2);
@@ -390,98 +662,6 @@ fn make_objects(seed: u64) -> Vec<MovingObject> {
             }
         })
         .collect()
-}
-
-struct Patch {
-    lon_deg: f64,
-    lat_deg: f64,
-    half_deg: f64,
-    cell_deg: f64,
-}
-
-fn render_background(seed: u64, width: u32, height: u32) -> Vec<u8> {
-    let mut rng = SplitMix64::derived(seed, 1);
-    let phase: [f64; 4] = core::array::from_fn(|_| rng.uniform(0.0, TAU));
-    let n_patches = 4 + rng.below(3) as usize;
-    let patches: Vec<Patch> = (0..n_patches)
-        .map(|_| Patch {
-            lon_deg: rng.uniform(-170.0, 170.0),
-            lat_deg: rng.uniform(-50.0, 50.0),
-            half_deg: rng.uniform(5.0, 9.0),
-            cell_deg: rng.uniform(1.0, 2.0),
-        })
-        .collect();
-    let px_per_deg = f64::from(width) / 360.0;
-    let line_half_px = (1.5 * f64::from(width) / 4096.0).max(0.5);
-    let spacing_px = 10.0 * px_per_deg;
-    let w = width as usize;
-    let mut tex = vec![0u8; w * height as usize * 3];
-
-    // Per-column and per-row terms, so the per-texel work is small.
-    let col_info: Vec<(f64, Option<[u8; 3]>)> = (0..width)
-        .map(|i| {
-            let u = f64::from(i) + 0.5;
-            let k = (u / spacing_px).round();
-            let line = if (u - k * spacing_px).abs() < line_half_px {
-                let lon = k as i64 * 10 - 180;
-                Some(match lon {
-                    0 => [255, 0, 0],
-                    90 | -90 => [0, 0, 255],
-                    180 | -180 => [255, 0, 255],
-                    _ => [255, 255, 255],
-                })
-            } else {
-                None
-            };
-            (-PI + u * TAU / f64::from(width), line)
-        })
-        .collect();
-
-    for (j, row) in tex.chunks_exact_mut(w * 3).enumerate() {
-        let v = j as f64 + 0.5;
-        let lat = FRAC_PI_2 - v * PI / f64::from(height);
-        let lat_deg = lat.to_degrees();
-        let k = (v / spacing_px).round();
-        let row_line = if (v - k * spacing_px).abs() < line_half_px {
-            Some(if k as i64 == 9 {
-                [0, 255, 0]
-            } else {
-                [20, 20, 20]
-            })
-        } else {
-            None
-        };
-        let g_row = 120.0 + 80.0 * (2.0 * lat + phase[1]).sin();
-        for (px, &(lon, col_line)) in row.chunks_exact_mut(3).zip(&col_info) {
-            let mut c = [
-                (120.0 + 80.0 * (lon + phase[0]).sin()) as u8,
-                (g_row + 30.0 * (3.0 * lon + phase[2]).cos()) as u8,
-                (120.0 + 80.0 * (lon - lat + phase[3]).cos()) as u8,
-            ];
-            if let Some(lc) = col_line.or(row_line) {
-                c = lc;
-            }
-            let lon_deg = lon.to_degrees();
-            for p in &patches {
-                let mut dlon = (lon_deg - p.lon_deg).rem_euclid(360.0);
-                if dlon >= 180.0 {
-                    dlon -= 360.0;
-                }
-                let dlat = lat_deg - p.lat_deg;
-                if dlon.abs() <= p.half_deg && dlat.abs() <= p.half_deg {
-                    let a = ((dlon + p.half_deg) / p.cell_deg).floor() as i64;
-                    let b = ((dlat + p.half_deg) / p.cell_deg).floor() as i64;
-                    c = if (a + b).rem_euclid(2) == 0 {
-                        [0, 0, 0]
-                    } else {
-                        [255, 255, 255]
-                    };
-                }
-            }
-            px.copy_from_slice(&c);
-        }
-    }
-    tex
 }
 
 #[cfg(test)]
@@ -538,22 +718,54 @@ mod tests {
             let i = (r * 4096 + c) * 3;
             [bg[i], bg[i + 1], bg[i + 2]]
         };
-        // Column 2048 (centre lon = +0.04 deg) lies on the red meridian unless a patch covers it;
-        // check at latitudes with no parallel nearby and accept patches (black/white).
+        // Column 2048 (centre lon = +0.04 deg) lies on the softened red meridian unless a
+        // patch (grey levels) covers it; checked at a latitude with no parallel nearby.
         let row_5deg = lon_lat_to_texel(0.0, 5f64.to_radians(), 4096, 2048).1 as usize;
-        assert!(matches!(
-            at(2048, row_5deg),
-            [255, 0, 0] | [0, 0, 0] | [255, 255, 255]
-        ));
-        // The equator: the row just above and the row just below the exact line are green.
-        assert!(matches!(
-            at(100, 1023),
-            [0, 255, 0] | [0, 0, 0] | [255, 255, 255]
-        ));
-        assert!(matches!(
-            at(100, 1024),
-            [0, 255, 0] | [0, 0, 0] | [255, 255, 255]
-        ));
+        let [r, g, b] = at(2048, row_5deg);
+        let grey = r.abs_diff(g) <= 1 && g.abs_diff(b) <= 1;
+        assert!(grey || (r > 200 && g < 60 && b < 60), "{:?}", [r, g, b]);
+        // The equator: the rows just above and below the exact line are mostly green.
+        for row in [1023, 1024] {
+            let [r, g, b] = at(100, row);
+            let grey = r.abs_diff(g) <= 1 && g.abs_diff(b) <= 1;
+            assert!(grey || (g > 200 && r < 60 && b < 60), "{:?}", [r, g, b]);
+        }
+        // Polar caps: uniform grey.
+        assert_eq!(at(17, 3), [128, 128, 128]);
+        assert_eq!(at(3000, 2045), [128, 128, 128]);
+    }
+
+    #[test]
+    fn soft_step_is_a_c1_ramp() {
+        assert_eq!(soft_step(-1.0, 0.5), 0.0);
+        assert_eq!(soft_step(1.0, 0.5), 1.0);
+        assert_eq!(soft_step(0.0, 0.5), 0.5);
+        assert!(soft_step(0.2, 0.5) > 0.5 && soft_step(0.2, 0.5) < 1.0);
+    }
+
+    /// The texture has no hard edges: a 255-contrast edge softened over 2 * SOFT_TEXELS texels
+    /// changes by at most 1.5 * 255 / 4 = 96 levels per texel (a hard edge: up to 255); where
+    /// two ramps cross (a checker inside a patch border) slightly more.
+    #[test]
+    fn texture_is_band_limited() {
+        let s = PanoramaScene::new(4, 1024, 512).unwrap();
+        let tex = s.texture();
+        let w = 1024usize;
+        let max_step = (1.25 * 1.5 * 255.0 / (2.0 * SOFT_TEXELS)).ceil() as u8;
+        let mut worst = 0u8;
+        for row in 0..512usize {
+            for col in 0..w {
+                let i = (row * w + col) * 3;
+                let right = (row * w + (col + 1) % w) * 3;
+                for c in 0..3 {
+                    worst = worst.max(tex[i + c].abs_diff(tex[right + c]));
+                    if row + 1 < 512 {
+                        worst = worst.max(tex[i + c].abs_diff(tex[i + 3 * w + c]));
+                    }
+                }
+            }
+        }
+        assert!(worst <= max_step, "step {worst} > {max_step}");
     }
 
     #[test]

@@ -12,7 +12,9 @@ cv2.setNumThreads(1), for each case:
   - cv2.remap with the float32 maps, best of N;
   - for the NV12 case: cv2.cvtColor(COLOR_YUV2RGB_NV12) then cv2.remap (CV_16SC2), 1 and 2 threads;
   - max |output - exact bilinear (float64)| over 200k random inside pixels, for cv2 and for ours
-    (packed cases), and max |ours - cv2|.
+    (packed cases), and max |ours - cv2|;
+  - for the seam case (the dual-fisheye stitch): cvtColor(NV12 -> RGB), cv2.remap of each lens's
+    map (CV_16SC2), cv2.blendLinear with the feathering weights (no gains), 1 and 2 threads.
 Prints one line per measurement and a summary with the ratios.
 """
 
@@ -138,6 +140,37 @@ def main() -> int:
             summary.append(f"{case}: ours 1 thread {o1:.2f} ms vs cv2 CV_16SC2 {ms16:.2f} ms "
                            f"({ms16 / o1:.2f}x); 2 threads ours {o2:.2f} ms vs cv2 {ms16_2:.2f} ms "
                            f"({ms16_2 / o2:.2f}x)")
+    p0 = os.path.join(args.dir, "map_seam0.npy")
+    if os.path.exists(p0):
+        src = np.load(os.path.join(args.dir, "src_dual-nv12.npy"))
+        w0 = np.load(os.path.join(args.dir, "w0_seam.npy"))
+        w1 = (1.0 - w0).astype(np.float32)
+        maps = []
+        for name in ["seam0", "seam1"]:
+            f = np.load(os.path.join(args.dir, f"map_{name}.npy"))
+            maps.append(cv2.convertMaps(np.nan_to_num(f[..., 0], nan=-1e4),
+                                        np.nan_to_num(f[..., 1], nan=-1e4), cv2.CV_16SC2))
+
+        def stitch():
+            rgb = cv2.cvtColor(src, cv2.COLOR_YUV2RGB_NV12)
+            a = cv2.remap(rgb, maps[0][0], maps[0][1], cv2.INTER_LINEAR,
+                          borderMode=cv2.BORDER_CONSTANT)
+            b = cv2.remap(rgb, maps[1][0], maps[1][1], cv2.INTER_LINEAR,
+                          borderMode=cv2.BORDER_CONSTANT)
+            return cv2.blendLinear(a, b, w0, w1)
+
+        cv2.setNumThreads(1)
+        ms1 = best_ms(stitch, args.runs)
+        cv2.setNumThreads(2)
+        ms2 = best_ms(stitch, args.runs)
+        cv2.setNumThreads(1)
+        print(f"{'seam-nv12':12} cv2 cvtColor + 2 x remap CV_16SC2 + blendLinear: 1 thread "
+              f"{ms1:7.2f} ms | 2 threads {ms2:7.2f} ms ({1e3 / ms2:.1f} fps)")
+        if "seam-nv12" in ours:
+            o1, o2 = ours["seam-nv12"]
+            summary.append(f"seam-nv12: ours 1 thread {o1:.2f} ms vs cv2 {ms1:.2f} ms "
+                           f"({ms1 / o1:.2f}x); ours 2 threads {o2:.2f} ms ({1e3 / o2:.1f} fps) "
+                           f"vs cv2 {ms2:.2f} ms ({ms2 / o2:.2f}x)")
     for s in summary:
         print("summary:", s)
     return 0

@@ -1,6 +1,7 @@
 //! The fisheye plugins inside the daemon on `sim-panoramic`, received in another process: the
 //! dual-fisheye panorama against the simulator's ground-truth texture for the frame's time
-//! (PSNR away from and across the seam), and dewarp / equirect outputs of the right size.
+//! (PSNR away from and across the seam), from one side-by-side source and from two sources of
+//! one lens each, and dewarp / equirect outputs of the right size.
 
 use std::time::Duration;
 
@@ -159,16 +160,35 @@ fn fisheye_plugins_on_sim_panoramic() {
              { yaw = -150.0, pitch = -30.0, roll = 10.0, fov = 80.0, width = 320, height = 240 }]\n\
              [[plugin]]\nname = \"front\"\nkind = \"equirect\"\ninput = \"pano\"\n\
              width = 512\nheight = 256\nyaw = 30.0\n";
+    // The same lenses as two cameras of their own (one square frame each), paired by time.
+    toml += &format!(
+        "[[source]]\nname = \"cam-front\"\nkind = \"sim-panoramic\"\nlens = \"front\"\n\
+         width = 554\nheight = 554\nfps = 4.0\nfov_deg = {FOV_DEG}\nseed = {SEED}\n\
+         [[source]]\nname = \"cam-back\"\nkind = \"sim-panoramic\"\nlens = \"back\"\n\
+         width = 554\nheight = 554\nfps = 4.0\nfov_deg = {FOV_DEG}\nseed = {SEED}\n\
+         [[plugin]]\nname = \"pair-360\"\nkind = \"dual-fisheye\"\n\
+         input = [\"cam-front\", \"cam-back\"]\ncalib = \"sim\"\nfov_deg = {FOV_DEG}\n\
+         width = {tw}\nheight = {th}\n",
+        tw = texture_width(554),
+        th = texture_width(554) / 2,
+    );
     let d = Daemon::start(&toml);
 
-    // Full resolution: bounded by the scene's 255-contrast lines and checkers, nearest-sampled
-    // by the simulated lenses. The seam band (lens edges, the +-90 degree meridians) is a little
-    // worse for either lens alone; blending does better than either.
-    for (name, h) in [("pano-360", 554), ("pano-big-360", 1024)] {
+    // The scene is band-limited (edges softened over 2 texels) and point-sampled by the
+    // simulated lenses, so what is left is the stitcher's bilinear interpolation at about one
+    // fisheye pixel per texel (0.92 for the big one). Goal: 35 dB away from the seam. Across
+    // the seam (90 +- 7.5 degrees from the lens axes) both lenses are blended; each is sampled
+    // there near its image circle, where the tangential resolution is highest but the radial
+    // one the same, and within a pixel of the circle the bilinear neighbourhood reaches the
+    // black outside (weighted down by the feathering, which is 0 at a lens's edge). Measured
+    // (2026-12-13): away / across 38.6 / 37.8 dB (1108x554), 40.5 / 40.8 dB (2048x1024), the
+    // two-source pair as the side-by-side frame; across is asserted >= 33 dB, 2 dB below the
+    // away goal for that edge effect.
+    for (name, h) in [("pano-360", 554), ("pano-big-360", 1024), ("pair-360", 554)] {
         let (away, across) = check_stitch(&d, name, h);
-        assert!(away >= 20.0, "{name}: PSNR away from the seam {away:.2} dB");
+        assert!(away >= 35.0, "{name}: PSNR away from the seam {away:.2} dB");
         assert!(
-            across >= 17.0,
+            across >= 33.0,
             "{name}: PSNR across the seam {across:.2} dB"
         );
     }

@@ -309,6 +309,9 @@ impl Default for DualFisheyeConfig {
 
 macro_rules! kind {
     ($ty:ident, $variant:ident, $name:literal) => {
+        kind!($ty, $variant, $name, 1);
+    };
+    ($ty:ident, $variant:ident, $name:literal, $max_inputs:literal) => {
         impl From<$ty> for PluginKind {
             fn from(config: $ty) -> PluginKind {
                 PluginKind::$variant(config)
@@ -318,6 +321,7 @@ macro_rules! kind {
             const KIND: &'static str = $name;
             const PRODUCES: &'static [Stream] = &[Stream::Frames];
             const CONSUMES: Option<Stream> = Some(Stream::Frames);
+            const MAX_INPUTS: usize = $max_inputs;
 
             fn validate(&self, check: &mut Check<'_>) {
                 self.check(check);
@@ -328,7 +332,8 @@ macro_rules! kind {
 
 kind!(DewarpConfig, Dewarp, "dewarp");
 kind!(EquirectConfig, Equirect, "equirect");
-kind!(DualFisheyeConfig, DualFisheye, "dual-fisheye");
+// One side-by-side input, or two inputs of one lens each (`input = ["front", "back"]`).
+kind!(DualFisheyeConfig, DualFisheye, "dual-fisheye", 2);
 
 fn check_lens(check: &mut Check<'_>, calib: &str, fov_deg: Option<f64>, threads: u32) {
     if calib.trim().is_empty() {

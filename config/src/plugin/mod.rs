@@ -147,6 +147,12 @@ impl PluginKind {
         self.meta().multi_input
     }
 
+    /// Most inputs this kind reads (`dual-fisheye`: 2, one lens each; multi-input kinds: any).
+    #[must_use]
+    pub fn max_inputs(&self) -> usize {
+        self.meta().max_inputs
+    }
+
     /// Every known plugin kind name.
     pub fn known_kinds() -> impl Iterator<Item = &'static str> {
         PLUGIN_KINDS.iter().map(|r| r.meta.kind)

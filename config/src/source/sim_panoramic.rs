@@ -22,6 +22,23 @@ pub struct SimPanoramicConfig {
     pub seed: u64,
     /// `pattern`: `"scene"` (default) or `"test"`.
     pub pattern: Pattern,
+    /// `lens`: `"both"` (default: two lenses side by side, `width = 2 * height`), or
+    /// `"front"` / `"back"`: that lens alone, a square frame (`width = height`), one camera of
+    /// a pair for a two-input `dual-fisheye`.
+    pub lens: SimLens,
+}
+
+/// Which lenses a `sim-panoramic` source films.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SimLens {
+    /// Both, side by side.
+    #[default]
+    Both,
+    /// The front lens (looking along +x) alone.
+    Front,
+    /// The back lens alone.
+    Back,
 }
 
 impl Default for SimPanoramicConfig {
@@ -33,6 +50,7 @@ impl Default for SimPanoramicConfig {
             fov_deg: 195.0,
             seed: 1,
             pattern: Pattern::Scene,
+            lens: SimLens::Both,
         }
     }
 }
@@ -55,13 +73,17 @@ impl KindParams for SimPanoramicConfig {
             sizes_ok = false;
         }
         sizes_ok &= check.range("height", self.height, 32..=4096);
-        if sizes_ok && u64::from(self.width) != 2 * u64::from(self.height) {
+        let (factor, what) = match self.lens {
+            SimLens::Both => (2, "two side-by-side fisheye images"),
+            SimLens::Front | SimLens::Back => (1, "one square fisheye image (lens = front/back)"),
+        };
+        if sizes_ok && u64::from(self.width) != factor * u64::from(self.height) {
             if check.has("width") {
                 check.fail(
                     "width",
                     format!(
-                        "must equal 2 * height = {} for two side-by-side fisheye images (got {})",
-                        2 * u64::from(self.height),
+                        "must equal {factor} * height = {} for {what} (got {})",
+                        factor * u64::from(self.height),
                         self.width
                     ),
                 );
@@ -69,8 +91,8 @@ impl KindParams for SimPanoramicConfig {
                 check.fail(
                     "height",
                     format!(
-                        "must equal width / 2 = {} for two side-by-side fisheye images (got {})",
-                        self.width / 2,
+                        "must equal width / {factor} = {} for {what} (got {})",
+                        u64::from(self.width) / factor,
                         self.height
                     ),
                 );

@@ -1,19 +1,66 @@
 //! `dewarp` (one fisheye lens to one or more virtual pinhole views, one plane each) and
 //! `equirect` (one fisheye lens to an equirectangular panorama): lookup tables built once in
 //! the constructor, each frame remapped straight into the loaned output.
+//!
+//! Runtime parameters (`panoptes set`): `equirect` takes `yaw_deg`, `pitch_deg`, `roll_deg`;
+//! `dewarp` takes `view.<i>.yaw_deg` (or `<i>.yaw_deg`; `<i>` the view's index from 0),
+//! `.pitch_deg`, `.roll_deg` and `.fov_deg` (horizontal field of view of a pinhole view, square
+//! pixels, 1..179), and with a single view the same keys without the prefix. A new table is
+//! built on a table thread and swapped in between two frames once ready; until then the old
+//! one stays in use. Output sizes are fixed (the output stream's size is).
 
 use panoptes_config::{DewarpConfig, EquirectConfig};
 use panoptes_optics::View;
-use panoptes_optics::nalgebra::Rotation3;
 use panoptes_optics::view_rotation;
 use panoptes_proto::{FrameHeader, Stream};
 use panoptes_remap::{Lut, Remapper};
 use tracing::info;
 
-use super::lens::{self, Formats};
+use super::lens::{self, Formats, Lens, Rebuilder};
 use super::{Input, Plugin, PluginError};
+use crate::control::{self, SetError};
 use crate::publish::StreamSpec;
 use crate::source::Outputs;
+
+/// What the tables of a [`LensRemap`] depend on.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LensParams {
+    /// The views, one table (plane) each.
+    pub views: Vec<View>,
+    /// Orientation of the whole output (`equirect`), degrees: yaw, pitch, roll.
+    pub angles_deg: [f64; 3],
+}
+
+/// What is fixed at configuration.
+#[derive(Debug, Clone)]
+struct Geometry {
+    kind: &'static str,
+    lens: Lens,
+    in_w: u32,
+    in_h: u32,
+    threads: usize,
+}
+
+impl Geometry {
+    fn build(&self, p: &LensParams) -> Result<Vec<Lut>, PluginError> {
+        let [y, pi, r] = p.angles_deg;
+        let ref_from_view = view_rotation(y, pi, r);
+        let mut luts = Vec::with_capacity(p.views.len());
+        for view in &p.views {
+            let map = lens::frame_map(&self.lens, view, &ref_from_view, self.threads, self.kind);
+            let lut = Lut::from_map(
+                &map,
+                view.width() as usize,
+                view.height() as usize,
+                self.in_w as usize,
+                self.in_h as usize,
+            )
+            .map_err(lens::remap_error)?;
+            luts.push(lut);
+        }
+        Ok(luts)
+    }
+}
 
 /// One lens remapped through one or more tables of one output size.
 #[derive(Debug)]
@@ -21,10 +68,14 @@ pub struct LensRemap {
     luts: Vec<Lut>,
     remapper: Remapper,
     formats: Formats,
-    in_w: u32,
-    in_h: u32,
+    geometry: Geometry,
     out_w: u32,
     out_h: u32,
+    /// Parameters of `luts`.
+    params: LensParams,
+    /// Parameters asked for by `panoptes set` (`params` once swapped in).
+    wanted: LensParams,
+    rebuilder: Option<Rebuilder<LensParams, Vec<Lut>>>,
 }
 
 impl LensRemap {
@@ -34,8 +85,10 @@ impl LensRemap {
         Self::build(
             "dewarp",
             (&c.calib, c.fov_deg, &c.camera, c.half),
-            &views,
-            &Rotation3::identity(),
+            LensParams {
+                views,
+                angles_deg: [0.0; 3],
+            },
             c.threads,
             input,
         )
@@ -50,48 +103,48 @@ impl LensRemap {
         Self::build(
             "equirect",
             (&c.calib, c.fov_deg, &c.camera, c.half),
-            &[view],
-            &view_rotation(c.yaw, c.pitch, c.roll),
+            LensParams {
+                views: vec![view],
+                angles_deg: [c.yaw, c.pitch, c.roll],
+            },
             c.threads,
             input,
         )
     }
 
     fn build(
-        kind: &str,
+        kind: &'static str,
         (calib, fov_deg, camera, half): (&str, Option<f64>, &str, panoptes_config::Half),
-        views: &[View],
-        ref_from_view: &Rotation3<f64>,
+        params: LensParams,
         threads: u32,
         input: &StreamSpec,
     ) -> Result<Self, PluginError> {
         let formats = Formats::of(input.pixel_format, kind)?;
         let cal = lens::calibration(calib, fov_deg, input)?;
         let lens = lens::select(&cal, camera, half, input)?;
-        let Some(first) = views.first() else {
+        let Some(first) = params.views.first() else {
             return Err(PluginError::Input("no views".into()));
         };
         let (out_w, out_h) = (first.width(), first.height());
-        let started = std::time::Instant::now();
-        let mut luts = Vec::with_capacity(views.len());
-        for view in views {
-            if (view.width(), view.height()) != (out_w, out_h) {
-                return Err(PluginError::Input("the views differ in size".into()));
-            }
-            let map = lens::frame_map(&lens, view, ref_from_view, threads as usize, kind);
-            let lut = Lut::from_map(
-                &map,
-                out_w as usize,
-                out_h as usize,
-                input.width as usize,
-                input.height as usize,
-            )
-            .map_err(lens::remap_error)?;
-            luts.push(lut);
+        if params
+            .views
+            .iter()
+            .any(|v| (v.width(), v.height()) != (out_w, out_h))
+        {
+            return Err(PluginError::Input("the views differ in size".into()));
         }
+        let started = std::time::Instant::now();
+        let geometry = Geometry {
+            kind,
+            lens,
+            in_w: input.width,
+            in_h: input.height,
+            threads: threads as usize,
+        };
+        let luts = geometry.build(&params)?;
         info!(
             kind,
-            lens = %lens.name,
+            lens = %geometry.lens.name,
             views = luts.len(),
             width = out_w,
             height = out_h,
@@ -102,10 +155,12 @@ impl LensRemap {
             luts,
             remapper: lens::remapper(threads)?,
             formats,
-            in_w: input.width,
-            in_h: input.height,
+            geometry,
             out_w,
             out_h,
+            wanted: params.clone(),
+            params,
+            rebuilder: None,
         })
     }
 
@@ -126,6 +181,12 @@ impl LensRemap {
         self.luts.len() as u32
     }
 
+    /// The parameters of the tables in use.
+    #[must_use]
+    pub fn params(&self) -> &LensParams {
+        &self.params
+    }
+
     /// Remaps the frame `data` (described by `header`) into `out` ([`Self::frame_len`]
     /// bytes, every byte written). No allocation.
     pub fn remap_into(
@@ -134,7 +195,15 @@ impl LensRemap {
         data: &[u8],
         out: &mut [u8],
     ) -> Result<(), PluginError> {
-        let src = self.formats.source(header, data, self.in_w, self.in_h)?;
+        if let Some(r) = &self.rebuilder
+            && let Some(p) = r.swap(&mut self.luts)
+        {
+            // Once per `panoptes set`, not per frame (a move; the old views are freed).
+            self.params = p;
+        }
+        let src = self
+            .formats
+            .source(header, data, self.geometry.in_w, self.geometry.in_h)?;
         let plane = self.plane_len();
         if out.len() != self.frame_len() {
             return Err(PluginError::Input("output size mismatch".into()));
@@ -146,6 +215,98 @@ impl LensRemap {
                 .map_err(lens::remap_error)?;
         }
         Ok(())
+    }
+
+    /// The keys this plugin accepts (for error messages).
+    fn known_keys(&self) -> Vec<String> {
+        if self.geometry.kind == "equirect" {
+            return ["yaw_deg", "pitch_deg", "roll_deg"]
+                .map(String::from)
+                .to_vec();
+        }
+        let mut keys = Vec::new();
+        for i in 0..self.wanted.views.len() {
+            for k in ["yaw_deg", "pitch_deg", "roll_deg", "fov_deg"] {
+                keys.push(format!("view.{i}.{k}"));
+            }
+        }
+        if self.wanted.views.len() == 1 {
+            keys.extend(["yaw_deg", "pitch_deg", "roll_deg", "fov_deg"].map(String::from));
+        }
+        keys
+    }
+
+    /// `panoptes set` (see the module docs).
+    pub fn set_param(&mut self, key: &str, value: &str) -> Result<String, SetError> {
+        let unknown = |s: &Self| {
+            let known = s.known_keys();
+            let refs: Vec<&str> = known.iter().map(String::as_str).collect();
+            SetError::unknown(key, &refs)
+        };
+        let mut p = self.wanted.clone();
+        if self.geometry.kind == "equirect" {
+            let i = match key {
+                "yaw_deg" => 0,
+                "pitch_deg" => 1,
+                "roll_deg" => 2,
+                _ => return Err(unknown(self)),
+            };
+            p.angles_deg[i] = lens::parse_angle(key, value)?;
+        } else {
+            let (index, what) = match key.rsplit_once('.') {
+                Some((prefix, what)) => {
+                    let i = prefix.strip_prefix("view.").unwrap_or(prefix);
+                    match i.parse::<usize>() {
+                        Ok(i) if i < p.views.len() => (i, what),
+                        _ => return Err(unknown(self)),
+                    }
+                }
+                None if p.views.len() == 1 => (0, key),
+                None => return Err(unknown(self)),
+            };
+            let View::Pinhole {
+                fx,
+                fy,
+                width,
+                yaw,
+                pitch,
+                roll,
+                ..
+            } = &mut p.views[index]
+            else {
+                return Err(SetError::bad(key, "not a pinhole view"));
+            };
+            match what {
+                "yaw_deg" => *yaw = lens::parse_angle(key, value)?,
+                "pitch_deg" => *pitch = lens::parse_angle(key, value)?,
+                "roll_deg" => *roll = lens::parse_angle(key, value)?,
+                "fov_deg" => {
+                    let v: f64 = control::parse(key, value)?;
+                    if !(1.0..=179.0).contains(&v) {
+                        return Err(SetError::bad(key, format!("{v}: need 1..=179 degrees")));
+                    }
+                    let f = (f64::from(*width) / 2.0) / (v.to_radians() / 2.0).tan();
+                    (*fx, *fy) = (f, f);
+                }
+                _ => return Err(unknown(self)),
+            }
+        }
+        if self.rebuilder.is_none() {
+            let g = self.geometry.clone();
+            let r = Rebuilder::spawn(format!("{}-tables", self.geometry.kind), move |p| {
+                g.build(p)
+            })
+            .map_err(|e| SetError::Device(e.to_string()))?;
+            self.rebuilder = Some(r);
+        }
+        self.wanted = p.clone();
+        if let Some(r) = &self.rebuilder {
+            r.request(p);
+        }
+        Ok(format!(
+            "{key} = {}; new lookup table building",
+            value.trim()
+        ))
     }
 }
 
@@ -177,6 +338,10 @@ impl Plugin for LensRemap {
         loan.send()?;
         Ok(())
     }
+
+    fn set(&mut self, key: &str, value: &str) -> Result<String, SetError> {
+        self.set_param(key, value)
+    }
 }
 
 #[cfg(test)]
@@ -187,6 +352,7 @@ mod tests {
     use panoptes_proto::pixel_format;
     use panoptes_sim::{DualFisheyeParams, DualFisheyeRenderer, PanoramaScene};
 
+    use crate::control::SetError;
     use crate::plugin::lens::testing::{header, spec};
 
     /// A sim frame and its scene.
@@ -198,7 +364,7 @@ mod tests {
                 height: h,
                 fov_deg: 195.0,
             },
-            scene.texture_size(),
+            &scene,
         )
         .unwrap();
         let mut frame = vec![0; r.frame_len()];
@@ -332,5 +498,95 @@ mod tests {
         p.remap_into(&header(w, h, pixel_format::YUYV, w * 2), &yuyv, &mut out)
             .unwrap();
         assert!(out[i..i + 3].iter().all(|&v| v.abs_diff(128) <= 1));
+    }
+
+    #[test]
+    fn set_changes_views_off_the_hot_path() {
+        let (w, h) = (256, 128);
+        let (_, frame) = sim_frame(h);
+        let hdr = header(w, h, pixel_format::RGB8, w * 3);
+        let view = |yaw: f64, fov: f64| {
+            ViewSpec::Table(ViewTable {
+                width: 64,
+                height: 48,
+                yaw,
+                fov,
+                ..ViewTable::default()
+            })
+        };
+        let c = DewarpConfig {
+            views: vec![view(0.0, 90.0), view(20.0, 90.0)],
+            threads: 1,
+            ..DewarpConfig::default()
+        };
+        let input = spec(w, h, pixel_format::RGB8);
+        let mut p = LensRemap::dewarp(&c, &input).unwrap();
+        p.set_param("view.1.yaw_deg", "-40").unwrap();
+        p.set_param("1.fov_deg", "60").unwrap();
+        let fresh = DewarpConfig {
+            views: vec![view(0.0, 90.0), view(-40.0, 60.0)],
+            ..c.clone()
+        };
+        let mut f = LensRemap::dewarp(&fresh, &input).unwrap();
+        let mut want = vec![0u8; f.frame_len()];
+        f.remap_into(&hdr, &frame, &mut want).unwrap();
+        let mut out = vec![0u8; p.frame_len()];
+        let t0 = std::time::Instant::now();
+        loop {
+            p.remap_into(&hdr, &frame, &mut out).unwrap();
+            if out == want {
+                break;
+            }
+            assert!(t0.elapsed().as_secs() < 60, "the new tables never came");
+            std::thread::sleep(std::time::Duration::from_millis(10));
+        }
+        assert_eq!(p.params(), f.params());
+        for (k, v) in [
+            ("view.2.yaw_deg", "1"),
+            ("yaw_deg", "1"),
+            ("view.0.zoom", "1"),
+        ] {
+            let e = p.set_param(k, v).unwrap_err();
+            assert!(matches!(e, SetError::UnknownKey { .. }), "{k}: {e}");
+            assert!(e.to_string().contains("view.1.fov_deg"), "{e}");
+        }
+        for (k, v) in [("view.0.fov_deg", "180"), ("0.pitch_deg", "up")] {
+            let e = p.set_param(k, v).unwrap_err();
+            assert!(matches!(e, SetError::BadValue { .. }), "{k}: {e}");
+        }
+
+        // equirect: the whole panorama turns.
+        let ec = EquirectConfig {
+            width: 64,
+            height: 32,
+            threads: 1,
+            ..EquirectConfig::default()
+        };
+        let mut p = LensRemap::equirect(&ec, &input).unwrap();
+        p.set_param("yaw_deg", "30").unwrap();
+        p.set_param("roll_deg", "5").unwrap();
+        let mut f = LensRemap::equirect(
+            &EquirectConfig {
+                yaw: 30.0,
+                roll: 5.0,
+                ..ec.clone()
+            },
+            &input,
+        )
+        .unwrap();
+        let mut want = vec![0u8; f.frame_len()];
+        f.remap_into(&hdr, &frame, &mut want).unwrap();
+        let mut out = vec![0u8; p.frame_len()];
+        let t0 = std::time::Instant::now();
+        while out != want {
+            assert!(t0.elapsed().as_secs() < 60, "the new table never came");
+            std::thread::sleep(std::time::Duration::from_millis(10));
+            p.remap_into(&hdr, &frame, &mut out).unwrap();
+        }
+        let e = p.set_param("view.0.yaw_deg", "1").unwrap_err();
+        assert!(
+            e.to_string().contains("yaw_deg, pitch_deg, roll_deg"),
+            "{e}"
+        );
     }
 }

@@ -3,6 +3,8 @@
 //! the frame, building float maps with progress in the log, and the input formats.
 
 use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::{Arc, Condvar, Mutex};
+use std::thread::JoinHandle;
 
 use panoptes_config::{Half, SIM_CALIB};
 use panoptes_optics::nalgebra::{Isometry3, Rotation3, Translation3, UnitQuaternion, Vector3};
@@ -11,9 +13,10 @@ use panoptes_optics::{
 };
 use panoptes_proto::{FrameHeader, pixel_format};
 use panoptes_remap::{PixelFormat, RemapOptions, Remapper, SrcImage};
-use tracing::info;
+use tracing::{info, warn};
 
 use super::PluginError;
+use crate::control::{self, SetError};
 use crate::publish::StreamSpec;
 
 /// The calibration a plugin's `calib` names, for frames like `input`.
@@ -214,6 +217,8 @@ impl Formats {
     ) {
         hdr.t_us = input.t_us;
         hdr.t_end_us = input.t_end_us;
+        hdr.t_host_ns = input.t_host_ns;
+        hdr.arrival_ns = input.arrival_ns;
         hdr.width = width;
         hdr.height = height;
         hdr.stride = width * self.out_bpp as u32;
@@ -281,6 +286,161 @@ pub fn remapper(threads: u32) -> Result<Remapper, PluginError> {
 /// A remap error as a plugin error.
 pub fn remap_error(e: panoptes_remap::RemapError) -> PluginError {
     PluginError::Input(format!("remap: {e}"))
+}
+
+/// What a plugin and its table thread share.
+struct RebuildSlot<P, T> {
+    /// Parameters to build a table for (the latest request wins).
+    want: Option<P>,
+    /// A finished table and its parameters, to swap in.
+    ready: Option<(P, T)>,
+    /// A table swapped out, for the thread to free.
+    retired: Option<T>,
+    stop: bool,
+}
+
+type RebuildShared<P, T> = (Mutex<RebuildSlot<P, T>>, Condvar);
+
+/// A table thread: builds lookup tables for new parameters (`panoptes set`) off the hot path.
+/// The plugin swaps a finished table in with [`Rebuilder::swap`], which neither waits nor
+/// allocates nor frees (the old table goes back to the thread to be freed).
+pub struct Rebuilder<P: Send + 'static, T: Send + 'static> {
+    shared: Arc<RebuildShared<P, T>>,
+    thread: Option<JoinHandle<()>>,
+}
+
+impl<P: Send + 'static, T: Send + 'static> std::fmt::Debug for Rebuilder<P, T> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Rebuilder").finish_non_exhaustive()
+    }
+}
+
+impl<P: Send + 'static, T: Send + 'static> Rebuilder<P, T> {
+    /// Starts the thread `name`, which builds with `build`.
+    pub fn spawn(
+        name: String,
+        build: impl Fn(&P) -> Result<T, PluginError> + Send + 'static,
+    ) -> Result<Self, PluginError> {
+        let shared: Arc<RebuildShared<P, T>> = Arc::new((
+            Mutex::new(RebuildSlot {
+                want: None,
+                ready: None,
+                retired: None,
+                stop: false,
+            }),
+            Condvar::new(),
+        ));
+        let thread = {
+            let shared = Arc::clone(&shared);
+            let label = name.clone();
+            std::thread::Builder::new()
+                .name(name)
+                .spawn(move || {
+                    let (slot, wake) = &*shared;
+                    loop {
+                        let want = {
+                            let Ok(mut s) = slot.lock() else { return };
+                            loop {
+                                drop(s.retired.take());
+                                if s.stop {
+                                    return;
+                                }
+                                if let Some(w) = s.want.take() {
+                                    break w;
+                                }
+                                s = match wake.wait(s) {
+                                    Ok(s) => s,
+                                    Err(_) => return,
+                                };
+                            }
+                        };
+                        let started = std::time::Instant::now();
+                        match build(&want) {
+                            Ok(t) => {
+                                info!(
+                                    thread = %label,
+                                    ms = started.elapsed().as_millis() as u64,
+                                    "lookup tables rebuilt for new parameters"
+                                );
+                                let old = match slot.lock() {
+                                    Ok(mut s) => s.ready.replace((want, t)),
+                                    Err(_) => return,
+                                };
+                                drop(old);
+                            }
+                            Err(e) => {
+                                warn!(thread = %label, error = %e, "cannot rebuild the tables")
+                            }
+                        }
+                    }
+                })
+                .map_err(|e| PluginError::Input(format!("cannot spawn the table thread: {e}")))?
+        };
+        Ok(Rebuilder {
+            shared,
+            thread: Some(thread),
+        })
+    }
+
+    /// Asks for a table for `p` (replacing any request not started yet).
+    pub fn request(&self, p: P) {
+        if let Ok(mut s) = self.shared.0.lock() {
+            s.want = Some(p);
+        }
+        self.shared.1.notify_one();
+    }
+
+    /// Swaps a finished table into `current` (when one is ready and the slot is free right
+    /// now) and returns its parameters. Never waits, allocates or frees.
+    pub fn swap(&self, current: &mut T) -> Option<P> {
+        let Ok(mut s) = self.shared.0.try_lock() else {
+            return None;
+        };
+        let (p, t) = s.ready.take()?;
+        let old = std::mem::replace(current, t);
+        // A table not yet freed by the thread is dropped here (rare: two swaps within one
+        // wake-up of the thread).
+        s.retired = Some(old);
+        drop(s);
+        self.shared.1.notify_one();
+        Some(p)
+    }
+
+    /// Whether a request is waiting or being built, or a table waits to be swapped in.
+    #[must_use]
+    pub fn busy(&self) -> bool {
+        self.shared
+            .0
+            .lock()
+            .map(|s| s.want.is_some() || s.ready.is_some())
+            .unwrap_or(false)
+    }
+}
+
+impl<P: Send + 'static, T: Send + 'static> Drop for Rebuilder<P, T> {
+    fn drop(&mut self) {
+        if let Ok(mut s) = self.shared.0.lock() {
+            s.stop = true;
+        }
+        self.shared.1.notify_one();
+        if let Some(t) = self.thread.take()
+            && t.join().is_err()
+        {
+            warn!("a table thread panicked");
+        }
+    }
+}
+
+/// Parses an angle in degrees for `key` (finite, within +-360).
+pub fn parse_angle(key: &str, value: &str) -> Result<f64, SetError> {
+    let v: f64 = control::parse(key, value)?;
+    if !v.is_finite() || v.abs() > 360.0 {
+        return Err(SetError::bad(
+            key,
+            format!("{v}: need degrees within -360..=360"),
+        ));
+    }
+    Ok(v)
 }
 
 /// Stream and frame descriptions for the lens plugins' unit tests.

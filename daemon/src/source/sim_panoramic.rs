@@ -3,7 +3,7 @@
 
 use std::time::{Duration, Instant};
 
-use panoptes_config::{Pattern, SimPanoramicConfig};
+use panoptes_config::{Pattern, SimLens, SimPanoramicConfig};
 use panoptes_proto::{Stream, flags, pattern, pixel_format};
 use panoptes_sim::fisheye::{DualFisheyeParams, DualFisheyeRenderer};
 use panoptes_sim::scene::PanoramaScene;
@@ -18,6 +18,8 @@ pub struct SimPanoramic {
     height: u32,
     period: Duration,
     test_pattern: bool,
+    /// `Some(lens)`: that lens alone (a square frame).
+    lens: Option<usize>,
     scene: Option<(PanoramaScene, DualFisheyeRenderer)>,
     start: Option<Instant>,
     frame: u64,
@@ -31,6 +33,7 @@ impl SimPanoramic {
             Pattern::Scene => {
                 // Texture resolution: at least one texel per fisheye pixel at the lens centre
                 // (f = (height/2) / (fov/2) pixels per radian; the texture has width/(2 pi)).
+                // A single lens is rendered by the renderer of the pair.
                 let f_px_per_rad = f64::from(c.height) / 2.0 / (c.fov_deg.to_radians() / 2.0);
                 let tex_w = ((f_px_per_rad * std::f64::consts::TAU).ceil() as u32)
                     .next_power_of_two()
@@ -39,11 +42,11 @@ impl SimPanoramic {
                     .map_err(|e| SourceError::Params(e.to_string()))?;
                 let renderer = DualFisheyeRenderer::new(
                     DualFisheyeParams {
-                        width: c.width,
+                        width: 2 * c.height,
                         height: c.height,
                         fov_deg: c.fov_deg,
                     },
-                    scene.texture_size(),
+                    &scene,
                 )
                 .map_err(|e| SourceError::Params(e.to_string()))?;
                 Some((scene, renderer))
@@ -54,6 +57,11 @@ impl SimPanoramic {
             height: c.height,
             period: Duration::from_secs_f64(1.0 / c.fps),
             test_pattern: c.pattern == Pattern::Test,
+            lens: match c.lens {
+                SimLens::Both => None,
+                SimLens::Front => Some(0),
+                SimLens::Back => Some(1),
+            },
             scene,
             start: None,
             frame: 0,
@@ -73,6 +81,12 @@ impl Source for SimPanoramic {
     }
 
     fn step(&mut self, ctx: &SourceContext, out: &mut Outputs) -> Result<(), SourceError> {
+        if self.start.is_none() {
+            // Sensor time 0 is now: the host time of every timestamp is exact.
+            let now = Instant::now();
+            self.start = Some(now);
+            out.set_time_map(crate::clock::TimeMap::starting_at(now, 0, 1.0));
+        }
         let start = *self.start.get_or_insert_with(Instant::now);
         let due = out.skip_late_frames(start, self.period, &mut self.frame);
         if !out.sleep_until(ctx, due) {
@@ -80,9 +94,6 @@ impl Source for SimPanoramic {
         }
         let t_us = (self.period.as_secs_f64() * 1e6 * self.frame as f64) as i64;
         let (w, h) = (self.width, self.height);
-        if let Some((scene, _)) = &mut self.scene {
-            scene.update(t_us);
-        }
         let publisher = out.frames();
         let mut loan = publisher.loan((w * h * 3) as usize)?;
         let seq = loan.seq();
@@ -100,9 +111,12 @@ impl Source for SimPanoramic {
             }
         }
         match &self.scene {
-            Some((scene, renderer)) => renderer
-                .render(scene, loan.payload_mut())
-                .map_err(|e| SourceError::Params(e.to_string()))?,
+            // The renderer needs no texture: the scene is not updated.
+            Some((scene, renderer)) => match self.lens {
+                None => renderer.render_at(scene, t_us, loan.payload_mut()),
+                Some(l) => renderer.render_lens(scene, t_us, l, loan.payload_mut()),
+            }
+            .map_err(|e| SourceError::Params(e.to_string()))?,
             None => pattern::fill_frame(seq, loan.payload_mut()),
         }
         loan.send()?;
