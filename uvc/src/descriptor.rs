@@ -292,6 +292,35 @@ impl StreamingInterface {
         self.alt_settings.len() > 1
     }
 
+    /// The alternate setting to stream `payload_bytes` per (micro)frame on, as libuvc picks
+    /// it: the first whose isochronous IN endpoint moves at least that many bytes per
+    /// interval. `None` when none does (or the interface is not isochronous).
+    #[must_use]
+    pub fn iso_alt_for(&self, payload_bytes: u32) -> Option<(u8, Endpoint)> {
+        self.alt_settings.iter().find_map(|a| {
+            a.endpoints
+                .iter()
+                .find(|e| {
+                    e.transfer == TransferType::Isochronous
+                        && e.address & 0x80 != 0
+                        && e.bytes_per_interval() >= payload_bytes
+                })
+                .map(|e| (a.alt, *e))
+        })
+    }
+
+    /// The largest isochronous bandwidth of any alternate setting, bytes per interval.
+    #[must_use]
+    pub fn iso_max_bytes(&self) -> u32 {
+        self.alt_settings
+            .iter()
+            .flat_map(|a| a.endpoints.iter())
+            .filter(|e| e.transfer == TransferType::Isochronous)
+            .map(Endpoint::bytes_per_interval)
+            .max()
+            .unwrap_or(0)
+    }
+
     /// The first format of `codec`.
     #[must_use]
     pub fn format(&self, codec: Codec) -> Option<&FormatDesc> {

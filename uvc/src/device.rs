@@ -9,13 +9,19 @@
 //! into a ring of payload-sized buffers and [`UvcStream::poll`] assembles the payloads into
 //! frames (see [`crate::payload`]), with device timestamps from the PTS.
 //!
-//! Isochronous cameras (more than one alternate setting) are refused with
-//! [`UvcError::Isochronous`]: rusb has no safe isochronous API; such cameras are served by
-//! the kernel through V4L2.
+//! Isochronous cameras (a streaming interface with more than one alternate setting, as most
+//! webcams) stream on the alternate setting whose endpoint carries the committed
+//! `dwMaxPayloadTransferSize` (the first that does, as libuvc chooses): [`UvcCamera::start`]
+//! selects it with `SET_INTERFACE` and starts an isochronous stream (each packet one
+//! payload; a packet the bus lost poisons the frame it belonged to), [`UvcCamera::stop`]
+//! returns to alternate setting 0. Transports without isochronous streaming refuse with
+//! [`UvcError::Isochronous`].
 
 use std::time::Duration;
 
-use panoptes_usb::{BulkStream, StreamConfig, StreamError, TransferError, Transport};
+use panoptes_usb::{
+    BulkStream, IsoConfig, IsoError, IsoStream, StreamConfig, StreamError, TransferError, Transport,
+};
 
 use crate::descriptor::{Codec, DescriptorError, UvcDescriptors, parse_configuration};
 use crate::payload::{AssemblerStats, Frame, FrameAssembler};
@@ -57,6 +63,17 @@ pub struct Negotiated {
     pub control: StreamControl,
     /// Device clock for PTS, Hz.
     pub clock_hz: u32,
+    /// The isochronous alternate setting to stream on (`None`: bulk).
+    pub iso: Option<IsoAlt>,
+}
+
+/// An isochronous alternate setting chosen for a committed stream.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct IsoAlt {
+    /// `bAlternateSetting`.
+    pub alt: u8,
+    /// Bytes per packet (`wMaxPacketSize` times transactions per microframe).
+    pub packet_bytes: u32,
 }
 
 impl Negotiated {
@@ -117,11 +134,24 @@ pub enum UvcError {
         /// Its frame index.
         frame: u8,
     },
-    /// The streaming interface is isochronous.
+    /// The streaming interface is isochronous and the transport cannot stream that way.
     #[error(
-        "the camera streams isochronously, which the user-space driver does not support; use the v4l2 source"
+        "the camera streams isochronously, which this USB transport does not support; use the v4l2 source"
     )]
     Isochronous,
+    /// No alternate setting carries the committed payload size.
+    #[error(
+        "no isochronous alternate setting carries {payload} bytes per microframe (the largest carries {largest})"
+    )]
+    NoAltSetting {
+        /// The committed `dwMaxPayloadTransferSize`.
+        payload: u32,
+        /// The largest alternate setting's bytes per interval.
+        largest: u32,
+    },
+    /// The isochronous stream could not start or ended.
+    #[error("isochronous stream: {0}")]
+    Iso(IsoError),
     /// The camera has no unit for this control.
     #[error("the camera has no {0}")]
     NoControl(&'static str),
@@ -225,15 +255,13 @@ impl<T: Transport> UvcCamera<T> {
                     .collect::<Vec<_>>()
                     .join(", "),
             })?;
-        if vs.is_isochronous() {
-            return Err(UvcError::Isochronous);
-        }
         let wanted = (1e7 / req.fps.max(0.01)).round() as u32;
         let interval = frame
             .intervals
             .closest(wanted)
             .unwrap_or(frame.default_interval);
         let (interface, endpoint) = (vs.interface, vs.endpoint);
+        let isochronous = vs.is_isochronous();
         let (format_index, frame_index) = (format.index, frame.index);
         let len = control_len(self.descriptors.control.uvc_version);
         self.transport
@@ -292,6 +320,25 @@ impl<T: Transport> UvcCamera<T> {
                 CONTROL_TIMEOUT,
             )
             .map_err(transfer("SET_CUR(COMMIT)"))?;
+        let iso = if isochronous {
+            let vs = self
+                .descriptors
+                .streaming
+                .iter()
+                .find(|s| s.interface == interface)
+                .expect("found above");
+            let payload = answer.max_payload_transfer_size;
+            let (alt, ep) = vs.iso_alt_for(payload).ok_or(UvcError::NoAltSetting {
+                payload,
+                largest: vs.iso_max_bytes(),
+            })?;
+            Some(IsoAlt {
+                alt,
+                packet_bytes: ep.bytes_per_interval(),
+            })
+        } else {
+            None
+        };
         let clock_hz = if answer.clock_frequency_hz > 0 {
             answer.clock_frequency_hz
         } else {
@@ -305,6 +352,7 @@ impl<T: Transport> UvcCamera<T> {
             height: req.height,
             control: answer,
             clock_hz,
+            iso,
         };
         self.negotiated = Some(n);
         Ok(n)
@@ -316,12 +364,39 @@ impl<T: Transport> UvcCamera<T> {
     /// [`UvcError::NotNegotiated`], [`UvcError::Stream`].
     pub fn start(&mut self, n_buffers: usize) -> Result<UvcStream, UvcError> {
         let n = self.negotiated.ok_or(UvcError::NotNegotiated)?;
-        let payload = (n.control.max_payload_transfer_size as usize).max(512);
-        let stream = self
-            .transport
-            .start_stream(StreamConfig::new(n.endpoint, payload, n_buffers))?;
+        let stream = match n.iso {
+            None => {
+                let payload = (n.control.max_payload_transfer_size as usize).max(512);
+                Transfers::Bulk(
+                    self.transport
+                        .start_stream(StreamConfig::new(n.endpoint, payload, n_buffers))?,
+                )
+            }
+            Some(iso) => {
+                let config = IsoConfig::new(
+                    n.endpoint,
+                    iso.packet_bytes as usize,
+                    (n_buffers / 4).clamp(4, 64),
+                );
+                self.transport
+                    .set_alternate_setting(n.interface, iso.alt)
+                    .map_err(transfer("SET_INTERFACE(streaming alternate setting)"))?;
+                match self.transport.start_iso_stream(config) {
+                    Ok(s) => Transfers::Iso(s),
+                    Err(e) => {
+                        // Give the bandwidth back before reporting.
+                        let _ = self.transport.set_alternate_setting(n.interface, 0);
+                        return Err(match e {
+                            IsoError::Unsupported => UvcError::Isochronous,
+                            e => UvcError::Iso(e),
+                        });
+                    }
+                }
+            }
+        };
         Ok(UvcStream {
             stream,
+            iso_packet_errors: 0,
             assembler: FrameAssembler::new(n.max_frame_bytes()),
             pts: PtsClock::new(n.clock_hz),
             negotiated: n,
@@ -329,16 +404,24 @@ impl<T: Transport> UvcCamera<T> {
         })
     }
 
-    /// Stops `stream` and tells the camera (clear halt of the endpoint, as libuvc's bulk stop).
+    /// Stops `stream` and tells the camera (clear halt of the endpoint, as libuvc's bulk stop;
+    /// alternate setting 0 for an isochronous stream).
     ///
     /// # Errors
     /// [`UvcError::Transfer`].
     pub fn stop(&mut self, stream: UvcStream) -> Result<(), UvcError> {
-        let endpoint = stream.negotiated.endpoint;
+        let n = stream.negotiated;
         drop(stream);
-        self.transport
-            .clear_halt(endpoint)
-            .map_err(transfer("clearing the streaming endpoint"))
+        match n.iso {
+            None => self
+                .transport
+                .clear_halt(n.endpoint)
+                .map_err(transfer("clearing the streaming endpoint")),
+            Some(_) => self
+                .transport
+                .set_alternate_setting(n.interface, 0)
+                .map_err(transfer("SET_INTERFACE(alternate setting 0)")),
+        }
     }
 }
 
@@ -464,10 +547,18 @@ pub struct CameraFrame<'a> {
     pub t_us: Option<i64>,
 }
 
-/// A running stream: the bulk ring and the frame assembler.
+/// The transfers of a stream.
+#[derive(Debug)]
+enum Transfers {
+    Bulk(BulkStream),
+    Iso(IsoStream),
+}
+
+/// A running stream: the bulk or isochronous ring and the frame assembler.
 #[derive(Debug)]
 pub struct UvcStream {
-    stream: BulkStream,
+    stream: Transfers,
+    iso_packet_errors: u64,
     assembler: FrameAssembler,
     pts: PtsClock,
     negotiated: Negotiated,
@@ -487,28 +578,56 @@ impl UvcStream {
         self.assembler.stats()
     }
 
-    /// Payload buffers the host ring lost (overflow).
+    /// Payload buffers (bulk) or transfers (isochronous) the host ring lost (overflow).
     #[must_use]
     pub fn lost_buffers(&self) -> u64 {
         self.lost_buffers
     }
 
+    /// Isochronous packets that arrived with an error status (their data lost).
+    #[must_use]
+    pub fn iso_packet_errors(&self) -> u64 {
+        self.iso_packet_errors
+    }
+
+    /// Whether the stream is isochronous.
+    #[must_use]
+    pub fn is_isochronous(&self) -> bool {
+        matches!(self.stream, Transfers::Iso(_))
+    }
+
     /// Waits up to `timeout` for the first payload, then takes every payload already queued
-    /// (at most `max_payloads`), calling `on_frame` for each completed frame. Returns the
-    /// payloads taken.
+    /// (at most `max_payloads`; an isochronous transfer counts as its packets), calling
+    /// `on_frame` for each completed frame. Returns the payloads taken.
     ///
     /// # Errors
-    /// [`StreamError`] when the stream ended (unplugged, stopped).
+    /// [`StreamError`] when the stream ended (unplugged, stopped); an isochronous stream's end
+    /// is reported as the [`StreamError`] of the same meaning.
     pub fn poll(
         &mut self,
         timeout: Duration,
         max_payloads: usize,
         mut on_frame: impl FnMut(CameraFrame<'_>),
     ) -> Result<usize, StreamError> {
+        let stream = match &self.stream {
+            Transfers::Bulk(s) => s,
+            Transfers::Iso(s) => {
+                return poll_iso(
+                    s,
+                    &mut self.assembler,
+                    &mut self.pts,
+                    &mut self.lost_buffers,
+                    &mut self.iso_packet_errors,
+                    timeout,
+                    max_payloads,
+                    &mut on_frame,
+                );
+            }
+        };
         let mut taken = 0;
         let mut wait = timeout;
         while taken < max_payloads {
-            let Some(buf) = self.stream.next_buffer(wait)? else {
+            let Some(buf) = stream.next_buffer(wait)? else {
                 break;
             };
             wait = Duration::ZERO;
@@ -525,6 +644,53 @@ impl UvcStream {
         }
         Ok(taken)
     }
+}
+
+/// [`UvcStream::poll`] of an isochronous stream: each packet with data is one payload, an
+/// empty one is skipped, one with an error status poisons the frame it belonged to.
+#[allow(clippy::too_many_arguments)] // The stream's disjoint fields, borrowed separately.
+fn poll_iso(
+    stream: &IsoStream,
+    assembler: &mut FrameAssembler,
+    pts: &mut PtsClock,
+    lost_buffers: &mut u64,
+    packet_errors: &mut u64,
+    timeout: Duration,
+    max_payloads: usize,
+    on_frame: &mut impl FnMut(CameraFrame<'_>),
+) -> Result<usize, StreamError> {
+    let mut taken = 0;
+    let mut wait = timeout;
+    while taken < max_payloads {
+        let transfer = match stream.next_transfer(wait) {
+            Ok(Some(t)) => t,
+            Ok(None) => break,
+            Err(IsoError::Transfer(e)) => return Err(StreamError::Transfer(e)),
+            Err(IsoError::Spawn) => return Err(StreamError::Spawn),
+            Err(IsoError::InvalidConfig) => return Err(StreamError::InvalidConfig),
+            Err(IsoError::Stopped | IsoError::Unsupported) => return Err(StreamError::Stopped),
+        };
+        wait = Duration::ZERO;
+        if transfer.dropped_before() > 0 {
+            *lost_buffers += transfer.dropped_before();
+            assembler.mark_lost();
+        }
+        for packet in transfer.packets() {
+            taken += 1;
+            match packet {
+                Ok([]) => {}
+                Ok(data) => assembler.push(data, |frame| {
+                    let t_us = frame.pts.map(|p| pts.t_us(p));
+                    on_frame(CameraFrame { frame, t_us });
+                }),
+                Err(_) => {
+                    *packet_errors += 1;
+                    assembler.mark_lost();
+                }
+            }
+        }
+    }
+    Ok(taken)
 }
 
 #[cfg(test)]

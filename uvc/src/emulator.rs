@@ -11,13 +11,20 @@
 //! and buses do: payloads with `ERR` set, short payloads, zero-length transfers, frames that
 //! end only by a FID toggle.
 //!
+//! A model with isochronous alternate settings ([`CameraModel::isochronous`], as most UVC
+//! webcams) presents alternate setting 0 without endpoints and one alternate setting per
+//! packet size, and streams only after the host selected one of them with `SET_INTERFACE`:
+//! then every isochronous packet ([`DeviceEmulator::iso_in`], one per microframe) is one
+//! payload of at most the selected packet size, a packet with nothing due is empty, and
+//! [`Faults::lost_packet_every`] makes the bus lose packets.
+//!
 //! The VID/PID of the THETA models are RICOH's (05ca:2712 V, 2715 Z1, 2717 X); the clock
 //! (48 MHz), payload size (64 KiB) and H.264 bitrate are the emulator's choices, not measured
 //! on hardware.
 
 use std::time::{Duration, Instant};
 
-use panoptes_usb::{BulkIn, ControlSetup, DeviceEmulator, DeviceInfo, TransferError};
+use panoptes_usb::{BulkIn, ControlSetup, DeviceEmulator, DeviceInfo, IsoIn, TransferError};
 
 use crate::codec::{EncodeError, H264Encoder, encode_jpeg, rgb_to_i420};
 use crate::descriptor::{self, Codec, dtype, guid, vc, vs};
@@ -79,8 +86,11 @@ pub struct CameraModel {
     pub uvc_version: u16,
     /// Device clock, Hz (PTS/SCR unit).
     pub clock_hz: u32,
-    /// `dwMaxPayloadTransferSize`.
+    /// `dwMaxPayloadTransferSize` (isochronous models: bytes per microframe).
     pub max_payload: u32,
+    /// `wMaxPacketSize` of the isochronous alternate settings 1, 2, ... (bits 11..12: extra
+    /// transactions per microframe); empty: one bulk endpoint.
+    pub iso_packet_sizes: Vec<u16>,
     /// Formats, in descriptor order (format index = position + 1).
     pub formats: Vec<ModelFormat>,
 }
@@ -98,6 +108,7 @@ impl CameraModel {
             uvc_version: 0x0150,
             clock_hz: 48_000_000,
             max_payload: 64 * 1024,
+            iso_packet_sizes: Vec::new(),
             formats: vec![ModelFormat {
                 codec: Codec::H264,
                 frames: vec![
@@ -134,6 +145,7 @@ impl CameraModel {
             uvc_version: 0x0110,
             clock_hz: 30_000_000,
             max_payload: 32 * 1024,
+            iso_packet_sizes: Vec::new(),
             formats: vec![ModelFormat {
                 codec: Codec::Mjpeg,
                 frames: sizes
@@ -146,6 +158,30 @@ impl CameraModel {
                     .collect(),
             }],
         }
+    }
+
+    /// This model streaming isochronously instead, as a USB 2.0 webcam: alternate settings
+    /// of 128, 512, 1024, 2 x 1024 and 3 x 1024 bytes per microframe, and a
+    /// `dwMaxPayloadTransferSize` of `payload_bytes` (at most 3072), which selects the
+    /// smallest alternate setting that carries it.
+    #[must_use]
+    pub fn isochronous(mut self, payload_bytes: u32) -> Self {
+        self.iso_packet_sizes = vec![128, 512, 1024, 0x0800 | 1024, 0x1000 | 1024];
+        self.max_payload = payload_bytes.clamp(128, 3 * 1024);
+        self
+    }
+
+    /// Bytes per microframe of alternate setting `alt` (0 for alternate setting 0 and
+    /// unknown ones).
+    #[must_use]
+    pub fn iso_alt_bytes(&self, alt: u8) -> usize {
+        let Some(&w) = usize::from(alt)
+            .checked_sub(1)
+            .and_then(|i| self.iso_packet_sizes.get(i))
+        else {
+            return 0;
+        };
+        usize::from(w & 0x7FF) * (1 + usize::from((w >> 11) & 3))
     }
 
     /// The configuration descriptor (with all interface, class-specific and endpoint
@@ -327,12 +363,13 @@ impl CameraModel {
         ]);
         body.extend_from_slice(&vc_header);
         body.extend_from_slice(&vc_body);
+        let iso = !self.iso_packet_sizes.is_empty();
         body.extend_from_slice(&[
             9,
             dtype::INTERFACE,
             VS_INTERFACE,
             0,
-            1,
+            u8::from(!iso),
             descriptor::CLASS_VIDEO,
             descriptor::SUBCLASS_VIDEO_STREAMING,
             0,
@@ -340,8 +377,28 @@ impl CameraModel {
         ]);
         body.extend_from_slice(&vs_header);
         body.extend_from_slice(&vs_body);
-        // Bulk IN endpoint, 512-byte packets (high speed).
-        body.extend_from_slice(&[7, dtype::ENDPOINT, VS_ENDPOINT, 0x02, 0x00, 0x02, 0]);
+        if iso {
+            // Alternate setting 0 has no bandwidth; each further one an isochronous IN
+            // endpoint (asynchronous, bInterval 1).
+            for (i, w) in self.iso_packet_sizes.iter().enumerate() {
+                body.extend_from_slice(&[
+                    9,
+                    dtype::INTERFACE,
+                    VS_INTERFACE,
+                    i as u8 + 1,
+                    1,
+                    descriptor::CLASS_VIDEO,
+                    descriptor::SUBCLASS_VIDEO_STREAMING,
+                    0,
+                    0,
+                ]);
+                let [lo, hi] = w.to_le_bytes();
+                body.extend_from_slice(&[7, dtype::ENDPOINT, VS_ENDPOINT, 0x05, lo, hi, 1]);
+            }
+        } else {
+            // Bulk IN endpoint, 512-byte packets (high speed).
+            body.extend_from_slice(&[7, dtype::ENDPOINT, VS_ENDPOINT, 0x02, 0x00, 0x02, 0]);
+        }
 
         let total = 9 + body.len();
         let mut config = vec![9, dtype::CONFIGURATION];
@@ -369,6 +426,9 @@ pub struct Faults {
     pub zero_length: bool,
     /// Frames carry no `EOF`: only the FID toggle of the next frame ends them.
     pub omit_eof: bool,
+    /// Every n-th isochronous packet carrying data (n > 0) is lost on the bus: the host gets
+    /// an error status for it, its data is gone.
+    pub lost_packet_every: u64,
 }
 
 /// What the emulator served.
@@ -380,6 +440,8 @@ pub struct Served {
     pub error_frames: u64,
     /// Payloads handed out (zero-length transfers included).
     pub payloads: u64,
+    /// Isochronous packets lost on purpose ([`Faults::lost_packet_every`]).
+    pub lost_packets: u64,
     /// Bytes handed out.
     pub bytes: u64,
 }
@@ -422,6 +484,10 @@ pub struct UvcEmulator {
     commits: u64,
     unplugged: bool,
     rng: u64,
+    /// The alternate setting of the streaming interface (isochronous models).
+    alt: u8,
+    /// Isochronous packets with data so far.
+    iso_data_packets: u64,
     /// Camera-terminal AE mode, exposure (100 us units) and processing-unit gain.
     ae_mode: u8,
     exposure_100us: u32,
@@ -462,6 +528,8 @@ impl UvcEmulator {
             commits: 0,
             unplugged: false,
             rng: 0x9E37_79B9_7F4A_7C15,
+            alt: 0,
+            iso_data_packets: 0,
             ae_mode: 2,
             exposure_100us: 333,
             gain: 64,
@@ -880,10 +948,54 @@ impl DeviceEmulator for UvcEmulator {
         if self.unplugged {
             return Err(TransferError::NoDevice);
         }
-        if endpoint != VS_ENDPOINT {
+        if endpoint != VS_ENDPOINT || !self.model.iso_packet_sizes.is_empty() {
+            // An isochronous model has no bulk endpoint.
             return Err(TransferError::Stall);
         }
         Ok(self.payload(buf))
+    }
+
+    fn set_interface(&mut self, interface: u8, alt: u8) -> Result<(), TransferError> {
+        if self.unplugged {
+            return Err(TransferError::NoDevice);
+        }
+        if interface != VS_INTERFACE {
+            return Ok(());
+        }
+        if alt != 0 && self.model.iso_alt_bytes(alt) == 0 {
+            return Err(TransferError::Stall);
+        }
+        if alt == 0 && self.alt != 0 {
+            // Back to zero bandwidth: the host stopped the stream.
+            self.streaming = None;
+        }
+        self.alt = alt;
+        Ok(())
+    }
+
+    fn iso_in(&mut self, endpoint: u8, packet: &mut [u8]) -> Result<IsoIn, TransferError> {
+        if self.unplugged {
+            return Err(TransferError::NoDevice);
+        }
+        let room = self.model.iso_alt_bytes(self.alt);
+        if endpoint != VS_ENDPOINT || room == 0 {
+            // No isochronous endpoint in this alternate setting.
+            return Err(TransferError::Stall);
+        }
+        let n = room.min(packet.len());
+        let BulkIn::Data(len) = self.payload(&mut packet[..n]) else {
+            return Ok(IsoIn::Data(0));
+        };
+        if len == 0 {
+            return Ok(IsoIn::Data(0));
+        }
+        self.iso_data_packets += 1;
+        let every = self.faults.lost_packet_every;
+        if every > 0 && self.iso_data_packets.is_multiple_of(every) {
+            self.served.lost_packets += 1;
+            return Ok(IsoIn::Lost);
+        }
+        Ok(IsoIn::Data(len))
     }
 
     fn clear_halt(&mut self, endpoint: u8) -> Result<(), TransferError> {
@@ -1083,7 +1195,7 @@ impl SimScene {
                             height,
                             fov_deg,
                         },
-                        scene.texture_size(),
+                        scene,
                     )
                     .ok()
                     .map(|r| (width, height, r));

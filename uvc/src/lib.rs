@@ -14,7 +14,9 @@
 //! - [`codec`]: MJPEG (zune-jpeg) and H.264 (openh264, bundled source) decoders writing into a
 //!   caller's buffer, and the encoders the emulator uses.
 //! - [`v4l2`]: format negotiation for the kernel's uvcvideo over a device trait, with a fake
-//!   device layer.
+//!   device layer that streams the simulated scene; [`v4l2_linux`]: the real `/dev/videoN`
+//!   backend (raw ioctls, mmap streaming, enumeration from sysfs).
+//! - [`convert`]: YUYV / NV12 into NV12 / RGB8, straight into a caller's buffer.
 //!
 //! The driver against the emulator of a THETA Z1 (the same code runs over `RusbTransport`):
 //!
@@ -49,9 +51,12 @@
 //! ```
 
 pub mod codec;
+pub mod convert;
 pub mod descriptor;
 pub mod device;
 pub mod emulator;
 pub mod payload;
 pub mod probe;
 pub mod v4l2;
+#[cfg(all(target_os = "linux", target_pointer_width = "64"))]
+pub mod v4l2_linux;

@@ -118,6 +118,7 @@ fn error_payloads_are_dropped_and_counted_short_and_zero_length_payloads_are_fin
         short_payloads: true,
         zero_length: true,
         omit_eof: false,
+        lost_packet_every: 0,
     };
     let (decoded, dropped, skipped, errors) = run_theta(faults, 12);
     assert!(decoded >= 6, "{decoded}");
