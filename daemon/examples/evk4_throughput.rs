@@ -11,7 +11,12 @@
 //! source, the subscriber), which bounds the buffer-arrival-to-publish time from above on
 //! average.
 //!
-//! `taskset -c 0 cargo run --release -p panoptes-daemon --example evk4_throughput -- SPEED SECONDS [RECORDING]`
+//! USB transfers land straight in loaned `raw` samples: the raw stream's `max_loaned`
+//! (RAW_LOANS, default 64) bounds how many are lent to the ring at once (all but one); the
+//! others land in the ring's own buffers and are copied. `lent_fraction` is the share of
+//! buffers that were filled in place.
+//!
+//! `taskset -c 0 cargo run --release -p panoptes-daemon --example evk4_throughput -- SPEED SECONDS [RECORDING] [RAW_LOANS]`
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -42,10 +47,11 @@ fn main() -> anyhow::Result<()> {
         )
         .to_owned()
     });
+    let raw_loans: usize = args.next().map_or(Ok(64), |a| a.parse())?;
     let text = format!(
         "[[source]]\nname = \"cam\"\nkind = \"evk4\"\nemulate = {recording:?}\nspeed = {speed}\n\
          loop = true\ntransfers = 256\ntransfer_kib = 64\nmax_packet_events = 65536\n\n\
-         [source.qos.events]\nbuffer = 1024\n"
+         [source.qos.events]\nbuffer = 1024\n\n[source.qos.raw]\nmax_loaned = {raw_loans}\n"
     );
     let config = Config::from_str(&text, "evk4_throughput").context("config")?;
     let SourceKind::Evk4(params) = &config.sources[0].kind else {
@@ -103,6 +109,7 @@ fn main() -> anyhow::Result<()> {
     }
     let elapsed = start.elapsed().as_secs_f64();
     let cpu = cpu_s() - cpu0;
+    let usb = src.usb_stats().unwrap_or_default();
     std::thread::sleep(Duration::from_millis(200));
     stop.store(true, Ordering::Relaxed);
     let (samples, gaps) = sub_thread.join().expect("subscriber thread")?;
@@ -143,6 +150,9 @@ fn main() -> anyhow::Result<()> {
             "publish_to_sub_p99_us": percentile(&publish_us, 0.99),
             "usb_buffers": raw_buffers,
             "cpu_us_per_buffer": cpu * 1e6 / raw_buffers.max(1) as f64,
+            "raw_loans": raw_loans,
+            "lent_fraction": usb.lent_buffers as f64 / usb.buffers.max(1) as f64,
+            "usb_overflow_buffers": usb.overflow_buffers,
         })
     );
     Ok(())

@@ -61,6 +61,9 @@ pub trait WireHeader: Copy + Default + core::fmt::Debug + ZeroCopySend + 'static
     /// the stream lost since the previous sample) to the header's drop field where it has one.
     fn stamp(&mut self, seq: u64, host_ns: u64, len: u64, dropped: u64);
 
+    /// Fills `t_host_ns` from an exact sensor-to-host map unless the source set it.
+    fn apply_time_map(&mut self, _map: &crate::clock::TimeMap) {}
+
     /// Whether losses are counted in payload elements (events, IMU samples) rather than in
     /// whole samples (frames).
     const DROPS_COUNT_ELEMENTS: bool;
@@ -74,6 +77,11 @@ pub trait WireHeader: Copy + Default + core::fmt::Debug + ZeroCopySend + 'static
 
 impl WireHeader for FrameHeader {
     const DROPS_COUNT_ELEMENTS: bool = false;
+    fn apply_time_map(&mut self, map: &crate::clock::TimeMap) {
+        if self.t_host_ns == 0 {
+            self.t_host_ns = map.host_ns(self.t_us);
+        }
+    }
     fn stamp(&mut self, seq: u64, host_ns: u64, len: u64, dropped: u64) {
         self.seq = seq;
         self.host_ns = host_ns;
@@ -86,6 +94,11 @@ impl WireHeader for FrameHeader {
 }
 impl WireHeader for EventPacketHeader {
     const DROPS_COUNT_ELEMENTS: bool = true;
+    fn apply_time_map(&mut self, map: &crate::clock::TimeMap) {
+        if self.t_host_ns == 0 {
+            self.t_host_ns = map.host_ns(self.t_first_us);
+        }
+    }
     fn stamp(&mut self, seq: u64, host_ns: u64, len: u64, dropped: u64) {
         self.seq = seq;
         self.host_ns = host_ns;
@@ -98,6 +111,11 @@ impl WireHeader for EventPacketHeader {
 }
 impl WireHeader for RawPacketHeader {
     const DROPS_COUNT_ELEMENTS: bool = false;
+    fn apply_time_map(&mut self, map: &crate::clock::TimeMap) {
+        if self.t_host_ns == 0 && self.t_first_us >= 0 {
+            self.t_host_ns = map.host_ns(self.t_first_us);
+        }
+    }
     fn stamp(&mut self, seq: u64, host_ns: u64, len: u64, dropped: u64) {
         self.seq = seq;
         self.host_ns = host_ns;
@@ -142,6 +160,8 @@ pub struct StreamStats {
     /// iceoryx2 overwrites a slow subscriber's oldest sample without telling the publisher;
     /// subscribers then see the loss as a gap in sequence numbers.
     pub drops_counted: bool,
+    /// The source's clock fit when it is fitted on this stream (`panoptes status`).
+    pub clock: crate::clock::SharedFit,
 }
 
 /// Failure to create a stream's services or ports (startup path, carries context).
@@ -327,6 +347,11 @@ pub struct StreamSpec {
 /// A publisher of one stream: `[T]` payload with header `H`.
 #[derive(Debug)]
 pub struct StreamPublisher<T: Pod, H: WireHeader> {
+    /// Samples held for memory filled in place (see [`StreamPublisher::hold`]); first, so they
+    /// are released (after their guard) before the ports.
+    held: Held<T, H>,
+    /// The QoS's `max_loaned`: loans and held samples together.
+    max_loaned: usize,
     service_name: String,
     factory: PubSubFactory<ipc::Service, [T], H>,
     publisher: Publisher<ipc::Service, [T], H>,
@@ -337,6 +362,49 @@ pub struct StreamPublisher<T: Pod, H: WireHeader> {
     pending_dropped: u64,
     /// Set: this publisher sends nothing more (see [`revoke_on`]).
     revoked: Option<Arc<AtomicBool>>,
+    /// The source's exact sensor-to-host map, if it has one (fills `t_host_ns`).
+    time_map: Option<crate::clock::TimeMap>,
+}
+
+/// A loaned, not yet sent sample of `[T]` with header `H`.
+type UninitSample<T, H> = SampleMutUninit<ipc::Service, [MaybeUninit<T>], H>;
+
+/// Samples a publisher holds for memory filled in place, and the stop of what fills them.
+struct Held<T: Pod, H: WireHeader> {
+    slots: Vec<Option<UninitSample<T, H>>>,
+    guard: Option<Box<dyn FnMut() + Send>>,
+}
+
+impl<T: Pod, H: WireHeader> Held<T, H> {
+    fn run_guard(&mut self) {
+        if let Some(g) = self.guard.as_mut() {
+            g();
+        }
+    }
+
+    fn release(&mut self) {
+        if self.slots.iter().any(Option::is_some) {
+            self.run_guard();
+            for s in &mut self.slots {
+                *s = None;
+            }
+        }
+    }
+}
+
+impl<T: Pod, H: WireHeader> Drop for Held<T, H> {
+    fn drop(&mut self) {
+        self.release();
+    }
+}
+
+impl<T: Pod, H: WireHeader> core::fmt::Debug for Held<T, H> {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("Held")
+            .field("held", &self.slots.iter().filter(|s| s.is_some()).count())
+            .field("guard", &self.guard.is_some())
+            .finish()
+    }
 }
 
 /// Frames: `[u8]` + [`FrameHeader`].
@@ -422,6 +490,11 @@ impl<T: Pod, H: WireHeader> StreamPublisher<T, H> {
             .create()
             .map_err(|e| port_err(&e))?;
         Ok(StreamPublisher {
+            held: Held {
+                slots: Vec::new(),
+                guard: None,
+            },
+            max_loaned: qos.max_loaned,
             service_name: name.to_owned(),
             factory,
             publisher,
@@ -430,6 +503,7 @@ impl<T: Pod, H: WireHeader> StreamPublisher<T, H> {
             seq: 0,
             pending_dropped: 0,
             revoked: REVOKE.with(|r| r.borrow().clone()),
+            time_map: None,
         })
     }
 
@@ -461,6 +535,11 @@ impl<T: Pod, H: WireHeader> StreamPublisher<T, H> {
         );
     }
 
+    /// Sets the exact sensor-to-host map that fills the `t_host_ns` of headers left at 0.
+    pub fn set_time_map(&mut self, map: Option<crate::clock::TimeMap>) {
+        self.time_map = map;
+    }
+
     /// Records `n` elements the source lost (skipped, truncated); the next sample's header
     /// reports them in `dropped_before`.
     pub fn note_dropped(&mut self, n: u64) {
@@ -489,6 +568,69 @@ impl<T: Pod, H: WireHeader> StreamPublisher<T, H> {
                 Err(PublishError::Loan(e))
             }
         }
+    }
+
+    /// The QoS's `max_loaned`: how many samples loans and [`hold`](Self::hold) may have out
+    /// at once.
+    #[must_use]
+    pub fn max_loaned(&self) -> usize {
+        self.max_loaned
+    }
+
+    /// Loans a sample of `len` elements and keeps it here in `slot`, for memory that something
+    /// else fills in place (a USB transfer lands in a `raw` sample): returns the payload's
+    /// address, stable until the sample is sent ([`send_held`](Self::send_held)) or released.
+    /// A failure loses nothing (the caller fills other memory instead), so it is not counted.
+    /// A sample already in `slot` is released first (after the guard).
+    ///
+    /// Whoever writes through the address must be stopped before the sample is freed: install
+    /// that stop with [`set_hold_guard`](Self::set_hold_guard); every release (and dropping
+    /// the publisher) calls it first.
+    pub fn hold(&mut self, slot: usize, len: usize) -> Result<std::ptr::NonNull<T>, PublishError> {
+        if slot >= self.held.slots.len() {
+            // Only the first time a slot is used: no allocation in steady state.
+            self.held.slots.resize_with(slot + 1, || None);
+        } else if self.held.slots[slot].is_some() {
+            self.held.run_guard();
+            self.held.slots[slot] = None;
+        }
+        let mut sample = self
+            .publisher
+            .loan_slice_uninit(len)
+            .map_err(PublishError::Loan)?;
+        let ptr = std::ptr::NonNull::from(&mut *sample.payload_mut()).cast::<T>();
+        self.held.slots[slot] = Some(sample);
+        Ok(ptr)
+    }
+
+    /// Whether a sample is held in `slot`.
+    #[must_use]
+    pub fn is_held(&self, slot: usize) -> bool {
+        self.held.slots.get(slot).is_some_and(Option::is_some)
+    }
+
+    /// The sample held in `slot` as a [`Loan`] of its first `len` elements (the filled part):
+    /// write its header, then [`Loan::send`]. `None` when nothing is held there.
+    pub fn send_held(&mut self, slot: usize, len: usize) -> Option<Loan<'_, T, H>> {
+        let sample = self.held.slots.get_mut(slot)?.take()?;
+        let len = len.min(sample.payload().len());
+        Some(Loan {
+            sample,
+            owner: self,
+            len,
+        })
+    }
+
+    /// Installs `guard`, the stop of whatever fills the held samples, after releasing every
+    /// sample held so far (through the previous guard).
+    pub fn set_hold_guard(&mut self, guard: Box<dyn FnMut() + Send>) {
+        self.release_held();
+        self.held.guard = Some(guard);
+    }
+
+    /// Calls the guard, then releases every held sample.
+    pub fn release_held(&mut self) {
+        self.held.release();
     }
 
     /// Copies `header` and `payload` into a new sample and sends it (for small, cold data such
@@ -563,6 +705,9 @@ impl<T: Pod, H: WireHeader> Loan<'_, T, H> {
             return Err(PublishError::Revoked);
         }
         let seq = owner.seq;
+        if let Some(map) = &owner.time_map {
+            sample.user_header_mut().apply_time_map(map);
+        }
         sample
             .user_header_mut()
             .stamp(seq, monotonic_ns(), len as u64, owner.pending_dropped);

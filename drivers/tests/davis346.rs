@@ -460,3 +460,53 @@ fn end_to_end_over_the_emulator() {
         "a consumer keeping up loses nothing"
     );
 }
+
+#[test]
+fn update_writes_only_what_changed() {
+    let mut cam = open();
+    let config = Davis346Config {
+        timings: Timings::NONE,
+        ..Davis346Config::default()
+    };
+    cam.configure(&config).unwrap();
+    let stream = cam.start().unwrap();
+    cam.transport().emulator().clear_writes();
+    // Nothing changed: nothing written.
+    assert_eq!(cam.update(&config, true).unwrap(), 0);
+    assert!(writes(&cam).is_empty());
+    let mut next = config.clone();
+    let onbn = next.biases.get_mut("onbn").unwrap();
+    *onbn = onbn.with_pair(6, 100).unwrap();
+    let ssn = next.biases.get_mut("ssn").unwrap();
+    *ssn = ssn.with_pair(2, 40).unwrap();
+    next.aps_exposure_us = 5000;
+    next.aps = false;
+    assert_eq!(cam.update(&next, true).unwrap(), 4);
+    // ONBN (11) and SSN (36) in bias order, the exposure at the ADC's 30 MHz, APS RUN off.
+    assert_eq!(
+        writes(&cam),
+        vec![
+            (5, 11, cf_n(6, 100)),
+            (5, 36, ss(2, 40)),
+            (2, 12, 5000 * 30),
+            (2, 4, 0),
+        ]
+    );
+    assert_eq!(cam.config().aps_exposure_us, 5000);
+    // Applied: the same again writes nothing; a stopped camera's RUN bits wait for start.
+    cam.transport().emulator().clear_writes();
+    assert_eq!(cam.update(&next, true).unwrap(), 0);
+    let mut dvs_off = next.clone();
+    dvs_off.dvs = false;
+    assert_eq!(cam.update(&dvs_off, false).unwrap(), 0);
+    assert!(writes(&cam).is_empty());
+    // Out-of-range numbers are refused by the bias, naming the fields.
+    let e = next
+        .biases
+        .get_mut("onbn")
+        .unwrap()
+        .with_pair(8, 1)
+        .unwrap_err();
+    assert_eq!(e, "coarse must be 0..=7 and fine 0..=255 (got 8, 1)");
+    cam.stop(stream).unwrap();
+}

@@ -24,7 +24,7 @@ pub struct FieldLayout {
 pub struct TypeLayout {
     /// Rust type name (`"FrameHeader"`).
     pub rust_name: &'static str,
-    /// The iceoryx2 `#[type_name]` (`"panoptes::FrameHeader.v2"`).
+    /// The iceoryx2 `#[type_name]` (`"panoptes::FrameHeader.v3"`).
     pub type_name: &'static str,
     /// `size_of`.
     pub size: u64,
@@ -80,6 +80,8 @@ pub fn all() -> Vec<TypeLayout> {
             planes: "u32",
             reserved: "u32",
             t_end_us: "i64",
+            t_host_ns: "u64",
+            arrival_ns: "u64",
         }),
         layout!(EventPacketHeader {
             seq: "u64",
@@ -92,6 +94,8 @@ pub fn all() -> Vec<TypeLayout> {
             height: "u32",
             flags: "u32",
             reserved: "u32",
+            t_host_ns: "u64",
+            arrival_ns: "u64",
         }),
         layout!(RawPacketHeader {
             seq: "u64",
@@ -103,6 +107,8 @@ pub fn all() -> Vec<TypeLayout> {
             width: "u32",
             height: "u32",
             flags: "u32",
+            t_host_ns: "u64",
+            arrival_ns: "u64",
         }),
         layout!(Event {
             t: "i64",
@@ -187,7 +193,7 @@ mod tests {
     #[test]
     fn frame_header_layout() {
         let t = find("FrameHeader");
-        assert_eq!((t.size, t.align), (80, 8));
+        assert_eq!((t.size, t.align), (96, 8));
         assert_eq!(
             offsets(&t),
             vec![
@@ -205,6 +211,8 @@ mod tests {
                 ("planes", 64),
                 ("reserved", 68),
                 ("t_end_us", 72),
+                ("t_host_ns", 80),
+                ("arrival_ns", 88),
             ]
         );
     }
@@ -212,7 +220,7 @@ mod tests {
     #[test]
     fn event_packet_header_layout() {
         let t = find("EventPacketHeader");
-        assert_eq!((t.size, t.align), (64, 8));
+        assert_eq!((t.size, t.align), (80, 8));
         assert_eq!(
             offsets(&t),
             vec![
@@ -226,6 +234,8 @@ mod tests {
                 ("height", 52),
                 ("flags", 56),
                 ("reserved", 60),
+                ("t_host_ns", 64),
+                ("arrival_ns", 72),
             ]
         );
     }
@@ -233,8 +243,8 @@ mod tests {
     #[test]
     fn raw_and_small_types_layout() {
         let raw = find("RawPacketHeader");
-        assert_eq!((raw.size, raw.align), (56, 8));
-        assert_eq!(raw.fields.last().map(|f| f.offset), Some(52));
+        assert_eq!((raw.size, raw.align), (72, 8));
+        assert_eq!(raw.fields.last().map(|f| f.offset), Some(64));
         assert_eq!((find("ImuSample").size, find("Trigger").size), (40, 16));
         assert_eq!(find("StatusHeader").size, 24);
     }

@@ -149,3 +149,133 @@ fn unplugged_fifty_times_the_emulated_evk4_recovers_without_a_restart() {
     assert_eq!(st["restarts"], 0, "{st}");
     assert_eq!(st["state"], "running", "{st}");
 }
+
+#[test]
+fn headers_carry_host_times_of_the_sensor_times_from_the_clock_fit() {
+    let Some(path) = fixture(&format!("events/{RECORDING}")) else {
+        return;
+    };
+    // Speed 4: the 8 s recording loops every 2 s (its sensor time jumps, the fit restarts),
+    // and sensor time runs 4 times faster than the host's: a drift of -750000 ppm.
+    let toml = format!(
+        "[daemon]\nstatus_interval_ms = 100\n\n[[source]]\nname = \"cam\"\nkind = \"evk4\"\n\
+         emulate = {path:?}\nspeed = 4.0\nloop = true\nwait_subscribers = 1\n\n\
+         [source.qos.events]\nbuffer = 1024\n"
+    );
+    let d = Daemon::start(&toml);
+    let node = panoptes_client::ipc::node_for("evk4-clock", Some(&d.domain)).expect("node");
+    let options = panoptes_client::SubscribeOptions {
+        wait_for_service: Some(Duration::from_secs(30)),
+        ..panoptes_client::SubscribeOptions::default()
+    };
+    let mut sub = panoptes_client::subscribe_events(&node, "panoptes/cam/events", &options)
+        .expect("subscribe");
+    let (mut packets, mut last_host, mut worst_lag_ns) = (0u64, 0u64, 0u64);
+    let start = Instant::now();
+    while start.elapsed() < Duration::from_secs(5) {
+        let Some(p) = sub.recv_timeout(Duration::from_secs(1)).expect("recv") else {
+            continue;
+        };
+        let recv_ns = panoptes_client::monotonic_ns();
+        let h = *p.header();
+        if h.count == 0 {
+            continue;
+        }
+        packets += 1;
+        assert!(h.t_host_ns > 0, "no host time: {h:?}");
+        assert!(
+            h.arrival_ns > 0 && h.arrival_ns <= h.host_ns && h.host_ns <= recv_ns,
+            "arrival, publish and receive out of order: {h:?}, received at {recv_ns}"
+        );
+        // The first event happened before its buffer arrived, and not long before: the host
+        // time estimate lies between (1 ms of slack for the fit's line).
+        assert!(
+            h.t_host_ns <= h.arrival_ns + 1_000_000,
+            "host time of the first event after the buffer's arrival: {h:?}"
+        );
+        let lag = recv_ns - h.t_host_ns.min(recv_ns);
+        assert!(
+            lag < 500_000_000,
+            "host time {} ms before receipt: {h:?}",
+            lag / 1_000_000
+        );
+        worst_lag_ns = worst_lag_ns.max(lag);
+        assert!(h.t_host_ns >= last_host, "host time went back: {h:?}");
+        last_host = h.t_host_ns;
+    }
+    assert!(packets > 100, "{packets} packets");
+    println!(
+        "{packets} packets, worst receive - t_host: {:.1} ms",
+        worst_lag_ns as f64 / 1e6
+    );
+    // The fit in panoptes status: the drift of a 4x replay, restarted by the loops.
+    let st = status(&d);
+    let clock = &events_stream(&st)["clock"];
+    let drift = clock["drift_ppm"].as_f64().expect("drift_ppm");
+    assert!((-800_000.0..-700_000.0).contains(&drift), "{clock}");
+    assert!(clock["restarts"].as_u64() >= Some(1), "{clock}");
+    assert!(clock["residual_us"].as_f64().is_some(), "{clock}");
+}
+
+/// The `raw` stream carries the recording's words byte for byte. The USB transfers land in
+/// loaned `raw` samples (the emulator writes straight into shared memory) or, when none is
+/// free, in the ring's own buffers that are then copied: either way the concatenated payloads
+/// a subscriber in another process receives are exactly the file's data words.
+#[test]
+fn the_raw_samples_are_the_recordings_words_byte_for_byte() {
+    let Some(path) = fixture(&format!("events/{RECORDING}")) else {
+        return;
+    };
+    let file = std::fs::read(&path).expect("recording");
+    let (_, header_len) = panoptes_codec::evt::RawHeader::parse(&file).expect("RAW header");
+    let words = &file[header_len..file.len() - (file.len() - header_len) % 2];
+    let toml = format!(
+        "[daemon]\nstatus_interval_ms = 100\n\n[[source]]\nname = \"cam\"\nkind = \"evk4\"\n\
+         emulate = {path:?}\nspeed = 8.0\nwait_subscribers = 1\n\n\
+         [source.qos.events]\nbuffer = 1024\n\n[source.qos.raw]\nbuffer = 1024\nmax_loaned = 16\n"
+    );
+    let d = Daemon::start(&toml);
+    let node = panoptes_client::ipc::node_for("evk4-raw", Some(&d.domain)).expect("node");
+    let options = panoptes_client::SubscribeOptions {
+        wait_for_service: Some(Duration::from_secs(30)),
+        ..panoptes_client::SubscribeOptions::default()
+    };
+    // Raw first: the source starts streaming once the events subscriber below is there.
+    let mut raw =
+        panoptes_client::subscribe_raw(&node, "panoptes/cam/raw", &options).expect("subscribe raw");
+    let mut events = panoptes_client::subscribe_events(&node, "panoptes/cam/events", &options)
+        .expect("subscribe events");
+    let mut got = Vec::with_capacity(words.len());
+    let mut next_seq = None;
+    let deadline = Instant::now() + Duration::from_secs(60);
+    while got.len() < words.len() && Instant::now() < deadline {
+        while events
+            .recv_timeout(Duration::ZERO)
+            .expect("events")
+            .is_some()
+        {}
+        let Some(p) = raw.recv_timeout(Duration::from_millis(100)).expect("raw") else {
+            continue;
+        };
+        let h = *p.header();
+        assert_eq!(h.format, panoptes_proto::raw_format::EVT3, "{h:?}");
+        assert_eq!((h.width, h.height), (1280, 720), "{h:?}");
+        assert_eq!(
+            h.flags & panoptes_proto::flags::FIRST_AFTER_OVERFLOW,
+            0,
+            "loss: {h:?}"
+        );
+        assert_eq!(h.len as usize, p.data().len(), "{h:?}");
+        if let Some(n) = next_seq {
+            assert_eq!(h.seq, n, "a raw packet is missing");
+        }
+        next_seq = Some(h.seq + 1);
+        got.extend_from_slice(p.data());
+    }
+    assert_eq!(got.len(), words.len(), "raw bytes received\n{}", d.log());
+    let first_difference = got.iter().zip(words).position(|(a, b)| a != b);
+    assert_eq!(
+        first_difference, None,
+        "raw payloads differ from the file's words"
+    );
+}

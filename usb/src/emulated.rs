@@ -3,6 +3,7 @@
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
+use crate::iso::{IsoConfig, IsoError, IsoIn, IsoStream};
 use crate::stream::BulkStream;
 use crate::{ControlSetup, DeviceInfo, StreamConfig, StreamError, TransferError, Transport};
 
@@ -77,6 +78,17 @@ pub trait DeviceEmulator: Send + 'static {
     fn set_interface(&mut self, interface: u8, alt: u8) -> Result<(), TransferError> {
         let _ = (interface, alt);
         Ok(())
+    }
+
+    /// One isochronous IN packet on `endpoint` (one per microframe while the host streams):
+    /// write at most `packet.len()` bytes, or report the packet lost on the bus.
+    ///
+    /// # Errors
+    /// [`TransferError::Stall`] (default: no isochronous endpoint), which ends the stream;
+    /// [`TransferError::NoDevice`] for an unplugged device.
+    fn iso_in(&mut self, endpoint: u8, packet: &mut [u8]) -> Result<IsoIn, TransferError> {
+        let _ = (endpoint, packet);
+        Err(TransferError::Stall)
     }
 }
 
@@ -219,6 +231,10 @@ impl<E: DeviceEmulator> Transport for EmulatedTransport<E> {
 
     fn set_alternate_setting(&mut self, interface: u8, alt: u8) -> Result<(), TransferError> {
         self.emulator().set_interface(interface, alt)
+    }
+
+    fn start_iso_stream(&mut self, config: IsoConfig) -> Result<IsoStream, IsoError> {
+        crate::iso::spawn_emulated(Arc::clone(&self.emulator), config)
     }
 
     fn start_stream(&mut self, config: StreamConfig) -> Result<BulkStream, StreamError> {

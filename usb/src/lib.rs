@@ -51,14 +51,23 @@
 //! ```
 
 mod emulated;
+mod hotplug;
+pub mod iso;
+mod rusb_async;
+pub mod rusb_iso;
 mod rusb_transport;
 mod stream;
 
 use std::time::Duration;
 
 pub use emulated::{BulkIn, DeviceEmulator, EmulatedTransport};
+pub use hotplug::{DeviceWatcher, POLL_INTERVAL, WatchMode};
+pub use iso::{IsoConfig, IsoError, IsoIn, IsoStats, IsoStream, IsoTransfer};
 pub use rusb_transport::{RusbTransport, find, list_devices};
-pub use stream::{BulkStream, StreamBuffer, StreamConfig, StreamError, StreamStats};
+pub use stream::{
+    BulkStream, LendError, MAX_LENT, StreamBuffer, StreamConfig, StreamError, StreamStats,
+    StreamStopper,
+};
 
 /// `bmRequestType` of a vendor request to the device, host to device.
 pub const REQUEST_TYPE_VENDOR_OUT: u8 = 0x40;
@@ -289,6 +298,17 @@ pub trait Transport: Send {
         let _ = (interface, alt);
         Err(TransferError::Invalid)
     }
+
+    /// Starts an isochronous IN stream (see [`iso`]); select the alternate setting with the
+    /// bandwidth first ([`set_alternate_setting`](Self::set_alternate_setting)).
+    ///
+    /// # Errors
+    /// [`IsoError::Unsupported`] from transports without isochronous streaming (the
+    /// default), [`IsoError::InvalidConfig`], [`IsoError::Spawn`].
+    fn start_iso_stream(&mut self, config: IsoConfig) -> Result<IsoStream, IsoError> {
+        let _ = config;
+        Err(IsoError::Unsupported)
+    }
 }
 
 impl<T: Transport + ?Sized> Transport for Box<T> {
@@ -344,5 +364,8 @@ impl<T: Transport + ?Sized> Transport for Box<T> {
     }
     fn set_alternate_setting(&mut self, interface: u8, alt: u8) -> Result<(), TransferError> {
         (**self).set_alternate_setting(interface, alt)
+    }
+    fn start_iso_stream(&mut self, config: IsoConfig) -> Result<IsoStream, IsoError> {
+        (**self).start_iso_stream(config)
     }
 }

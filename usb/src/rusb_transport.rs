@@ -1,9 +1,8 @@
 //! [`Transport`] over rusb (libusb, vendored: no system library needed).
 //!
-//! Streaming, first step: one named thread per stream runs synchronous `read_bulk` calls into
-//! the ring of buffers (one transfer in flight). Asynchronous transfers (several in flight on
-//! one libusb event thread, through libusb1-sys) are the planned replacement; the ring, the
-//! overflow accounting and the consumer API stay as they are.
+//! Streaming: asynchronous bulk transfers, `n_buffers` in flight, completed and resubmitted on
+//! one libusb event thread per stream (`usb-BBB-AAA`; see [`crate::rusb_async`] for the thread
+//! model, the cancel-and-drain on stop, and unplug reporting).
 
 use std::sync::Arc;
 use std::time::Duration;
@@ -261,13 +260,21 @@ impl Transport for RusbTransport {
     fn start_stream(&mut self, config: StreamConfig) -> Result<BulkStream, StreamError> {
         let handle = Arc::clone(&self.handle);
         let name = format!("usb-{:03}-{:03}", self.info.bus, self.info.address);
-        BulkStream::spawn(name, config, move |mut producer| {
-            while producer.transfer(|buf| {
-                handle
-                    .read_bulk(config.endpoint, buf, config.transfer_timeout)
-                    .map_err(map_error)
-            }) {}
+        // A stop interrupts the event thread's `handle_events` at once.
+        let context = self.handle.context().clone();
+        let waker: Box<dyn Fn() + Send + Sync> =
+            Box::new(move || context.interrupt_handle_events());
+        BulkStream::spawn_with_waker(name, config, Some(waker), move |producer| {
+            crate::rusb_async::run(producer, &handle, config);
         })
+    }
+
+    fn start_iso_stream(
+        &mut self,
+        config: crate::IsoConfig,
+    ) -> Result<crate::IsoStream, crate::IsoError> {
+        let name = format!("usb-{:03}-{:03}-iso", self.info.bus, self.info.address);
+        crate::rusb_iso::start_iso_stream(Arc::clone(&self.handle), name, config)
     }
 }
 

@@ -139,6 +139,24 @@ pub struct StreamStatus {
     /// skipped late frames): the sum of the `dropped_before` it reported.
     #[serde(default)]
     pub source_drops: u64,
+    /// The source's map from sensor time to host `CLOCK_MONOTONIC` (the `t_host_ns` of the
+    /// headers), on the stream it is fitted on (a camera's `events`); `None` elsewhere.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub clock: Option<ClockFitStatus>,
+}
+
+/// A camera's clock fit: `host_ns = 1000 * sensor_us + offset`, drifting.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct ClockFitStatus {
+    /// `host_ns - 1000 * sensor_us` now, nanoseconds.
+    pub offset_ns: i64,
+    /// How much faster the host clock runs than the sensor's, parts per million.
+    pub drift_ppm: f64,
+    /// Scatter of the arrival envelope around the fitted line (RMS), microseconds.
+    pub residual_us: f64,
+    /// Restarts of the fit (the sensor's time went back or jumped: reopen, replay loop).
+    pub restarts: u64,
 }
 
 /// Reads the daemon's latest status report (the service keeps history 1).

@@ -229,6 +229,67 @@ impl Default for Biases {
     }
 }
 
+impl Bias {
+    /// Its two settable numbers: (voltage, current) of a VDAC, (coarse, fine) of a
+    /// coarse-fine bias, (ref, reg) of a shifted source.
+    #[must_use]
+    pub fn pair(self) -> (u32, u32) {
+        match self {
+            Bias::Vdac(b) => (u32::from(b.voltage), u32::from(b.current)),
+            Bias::CoarseFine(b) => (u32::from(b.coarse), u32::from(b.fine)),
+            Bias::ShiftedSource(b) => (u32::from(b.ref_value), u32::from(b.reg_value)),
+        }
+    }
+
+    /// The largest values of [`pair`](Self::pair): VDAC 63/7, coarse-fine 7/255, shifted
+    /// source 63/63 (the widths of the fields [`encode`](Self::encode) packs).
+    #[must_use]
+    pub fn pair_max(self) -> (u32, u32) {
+        match self {
+            Bias::Vdac(_) => (63, 7),
+            Bias::CoarseFine(_) => (7, 255),
+            Bias::ShiftedSource(_) => (63, 63),
+        }
+    }
+
+    /// This bias with its two numbers replaced (the other fields kept).
+    ///
+    /// # Errors
+    /// A number above [`pair_max`](Self::pair_max).
+    pub fn with_pair(self, a: u32, b: u32) -> Result<Bias, String> {
+        let (ma, mb) = self.pair_max();
+        let names = match self {
+            Bias::Vdac(_) => ("voltage", "current"),
+            Bias::CoarseFine(_) => ("coarse", "fine"),
+            Bias::ShiftedSource(_) => ("ref", "reg"),
+        };
+        if a > ma || b > mb {
+            return Err(format!(
+                "{} must be 0..={ma} and {} 0..={mb} (got {a}, {b})",
+                names.0, names.1
+            ));
+        }
+        // Both fit in u8 after the check.
+        let (a, b) = (a as u8, b as u8);
+        Ok(match self {
+            Bias::Vdac(_) => Bias::Vdac(Vdac {
+                voltage: a,
+                current: b,
+            }),
+            Bias::CoarseFine(c) => Bias::CoarseFine(CoarseFine {
+                coarse: a,
+                fine: b,
+                ..c
+            }),
+            Bias::ShiftedSource(s) => Bias::ShiftedSource(ShiftedSource {
+                ref_value: a,
+                reg_value: b,
+                ..s
+            }),
+        })
+    }
+}
+
 impl Biases {
     /// The bias called `name` (libcaer's lower-case name without the chip prefix).
     pub fn get_mut(&mut self, name: &str) -> Option<&mut Bias> {

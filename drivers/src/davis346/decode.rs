@@ -157,6 +157,9 @@ struct WordState {
     t: i64,
     last_y: u16,
     imu: ImuState,
+    /// Set by [`Decoder::resync`] after lost data: the latest device time the next timestamp
+    /// word can carry, used to place it (the wrap words of the lost data are unknown).
+    resync_us: Option<i64>,
 }
 
 impl WordState {
@@ -165,6 +168,7 @@ impl WordState {
             wrap_add: 0,
             t: 0,
             last_y: 0,
+            resync_us: None,
             imu: ImuState {
                 ignore: true,
                 count: 0,
@@ -207,7 +211,11 @@ enum Action {
 
 fn step(st: &mut WordState, cfg: &DecoderConfig, w: u16) -> Action {
     if w & 0x8000 != 0 {
-        st.t = st.wrap_add + i64::from(w & 0x7FFF);
+        let low = i64::from(w & 0x7FFF);
+        if let Some(latest_us) = st.resync_us.take() {
+            st.wrap_add = resync_wrap(st.wrap_add, st.t, low, latest_us);
+        }
+        st.t = st.wrap_add + low;
         return Action::None;
     }
     let code = (w >> 12) & 0x7;
@@ -278,6 +286,15 @@ fn step(st: &mut WordState, cfg: &DecoderConfig, w: u16) -> Action {
     }
 }
 
+/// The wrap base of the first timestamp word (`low`) after lost data: the latest that does
+/// not put it after `latest_us`, but at least one more wrap when `low` on the current base
+/// would go back in time (device time never does).
+fn resync_wrap(wrap_add: i64, t: i64, low: i64, latest_us: i64) -> i64 {
+    let min_wraps = i64::from(wrap_add + low < t);
+    let wraps = (latest_us - wrap_add - low).div_euclid(TS_WRAP_ADD);
+    wrap_add + TS_WRAP_ADD * min_wraps.max(wraps)
+}
+
 fn trigger(t: i64, channel: u32, value: u32) -> Action {
     Action::Trigger(Trigger {
         t_us: t,
@@ -292,6 +309,7 @@ fn special(st: &mut WordState, cfg: &DecoderConfig, data: u16) -> Action {
         1 => {
             st.wrap_add = 0;
             st.t = 0;
+            st.resync_us = None;
             Action::TimestampReset
         }
         2 => trigger(st.t, TRIGGER_CHANNEL_EDGE, 0),
@@ -552,6 +570,17 @@ impl Decoder {
         self.st.t
     }
 
+    /// Data words were lost before the next bytes (a host ring overflow): the wrap words among
+    /// them are unknown, so the time base is re-derived at the next timestamp word: the
+    /// latest wrap that does not put it after `latest_us` (an upper bound of the device time
+    /// of the next words, e.g. from the host's clock fit at their arrival; pass
+    /// [`time_us`](Self::time_us) when unknown), and never back in time. Words before that
+    /// timestamp word keep the last known time. libcaer has no such case: its transfers
+    /// never drop data on the host.
+    pub fn resync(&mut self, latest_us: i64) {
+        self.st.resync_us = Some(latest_us);
+    }
+
     /// Counts the outputs `bytes` will give, without changing the decoder.
     #[must_use]
     pub fn count(&self, bytes: &[u8]) -> Counts {
@@ -779,5 +808,111 @@ impl Decoder {
             }
         }
         a.count_y[r] += 1;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+
+    use super::super::encode::Encoder;
+    use super::*;
+
+    fn ev(t: i64) -> Event {
+        Event::new(t, (t % 346) as u16, ((t / 346) % 260) as u16, (t & 1) as u8)
+    }
+
+    fn decode_times(dec: &mut Decoder, bytes: &[u8]) -> Vec<i64> {
+        let c = dec.count(bytes);
+        let mut out = vec![Event::default(); c.events];
+        let mut imu = vec![ImuSample::default(); c.imu];
+        let mut tr = vec![Trigger::default(); c.triggers];
+        let d = dec.decode(bytes, &mut out, &mut imu, &mut tr);
+        assert_eq!(d.consumed, bytes.len());
+        out.iter().map(|e| e.t).collect()
+    }
+
+    /// The stream of a ring overflow in the middle of an APS frame: events every 10 us up to
+    /// 121 047 us, a frame there (end of exposure 4 ms later, ahead of the events), then events
+    /// again; the bytes from the middle of the frame up to just after the timestamp word of
+    /// the event at `resume_us` are lost, taking the wrap words in between with them.
+    /// Returns the decoded times after the loss.
+    fn after_loss(resume_us: i64, latest: impl Fn(&Decoder) -> i64) -> Vec<i64> {
+        let cfg = DecoderConfig::davis346();
+        let mut enc = Encoder::new();
+        let mut head = Vec::new();
+        enc.timestamp_reset(&mut head);
+        for t in (100_007..=121_047).step_by(10) {
+            enc.event(&mut head, &ev(t));
+        }
+        let pixels = vec![512u16; 346 * 260];
+        enc.frame(&mut head, 121_047, 4000, 4000 * 30, 346, 260, &pixels);
+        let mut tail = Vec::new();
+        let mut cut = None;
+        for t in (121_057..=resume_us + 5000).step_by(10) {
+            if t == resume_us {
+                // Lost up to and with this event's timestamp word: its row and column words
+                // come first after the gap.
+                cut = Some(tail.len() + 2);
+            }
+            enc.event(&mut tail, &ev(t));
+        }
+        let mid = (head.len() * 3 / 4) & !1;
+        let mut dec = Decoder::new(cfg);
+        let before = decode_times(&mut dec, &head[..mid]);
+        assert_eq!(*before.last().unwrap(), 121_047);
+        assert_eq!(dec.time_us(), 125_047, "stopped after the end of exposure");
+        let latest_us = latest(&dec);
+        dec.resync(latest_us);
+        let after = decode_times(&mut dec, &tail[cut.unwrap()..]);
+        let mut all = before.clone();
+        all.extend_from_slice(&after);
+        assert!(
+            all.windows(2).all(|w| w[0] <= w[1]),
+            "time order after the loss: {:?}",
+            &after[..4]
+        );
+        after
+    }
+
+    #[test]
+    fn a_loss_over_one_wrap_never_goes_back_in_time() {
+        // 139 997 us is 107 229 us on the pre-gap wrap base: behind the last time, so one
+        // wrap was lost, even without a time estimate.
+        let after = after_loss(139_997, Decoder::time_us);
+        // The first event came before any timestamp word: the last known time.
+        assert_eq!(after[0], 125_047);
+        let expected: Vec<i64> = (140_007..=144_997).step_by(10).collect();
+        assert_eq!(after[1..], expected[..]);
+    }
+
+    #[test]
+    fn a_loss_over_several_wraps_is_placed_by_the_latest_time() {
+        // Three wraps lost (131 072, 163 840, 196 608): 200 007 us would decode as 101 703 us.
+        // Any bound less than one wrap above the true time places it exactly.
+        for latest_us in [200_007, 210_000, 232_000] {
+            let after = after_loss(199_997, |_| latest_us);
+            assert_eq!(after[0], 125_047);
+            let expected: Vec<i64> = (200_007..=204_997).step_by(10).collect();
+            assert_eq!(after[1..], expected[..], "latest {latest_us}");
+        }
+        // A bound below the true time gives a wrap less; without one the times still never
+        // go back (one wrap, the least possible).
+        assert_eq!(after_loss(199_997, |_| 199_000)[1], 200_007 - TS_WRAP_ADD);
+        let after = after_loss(199_997, Decoder::time_us);
+        assert_eq!(after[1], 200_007 - 2 * TS_WRAP_ADD);
+    }
+
+    #[test]
+    fn without_a_loss_the_stream_decodes_as_before() {
+        let mut enc = Encoder::new();
+        let mut bytes = Vec::new();
+        enc.timestamp_reset(&mut bytes);
+        let times: Vec<i64> = (0..200_000).step_by(997).collect();
+        for &t in &times {
+            enc.event(&mut bytes, &ev(t));
+        }
+        let mut dec = Decoder::new(DecoderConfig::davis346());
+        assert_eq!(decode_times(&mut dec, &bytes), times);
     }
 }

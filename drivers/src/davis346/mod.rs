@@ -581,6 +581,98 @@ impl<T: Transport> Davis346<T> {
         Ok(())
     }
 
+    /// Writes the settings of `next` that differ from the applied configuration: changed
+    /// biases, APS exposure and frame interval, the global-shutter bit, IMU full scales and,
+    /// when `running`, the producers' RUN bits (a stopped camera gets them at
+    /// [`start`](Self::start)). Returns the number of writes.
+    ///
+    /// # Errors
+    /// [`DavisError::Config`] of the first failed write (the settings written before it are
+    /// applied; the rest keep their old values).
+    pub fn update(&mut self, next: &Davis346Config, running: bool) -> Result<u64, DavisError> {
+        let info = self.info.clone();
+        let mut writes = 0u64;
+        let old = self.config.clone();
+        let mut w = |t: &mut T, m: u8, p: u8, v: u32| {
+            writes += 1;
+            write(t, m, p, v)
+        };
+        for ((addr, _, new), (_, _, was)) in next.biases.entries.iter().zip(&old.biases.entries) {
+            if new != was {
+                w(
+                    &mut self.transport,
+                    module::BIAS,
+                    *addr,
+                    u32::from(new.encode()),
+                )?;
+                if let Some(e) = self.config.biases.entries.iter_mut().find(|e| e.0 == *addr) {
+                    e.2 = *new;
+                }
+            }
+        }
+        if info.aps_has_global_shutter && next.global_shutter != old.global_shutter {
+            let gs = u32::from(next.global_shutter);
+            w(&mut self.transport, module::CHIP, chip::GLOBAL_SHUTTER, gs)?;
+            w(&mut self.transport, module::APS, aps::GLOBAL_SHUTTER, gs)?;
+            self.config.global_shutter = next.global_shutter;
+        }
+        if next.aps_exposure_us != old.aps_exposure_us {
+            let v = to_cycles(next.aps_exposure_us, info.adc_clock_mhz);
+            w(&mut self.transport, module::APS, aps::EXPOSURE, v)?;
+            self.config.aps_exposure_us = next.aps_exposure_us;
+        }
+        if next.aps_frame_interval_us != old.aps_frame_interval_us {
+            let v = to_cycles(next.aps_frame_interval_us, info.adc_clock_mhz);
+            w(&mut self.transport, module::APS, aps::FRAME_INTERVAL, v)?;
+            self.config.aps_frame_interval_us = next.aps_frame_interval_us;
+        }
+        if next.accel_full_scale != old.accel_full_scale {
+            let v = u32::from(next.accel_full_scale & 3);
+            w(&mut self.transport, module::IMU, imu::ACCEL_FULL_SCALE, v)?;
+            self.config.accel_full_scale = next.accel_full_scale;
+        }
+        if next.gyro_full_scale != old.gyro_full_scale {
+            let v = u32::from(next.gyro_full_scale & 3);
+            w(&mut self.transport, module::IMU, imu::GYRO_FULL_SCALE, v)?;
+            self.config.gyro_full_scale = next.gyro_full_scale;
+        }
+        let runs = [
+            (module::DVS, dvs::RUN, next.dvs, old.dvs),
+            (module::APS, aps::RUN, next.aps, old.aps),
+            (
+                module::IMU,
+                imu::RUN_ACCELEROMETER,
+                next.imu_accel,
+                old.imu_accel,
+            ),
+            (module::IMU, imu::RUN_GYROSCOPE, next.imu_gyro, old.imu_gyro),
+            (
+                module::IMU,
+                imu::RUN_TEMPERATURE,
+                next.imu_temp,
+                old.imu_temp,
+            ),
+            (
+                module::EXTINPUT,
+                extinput::RUN_DETECTOR,
+                next.ext_input,
+                old.ext_input,
+            ),
+        ];
+        for (m, p, new, was) in runs {
+            if running && new != was {
+                w(&mut self.transport, m, p, u32::from(new))?;
+            }
+        }
+        self.config = Davis346Config {
+            transfers: old.transfers,
+            transfer_len: old.transfer_len,
+            timings: old.timings,
+            ..next.clone()
+        };
+        Ok(writes)
+    }
+
     fn producers(&mut self, on: bool) -> Result<(), DavisError> {
         let c = self.config.clone();
         let mut w =

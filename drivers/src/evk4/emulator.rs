@@ -8,9 +8,24 @@
 //! host reads. With `looping`, the recording starts over at its end. A transfer returns what is
 //! due, up to the buffer size (a short transfer, as the FX3 ends one on a short packet).
 //!
-//! What the emulator does not model: the ROI, ERC and trigger registers are stored but do not
-//! filter the recording's words; the identity strings and factory biases are its own choice.
-//! It is unplugged through its [`Cable`].
+//! The readout filters of the sensor are applied to the served words, so a runtime change of
+//! them visibly changes the stream:
+//! - hardware ROI: the 40 X and 23 Y line-mask words (a bit is 0 for an enabled line) are
+//!   latched when `roi_ctrl` is written with its shadow-trigger bit; in ROI mode (bit 6) only
+//!   events whose column and row are both enabled are served, in RONI mode only the others;
+//! - event-rate controller: while `ERC_CONTROL` and `ERC_IN_DROP_RATE_CONTROL` are enabled, at
+//!   most `ERC_TD_TARGET_EVENT_RATE` CD events are served per `ERC_REFERENCE_PERIOD` of sensor
+//!   time (periods aligned to multiples of it); the events over it are dropped.
+//!
+//! Dropped single events (ADDR_X) are left out; vector words keep their place with the dropped
+//! bits cleared (they advance the decoder's x base). With neither filter active the words are
+//! copied unchanged; after a filter is switched on, events whose row or vector base has not been
+//! seen since are dropped by the ROI (their position is unknown to it).
+//!
+//! What the emulator does not model: the trigger register is stored but does not add trigger
+//! words; the ERC drops the events over the target rather than spreading drops with its LUTs;
+//! the identity strings and factory biases are its own choice. It is unplugged through its
+//! [`Cable`].
 
 use std::collections::HashMap;
 use std::path::Path;
@@ -187,6 +202,219 @@ pub struct Served {
     pub loops: u64,
 }
 
+/// The sensor's readout filters (hardware ROI, event-rate controller) and the stream state
+/// they need (row, vector base, time), applied word by word to what is served.
+#[derive(Debug, Clone)]
+struct Readout {
+    /// Latched column mask words (bit set = column disabled).
+    cols: [u32; 40],
+    /// Latched row mask words (bit set = row disabled).
+    rows: [u32; 23],
+    /// `Some(keep_inside)` while a ROI filters: `true` in ROI mode, `false` in RONI mode.
+    roi: Option<bool>,
+    /// `(reference period us, most events per period)` while the ERC limits the rate.
+    erc: Option<(i64, u32)>,
+    y: Option<u16>,
+    base: Option<u16>,
+    /// Unwrapped sensor time (`loops << 24 | high << 12 | low`) once a TIME_HIGH was seen.
+    time: Option<i64>,
+    /// Start of the current ERC period (`i64::MIN` while the time is unknown).
+    period_start: i64,
+    /// Events served in the current ERC period.
+    period_events: u32,
+    /// CD events the ROI dropped.
+    roi_dropped: u64,
+    /// CD events the ERC dropped.
+    erc_dropped: u64,
+}
+
+impl Default for Readout {
+    fn default() -> Self {
+        Readout {
+            cols: [0; 40],
+            rows: [0; 23],
+            roi: None,
+            erc: None,
+            y: None,
+            base: None,
+            time: None,
+            period_start: i64::MIN,
+            period_events: 0,
+            roi_dropped: 0,
+            erc_dropped: 0,
+        }
+    }
+}
+
+impl Readout {
+    fn active(&self) -> bool {
+        self.roi.is_some() || self.erc.is_some()
+    }
+
+    /// Latches the ROI line masks from the register file.
+    fn latch_roi(&mut self, regs: &HashMap<u32, u32>, roi_ctrl: u32) {
+        let word = |a: u32| regs.get(&a).copied().unwrap_or(0);
+        for (i, c) in self.cols.iter_mut().enumerate() {
+            *c = word(reg::TD_ROI_X + 4 * i as u32);
+        }
+        for (i, r) in self.rows.iter_mut().enumerate() {
+            *r = word(reg::TD_ROI_Y + 4 * i as u32);
+        }
+        // Rows past the sensor's 720 are always off; they select nothing.
+        let row_valid = |i: usize| if i == 22 { 0xFFFF } else { u32::MAX };
+        let all_on = self.cols.iter().all(|&c| c == 0)
+            && self
+                .rows
+                .iter()
+                .enumerate()
+                .all(|(i, &r)| r & row_valid(i) == 0);
+        let keep_inside = roi_ctrl & (1 << 6) != 0;
+        self.roi = if keep_inside && all_on {
+            None
+        } else {
+            Some(keep_inside)
+        };
+    }
+
+    /// Reads the ERC settings from the register file.
+    fn load_erc(&mut self, regs: &HashMap<u32, u32>) {
+        let word = |a: u32| regs.get(&a).copied().unwrap_or(0);
+        let on = word(reg::ERC_CONTROL) & 1 == 1 && word(reg::ERC_IN_DROP_RATE_CONTROL) & 1 == 1;
+        let period = i64::from(word(reg::ERC_REFERENCE_PERIOD) & 0x3FF);
+        let target = word(reg::ERC_TD_TARGET_EVENT_RATE) & 0x3F_FFFF;
+        let erc = (on && period > 0).then_some((period, target));
+        if erc != self.erc {
+            self.erc = erc;
+            self.period_start = i64::MIN;
+            self.period_events = 0;
+        }
+    }
+
+    /// Whether the ROI lets the event at `x` of the current row through.
+    #[inline]
+    fn roi_passes(&self, x: u16) -> bool {
+        let Some(keep_inside) = self.roi else {
+            return true;
+        };
+        let Some(y) = self.y else {
+            return false;
+        };
+        if x >= registers::WIDTH || y >= registers::HEIGHT {
+            return false;
+        }
+        let col_on = self.cols[usize::from(x / 32)] >> (x % 32) & 1 == 0;
+        let row_on = self.rows[usize::from(y / 32)] >> (y % 32) & 1 == 0;
+        (col_on && row_on) == keep_inside
+    }
+
+    /// Whether one more event may be served (ROI first, then the ERC's budget).
+    #[inline]
+    fn take(&mut self, x: u16) -> bool {
+        if !self.roi_passes(x) {
+            self.roi_dropped += 1;
+            return false;
+        }
+        match self.erc {
+            Some((_, max)) if self.period_events >= max => {
+                self.erc_dropped += 1;
+                false
+            }
+            Some(_) => {
+                self.period_events += 1;
+                true
+            }
+            None => true,
+        }
+    }
+
+    /// Moves the ERC to the period of the current time.
+    fn set_time(&mut self, t: i64) {
+        self.time = Some(t);
+        if let Some((period, _)) = self.erc {
+            let start = t - t.rem_euclid(period);
+            if start != self.period_start {
+                self.period_start = start;
+                self.period_events = 0;
+            }
+        }
+    }
+
+    /// Forgets the stream state (not the settings): the words before were not followed.
+    fn lose_track(&mut self) {
+        self.y = None;
+        self.base = None;
+        self.time = None;
+    }
+
+    /// Filters `words` into `out` (at least as long); returns the bytes written.
+    fn filter(&mut self, words: &[u8], out: &mut [u8]) -> usize {
+        let mut n = 0;
+        for w in words.chunks_exact(2) {
+            let mut w = u16::from_le_bytes([w[0], w[1]]);
+            let a = w & 0x7FF;
+            match w >> 12 {
+                0x0 => self.y = Some(a),
+                // A dropped single event leaves no word.
+                0x2 if !self.take(a) => continue,
+                0x3 => self.base = Some(a),
+                ty @ (0x4 | 0x5) => {
+                    let span = if ty == 0x4 { 12 } else { 8 };
+                    match self.base {
+                        Some(base) => {
+                            for i in 0..span {
+                                if w >> i & 1 == 1 && !self.take(base + i) {
+                                    w &= !(1 << i);
+                                }
+                            }
+                            self.base = Some((base + span).min(0x7FF));
+                        }
+                        None => {
+                            let bits = w & ((1 << span) - 1);
+                            if self.roi.is_some() {
+                                self.roi_dropped += u64::from(bits.count_ones());
+                                w &= !bits;
+                            }
+                        }
+                    }
+                }
+                0x6 => {
+                    if let Some(t) = self.time {
+                        self.set_time((t & !0xFFF) | i64::from(w & 0xFFF));
+                    }
+                }
+                0x8 => {
+                    let high = i64::from(w & 0xFFF);
+                    let t = match self.time {
+                        Some(t) => {
+                            let (old, mut loops) = ((t >> 12) & 0xFFF, t >> 24);
+                            if old >= 2048 + high {
+                                loops += 1;
+                            }
+                            let low = if high == old { t & 0xFFF } else { 0 };
+                            (loops << 24) | (high << 12) | low
+                        }
+                        None => high << 12,
+                    };
+                    self.set_time(t);
+                }
+                _ => {}
+            }
+            out[n..n + 2].copy_from_slice(&w.to_le_bytes());
+            n += 2;
+        }
+        n
+    }
+}
+
+/// Events the emulated readout dropped so far.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct ReadoutDrops {
+    /// CD events outside the hardware ROI.
+    pub roi: u64,
+    /// CD events over the ERC's rate.
+    pub erc: u64,
+}
+
 /// The emulated EVK4.
 #[derive(Debug)]
 pub struct Evk4Emulator {
@@ -206,6 +434,7 @@ pub struct Evk4Emulator {
     generation: u64,
     served: Served,
     ended: bool,
+    readout: Readout,
 }
 
 impl Evk4Emulator {
@@ -249,6 +478,7 @@ impl Evk4Emulator {
             generation,
             served: Served::default(),
             ended: false,
+            readout: Readout::default(),
         }
     }
 
@@ -294,6 +524,15 @@ impl Evk4Emulator {
         self.served
     }
 
+    /// CD events the emulated ROI and ERC dropped so far.
+    #[must_use]
+    pub fn readout_drops(&self) -> ReadoutDrops {
+        ReadoutDrops {
+            roi: self.readout.roi_dropped,
+            erc: self.readout.erc_dropped,
+        }
+    }
+
     /// The cable this emulator is plugged into.
     #[must_use]
     pub fn cable(&self) -> &Arc<Cable> {
@@ -319,8 +558,16 @@ impl Evk4Emulator {
         let was = self.started();
         if address == RESET_REGISTER && value & 1 == 1 {
             self.regs = self.power_on.clone();
+            self.readout.roi = None;
+            self.readout.erc = None;
         }
         self.regs.insert(address, value);
+        if address == reg::ROI_CTRL && value & (1 << 5) != 0 {
+            self.readout.latch_roi(&self.regs, value);
+        }
+        if (reg::ERC_RESERVED_6000..reg::ERC_T_DROP_LUT).contains(&address) {
+            self.readout.load_erc(&self.regs);
+        }
         match (was, self.started()) {
             (false, true) => {
                 let t = self.time_at_cursor();
@@ -469,8 +716,18 @@ impl Evk4Emulator {
         if n == 0 {
             return BulkIn::Pending(Duration::from_micros(200));
         }
-        buf[..n].copy_from_slice(&self.recording.words[self.cursor..self.cursor + n]);
+        let words = &self.recording.words[self.cursor..self.cursor + n];
         self.cursor += n;
+        let n = if self.readout.active() {
+            self.readout.filter(words, buf)
+        } else {
+            buf[..n].copy_from_slice(words);
+            self.readout.lose_track();
+            n
+        };
+        if n == 0 {
+            return BulkIn::Pending(Duration::from_micros(200));
+        }
         self.served.bytes += n as u64;
         BulkIn::Data(n)
     }
@@ -525,5 +782,208 @@ impl DeviceEmulator for Evk4Emulator {
 
     fn clear_halt(&mut self, _endpoint: u8) -> Result<(), TransferError> {
         self.connected()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+
+    use panoptes_codec::Geometry;
+    use panoptes_codec::evt::{Evt3Decoder, Evt3Encoder};
+    use panoptes_proto::Event;
+    use panoptes_usb::{BulkStream, EmulatedTransport};
+
+    use super::*;
+    use crate::evk4::{Erc, Evk4, Evk4Config, Roi};
+
+    type Cam = Evk4<EmulatedTransport<Evk4Emulator>>;
+
+    /// `us` microseconds of events at `per_us` events per microsecond, spread over the whole
+    /// sensor (a fixed pseudo-random walk, with runs on a row so vector words appear).
+    fn recording(us: i64, per_us: usize) -> (Arc<Recording>, Vec<Event>) {
+        let mut events = Vec::with_capacity(us as usize * per_us);
+        let mut s = 0x2545_F491_4F6C_DD1Du64;
+        for t in 0..us {
+            for k in 0..per_us {
+                s ^= s << 13;
+                s ^= s >> 7;
+                s ^= s << 17;
+                let x = if k % 4 == 0 {
+                    (s % 1280) as u16
+                } else {
+                    (((s >> 20) % 1268) + k as u64 % 4) as u16
+                };
+                events.push(Event::new(
+                    t,
+                    x,
+                    ((s >> 32) % 720) as u16,
+                    ((s >> 50) & 1) as u8,
+                ));
+            }
+        }
+        events.sort_by_key(|e| (e.t, e.y, e.x));
+        events.dedup_by_key(|e| (e.t, e.y, e.x));
+        let mut words = Vec::new();
+        Evt3Encoder::new().encode(&events, &mut words).unwrap();
+        (Arc::new(Recording::from_words(words)), events)
+    }
+
+    fn config(roi: Option<Roi>, erc: Option<Erc>) -> Evk4Config {
+        Evk4Config {
+            roi,
+            erc,
+            delays: false,
+            transfers: 64,
+            transfer_len: 16 * 1024,
+            ..Evk4Config::default()
+        }
+    }
+
+    fn open(rec: Arc<Recording>, speed: f64, c: &Evk4Config) -> (Cam, BulkStream) {
+        let mut cam =
+            Evk4::open(EmulatedTransport::new(Evk4Emulator::new(rec, speed, false))).unwrap();
+        cam.configure(c).unwrap();
+        let stream = cam.start().unwrap();
+        (cam, stream)
+    }
+
+    /// Decodes what the stream serves until the recording ended; `during` runs after each
+    /// buffer with the events decoded so far.
+    fn drain(
+        cam: &mut Cam,
+        stream: &BulkStream,
+        mut during: impl FnMut(&mut Cam, &[Event]),
+    ) -> Vec<Event> {
+        let mut dec = Evt3Decoder::new(Some(Geometry {
+            width: 1280,
+            height: 720,
+        }));
+        let mut out = Vec::new();
+        let mut idle = 0;
+        while idle < 20 {
+            match stream.next_buffer(Duration::from_millis(10)).unwrap() {
+                Some(buf) => {
+                    idle = 0;
+                    let n = dec.count(&buf);
+                    let at = out.len();
+                    out.resize(at + n, Event::default());
+                    assert_eq!(dec.decode(&buf, &mut out[at..]).unwrap(), n);
+                    drop(buf);
+                    during(cam, &out);
+                }
+                None if cam.transport().emulator().ended() => idle += 1,
+                None => {}
+            }
+        }
+        out
+    }
+
+    fn inside(r: &Roi, e: &Event) -> bool {
+        (r.x..r.x + r.width).contains(&e.x) && (r.y..r.y + r.height).contains(&e.y)
+    }
+
+    #[test]
+    fn the_hardware_roi_serves_exactly_the_events_inside() {
+        let (rec, events) = recording(2_000, 8);
+        for roi in [
+            Roi {
+                x: 100,
+                y: 50,
+                width: 200,
+                height: 100,
+            },
+            Roi {
+                x: 1270,
+                y: 600,
+                width: 10,
+                height: 120,
+            },
+        ] {
+            let (mut cam, stream) = open(Arc::clone(&rec), 0.0, &config(Some(roi), None));
+            let got = drain(&mut cam, &stream, |_, _| {});
+            let want: Vec<Event> = events.iter().filter(|e| inside(&roi, e)).copied().collect();
+            assert!(!want.is_empty());
+            assert_eq!(got, want, "ROI {roi:?}");
+            let drops = cam.transport().emulator().readout_drops();
+            assert_eq!(drops.roi as usize, events.len() - want.len());
+        }
+        // Without a ROI every event is served.
+        let (mut cam, stream) = open(Arc::clone(&rec), 0.0, &config(None, None));
+        assert_eq!(drain(&mut cam, &stream, |_, _| {}), events);
+    }
+
+    #[test]
+    fn the_erc_caps_the_served_rate_per_reference_period() {
+        // 8 Mev/s of input against a 1 Mev/s controller over 200 us periods.
+        let (rec, events) = recording(20_000, 8);
+        let erc = Erc::for_rate(1e6, 200);
+        assert_eq!(erc.max_events_per_period, 200);
+        let (mut cam, stream) = open(rec, 0.0, &config(None, Some(erc)));
+        let got = drain(&mut cam, &stream, |_, _| {});
+        let mut per_period = std::collections::BTreeMap::<i64, u32>::new();
+        for e in &got {
+            *per_period.entry(e.t / 200).or_default() += 1;
+        }
+        // Every period is served up to the target, never over it.
+        assert_eq!(per_period.len(), 100);
+        assert!(per_period.values().all(|&n| n == 200), "{per_period:?}");
+        let span_s = 20_000.0 / 1e6;
+        let rate = got.len() as f64 / span_s;
+        assert!(rate <= 1e6 * 1.01, "{rate} ev/s");
+        let drops = cam.transport().emulator().readout_drops();
+        assert_eq!(drops.erc as usize + got.len(), events.len());
+        // Each served event is one of the recording's, in order.
+        let mut it = events.iter();
+        assert!(got.iter().all(|g| it.any(|e| e == g)));
+    }
+
+    #[test]
+    fn changes_while_started_take_effect() {
+        // 400 ms of sensor time at 1 ev/us, paced at real time.
+        let (rec, events) = recording(400_000, 1);
+        let (mut cam, stream) = open(rec, 1.0, &config(None, None));
+        let roi = Roi {
+            x: 0,
+            y: 0,
+            width: 640,
+            height: 360,
+        };
+        let erc = Erc::for_rate(50_000.0, 1000);
+        let mut stage = 0;
+        let got = drain(&mut cam, &stream, |cam, so_far| {
+            let t = so_far.last().map_or(0, |e| e.t);
+            if stage == 0 && t >= 100_000 {
+                cam.update(&config(Some(roi), None)).unwrap();
+                stage = 1;
+            } else if stage == 1 && t >= 250_000 {
+                cam.update(&config(None, Some(erc))).unwrap();
+                stage = 2;
+            }
+        });
+        assert_eq!(stage, 2);
+        // Before the ROI: the whole sensor; while it held: only inside (buffers already in the
+        // ring when it changed are allowed 40 ms); after it with the ERC: the whole sensor at
+        // most 50 events per ms.
+        let before: Vec<&Event> = got.iter().filter(|e| e.t < 100_000).collect();
+        assert_eq!(
+            before.len(),
+            events.iter().filter(|e| e.t < 100_000).count()
+        );
+        let roi_part: Vec<&Event> = got
+            .iter()
+            .filter(|e| (140_000..250_000).contains(&e.t))
+            .collect();
+        assert!(!roi_part.is_empty());
+        assert!(roi_part.iter().all(|e| inside(&roi, e)));
+        let erc_part: Vec<&Event> = got.iter().filter(|e| e.t >= 290_000).collect();
+        assert!(erc_part.iter().any(|e| !inside(&roi, e)));
+        let mut per_ms = std::collections::BTreeMap::<i64, u32>::new();
+        for e in &erc_part {
+            *per_ms.entry(e.t / 1000).or_default() += 1;
+        }
+        assert!(per_ms.values().all(|&n| n <= 50), "{per_ms:?}");
+        let total = erc_part.len() as f64 / 0.110;
+        assert!(total <= 50_000.0 * 1.01 && total > 40_000.0, "{total} ev/s");
     }
 }

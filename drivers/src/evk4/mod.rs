@@ -197,6 +197,8 @@ pub struct Evk4<T: Transport> {
     transport: T,
     info: Evk4Info,
     config: Option<Evk4Config>,
+    /// Register writes sent so far (runtime changes report how many they took).
+    writes: u64,
 }
 
 impl<T: Transport> Evk4<T> {
@@ -228,6 +230,7 @@ impl<T: Transport> Evk4<T> {
                 factory_biases: [0; 13],
             },
             config: None,
+            writes: 0,
         };
         let short = |property| Evk4Error::Answer {
             property,
@@ -250,6 +253,12 @@ impl<T: Transport> Evk4<T> {
             cam.info.factory_biases[i] = (cam.read_register(b.address)? & 0xFF) as u8;
         }
         Ok(cam)
+    }
+
+    /// Register writes sent since open (each [`write_register`](Self::write_register)).
+    #[must_use]
+    pub fn register_writes(&self) -> u64 {
+        self.writes
     }
 
     /// What the board reported at open.
@@ -379,6 +388,7 @@ impl<T: Transport> Evk4<T> {
     pub fn write_register(&mut self, address: u32, value: u32) -> Result<(), Evk4Error> {
         let property = tz::DEVICE_REG32 | tz::WRITE_FLAG;
         let a = self.command(property, &[0, address, value])?;
+        self.writes += 1;
         if a.u32_at(0) != Some(0) || a.u32_at(1) != Some(address) {
             return Err(Evk4Error::Answer {
                 property,

@@ -45,7 +45,7 @@ class _Wire(ctypes.Structure):
 class FrameHeader(_Wire):
     """User header of a ``frames`` service; payload ``[u8]`` of ``payload_len`` bytes."""
 
-    _type_name = "panoptes::FrameHeader.v2"
+    _type_name = "panoptes::FrameHeader.v3"
     _fields_ = [
         ("seq", u64),
         ("t_us", i64),
@@ -61,13 +61,15 @@ class FrameHeader(_Wire):
         ("planes", u32),
         ("reserved", u32),
         ("t_end_us", i64),
+        ("t_host_ns", u64),
+        ("arrival_ns", u64),
     ]
 
 
 class EventPacketHeader(_Wire):
     """User header of ``events``, ``imu`` and ``triggers`` services; ``count`` elements."""
 
-    _type_name = "panoptes::EventPacketHeader.v1"
+    _type_name = "panoptes::EventPacketHeader.v2"
     _fields_ = [
         ("seq", u64),
         ("count", u64),
@@ -79,13 +81,15 @@ class EventPacketHeader(_Wire):
         ("height", u32),
         ("flags", u32),
         ("reserved", u32),
+        ("t_host_ns", u64),
+        ("arrival_ns", u64),
     ]
 
 
 class RawPacketHeader(_Wire):
     """User header of a ``raw`` service; payload ``[u8]`` of ``len`` bytes of sensor words."""
 
-    _type_name = "panoptes::RawPacketHeader.v1"
+    _type_name = "panoptes::RawPacketHeader.v2"
     _fields_ = [
         ("seq", u64),
         ("host_ns", u64),
@@ -96,6 +100,8 @@ class RawPacketHeader(_Wire):
         ("width", u32),
         ("height", u32),
         ("flags", u32),
+        ("t_host_ns", u64),
+        ("arrival_ns", u64),
     ]
 
 
