@@ -71,12 +71,14 @@ pub use plugin::{
     VoxelConfig, VoxelNormConfig,
 };
 pub use qos::{Overflow, Qos, QosConfig, QosTable};
+pub use source::{DAVIS346_BIASES, check_davis346_bias};
 pub use source::{
-    Davis346Config, Evk4Config, Pattern, ReplayConfig, SimEventsConfig, SimPanoramicConfig,
-    SourceConfig, SourceKind, TestFrameFormat, TestFramesConfig,
+    Davis346Config, Evk4Config, Pattern, ReplayConfig, SimEventsConfig, SimLens,
+    SimPanoramicConfig, SourceConfig, SourceKind, TestFrameFormat, TestFramesConfig,
 };
 pub use source::{SIM_RIG, SimSurroundConfig};
 pub use source::{UvcCodec, UvcConfig, UvcEmulatedScene, UvcModel, UvcOutput};
+pub use source::{V4l2Config, V4l2Exposure, V4l2Format};
 
 /// The built-in default configuration, commented as the reference of every key
 /// (`panoptesd --print-config` prints this text).

@@ -81,15 +81,15 @@ const INVALID: &[(&str, &str)] = &[
     ),
     (
         "[[source]]\nname = \"pano\"\n",
-        "test.toml:1:1: source[0]: missing key `kind` (one of: sim-panoramic, sim-events, test-frames, replay, davis346, evk4, uvc, sim-surround)",
+        "test.toml:1:1: source[0]: missing key `kind` (one of: sim-panoramic, sim-events, test-frames, replay, davis346, evk4, uvc, v4l2, sim-surround)",
     ),
     (
         "[[source]]\nname = \"pano\"\nkind = \"webcam\"\n",
-        "test.toml:3:8: source[0].kind: unknown source kind `webcam`; known source kinds: sim-panoramic, sim-events, test-frames, replay, davis346, evk4, uvc, sim-surround",
+        "test.toml:3:8: source[0].kind: unknown source kind `webcam`; known source kinds: sim-panoramic, sim-events, test-frames, replay, davis346, evk4, uvc, v4l2, sim-surround",
     ),
     (
         "[[source]]\nname = \"pano\"\nkind = \"downscale\"\n",
-        "test.toml:3:8: source[0].kind: unknown source kind `downscale` (`downscale` is a plugin kind: declare it under [[plugin]]); known source kinds: sim-panoramic, sim-events, test-frames, replay, davis346, evk4, uvc, sim-surround",
+        "test.toml:3:8: source[0].kind: unknown source kind `downscale` (`downscale` is a plugin kind: declare it under [[plugin]]); known source kinds: sim-panoramic, sim-events, test-frames, replay, davis346, evk4, uvc, v4l2, sim-surround",
     ),
     (
         "[[source]]\nname = \"pano\"\nkind = 3\n",
@@ -122,11 +122,11 @@ const INVALID: &[(&str, &str)] = &[
     // Kind-specific keys.
     (
         "[[source]]\nname = \"pano\"\nkind = \"sim-panoramic\"\nfsp = 30\n",
-        "test.toml:4:1: source[0].fsp: unknown key `fsp`; expected one of: name, kind, enabled, qos, width, height, fps, fov_deg, seed, pattern",
+        "test.toml:4:1: source[0].fsp: unknown key `fsp`; expected one of: name, kind, enabled, qos, width, height, fps, fov_deg, seed, pattern, lens",
     ),
     (
         "[[source]]\nname = \"pano\"\nkind = \"sim-panoramic\"\ninput = \"dvs\"\n",
-        "test.toml:4:1: source[0].input: unknown key `input`; expected one of: name, kind, enabled, qos, width, height, fps, fov_deg, seed, pattern",
+        "test.toml:4:1: source[0].input: unknown key `input`; expected one of: name, kind, enabled, qos, width, height, fps, fov_deg, seed, pattern, lens",
     ),
     (
         "[[source]]\nname = \"pano\"\nkind = \"sim-panoramic\"\nfps = \"fast\"\n",
@@ -482,6 +482,27 @@ const INVALID: &[(&str, &str)] = &[
         "[[source]]\nname = \"t\"\nkind = \"uvc\"\nmodel = \"generic\"\n",
         "test.toml:1:1: source[0].vendor_id: a generic UVC camera needs vendor_id and product_id (or emulate = true)",
     ),
+    // v4l2.
+    (
+        "[[source]]\nname = \"t\"\nkind = \"v4l2\"\nexposure_us = \"fast\"\n",
+        "test.toml:4:15: source[0].exposure_us: invalid value: string \"fast\", expected an exposure time in microseconds or \"auto\"",
+    ),
+    (
+        "[[source]]\nname = \"t\"\nkind = \"v4l2\"\nexposure_us = 0\n",
+        "test.toml:4:15: source[0].exposure_us: must be between 1 and 10000000 (got 0)",
+    ),
+    (
+        "[[source]]\nname = \"t\"\nkind = \"v4l2\"\nformat = \"rgb24\"\n",
+        "test.toml:4:10: source[0].format: unknown variant `rgb24`, expected one of `yuyv`, `nv12`, `mjpeg`, `h264`",
+    ),
+    (
+        "[[source]]\nname = \"t\"\nkind = \"v4l2\"\nbuffers = 1\n",
+        "test.toml:4:11: source[0].buffers: must be between 2 and 32 (got 1)",
+    ),
+    (
+        "[[source]]\nname = \"t\"\nkind = \"v4l2\"\nemulate_bus = \"Bus 1\"\n",
+        "test.toml:4:15: source[0].emulate_bus: invalid bus name \"Bus 1\": at most 32 characters of a-z, 0-9, - and _",
+    ),
     // davis346.
     (
         "[[source]]\nname = \"cam\"\nkind = \"davis346\"\nemulate_rate_mev_s = 50.0\n",
@@ -501,7 +522,15 @@ const INVALID: &[(&str, &str)] = &[
     ),
     (
         "[[source]]\nname = \"cam\"\nkind = \"davis346\"\nbias = 1\n",
-        "test.toml:4:1: source[0].bias: unknown key `bias`; expected one of: name, kind, enabled, qos, serial, emulate, emulate_rate_mev_s, emulate_unplug_every_ms, emulate_unplugged_ms, dvs, aps, imu, exposure_us, frame_interval_us, packet_us, max_packet_events",
+        "test.toml:4:1: source[0].bias: unknown key `bias`; expected one of: name, kind, enabled, qos, serial, emulate, emulate_rate_mev_s, emulate_unplug_every_ms, emulate_unplugged_ms, dvs, aps, imu, exposure_us, frame_interval_us, packet_us, max_packet_events, biases",
+    ),
+    (
+        "[[source]]\nname = \"cam\"\nkind = \"davis346\"\nbiases = { diffbn = [4, 39], onbm = [5, 255] }\n",
+        "test.toml:4:10: source[0].biases: unknown bias `onbm` (known: apsoverflowlevel, apscas, adcrefhigh, adcreflow, adctestvoltage, localbufbn, padfollbn, diffbn, onbn, offbn, pixinvbn, prbp, prsfbp, refrbp, readoutbufbp, apsrosfbn, adccompbp, colsellowbn, dacbufbp, lcoltimeoutbn, aepdbn, aepuxbp, aepuybp, ifrefrbn, ifthrbn, biasbuffer, ssp, ssn)",
+    ),
+    (
+        "[[source]]\nname = \"cam\"\nkind = \"davis346\"\nbiases = { diffbn = [8, 39] }\n",
+        "test.toml:4:10: source[0].biases: `diffbn` takes [0..=7, 0..=255] (got [8, 39])",
     ),
     (
         "[[source]]\nname = \"cam\"\nkind = \"davis346\"\nemulate_unplug_every_ms = 40\nemulate_unplugged_ms = 20\n",
@@ -788,6 +817,7 @@ fn registries_are_consistent() {
             "davis346",
             "evk4",
             "uvc",
+            "v4l2",
             "sim-surround"
         ]
     );
@@ -959,4 +989,26 @@ fn columns_count_characters() {
             "u.toml:1:55: source[0].fps: must be between 0.1 and 240 (got 0)",
         ]
     );
+}
+
+#[test]
+fn v4l2_examples_parse_with_their_keys() {
+    use crate::{V4l2Exposure, V4l2Format};
+    let dual = Config::from_file(examples_dir().join("dual-fisheye-v4l2.toml")).expect("parses");
+    let SourceKind::V4l2(cam) = &dual.sources[0].kind else {
+        panic!("not v4l2");
+    };
+    assert_eq!(
+        (cam.device.as_str(), cam.format, cam.width, cam.height),
+        ("Insta360", V4l2Format::Mjpeg, 2880, 1440)
+    );
+    assert_eq!(cam.exposure_us, Some(V4l2Exposure::Auto));
+    assert!(cam.publishes_raw());
+    let one = Config::from_file(examples_dir().join("usb-fisheye-v4l2.toml")).expect("parses");
+    let SourceKind::V4l2(cam) = &one.sources[0].kind else {
+        panic!("not v4l2");
+    };
+    assert_eq!(cam.exposure_us, Some(V4l2Exposure::Us(10_000)));
+    assert_eq!(cam.gain, Some(32));
+    assert_eq!(one.sources[0].streams(), [Stream::Frames, Stream::Raw]);
 }

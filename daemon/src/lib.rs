@@ -12,6 +12,7 @@
 
 pub mod cleanup;
 pub mod clock;
+pub mod control;
 pub mod plugin;
 pub mod publish;
 pub mod runtime;

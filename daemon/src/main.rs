@@ -144,6 +144,10 @@ fn run(mut config: Config, path: Option<PathBuf>) -> anyhow::Result<()> {
     // domain (a previous daemon killed with SIGKILL).
     let node = create_node("panoptesd")?;
     let mut status = status_publisher(&node)?;
+    // `panoptes set`: requests are routed to the node's thread, answered from this loop.
+    let mut control = panoptes_daemon::control::ControlServer::create(&node)
+        .map_err(|e| anyhow::anyhow!(e))
+        .context("control service")?;
     let mut pipeline = Pipeline::start(&config)?;
     check_segment_permissions()?;
     let mut reporter = StatusReporter::default();
@@ -184,6 +188,7 @@ fn run(mut config: Config, path: Option<PathBuf>) -> anyhow::Result<()> {
             notify(&[NotifyState::Watchdog]);
             last_watchdog = now;
         }
+        control.poll(|target, key, value| pipeline.request_set(target, key, value));
         pipeline.replace_stalled(
             panoptes_daemon::clock::monotonic_ns(),
             Duration::from_millis(u64::from(config.daemon.stall_timeout_ms)),

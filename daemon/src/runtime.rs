@@ -63,6 +63,9 @@ pub fn create_node(name: &str) -> Result<Node<ipc::Service>, StartError> {
     })
 }
 
+/// The `panoptes set` changes applied to one node, in order, one per key.
+type Overrides = Arc<Mutex<Vec<(String, String)>>>;
+
 /// What the status reporter and health check see of one node.
 #[derive(Debug)]
 struct NodeShared {
@@ -80,9 +83,64 @@ struct NodeShared {
     activity: Mutex<Option<panoptes_client::ActivityStatus>>,
     /// Times this plugin stalled and was replaced.
     stalls: AtomicU64,
+    /// `panoptes set` changes waiting for the node's thread.
+    control: Mutex<Vec<crate::control::SetCommand>>,
+    /// Whether `control` holds something (checked without the lock on every step).
+    control_pending: AtomicBool,
+    /// The changes applied so far, in order (one per key): applied again to a rebuilt
+    /// instance, so a restart or a stall replacement keeps them. Shared with the pipeline's
+    /// table, which forgets them when a reload changes the node's definition.
+    overrides: Overrides,
 }
 
 impl NodeShared {
+    /// Applies the queued `panoptes set` changes through `set` (on the node's thread, between
+    /// two steps), answers each, and remembers the applied ones.
+    fn apply_controls(
+        &self,
+        set: &mut dyn FnMut(&str, &str) -> Result<String, crate::control::SetError>,
+    ) {
+        if !self.control_pending.swap(false, Ordering::Acquire) {
+            return;
+        }
+        let commands = match self.control.lock() {
+            Ok(mut q) => std::mem::take(&mut *q),
+            Err(_) => return,
+        };
+        for c in commands {
+            if c.withdrawn.load(Ordering::Acquire) {
+                warn!(node = %self.name, key = %c.key, value = %c.value, "runtime change skipped: the client was told it timed out");
+                continue;
+            }
+            let result = set(&c.key, &c.value);
+            if result.is_ok()
+                && let Ok(mut o) = self.overrides.lock()
+            {
+                o.retain(|(k, _)| k != &c.key);
+                o.push((c.key.clone(), c.value.clone()));
+            }
+            let _ = c.reply.send(result);
+        }
+    }
+
+    /// Applies the remembered changes to a freshly (re)built instance.
+    fn reapply_overrides(
+        &self,
+        set: &mut dyn FnMut(&str, &str) -> Result<String, crate::control::SetError>,
+    ) {
+        let list = self.overrides.lock().map(|o| o.clone()).unwrap_or_default();
+        for (k, v) in list {
+            match set(&k, &v) {
+                Ok(done) => {
+                    info!(node = %self.name, key = %k, value = %v, %done, "runtime setting applied again")
+                }
+                Err(e) => {
+                    warn!(node = %self.name, key = %k, value = %v, error = %e, "runtime setting could not be applied again")
+                }
+            }
+        }
+    }
+
     fn set_state(&self, state: &'static str, error: Option<String>) {
         if let Ok(mut s) = self.state.lock() {
             *s = (state, error);
@@ -135,6 +193,8 @@ pub struct ReloadSummary {
 #[derive(Debug)]
 pub struct Pipeline {
     nodes: Vec<Running>,
+    /// `panoptes set` changes per node name (see `NodeShared::overrides`).
+    overrides: HashMap<String, Overrides>,
     /// Threads of plugin instances that stalled and were replaced: stopped and revoked (they
     /// can publish nothing), joined once they come back.
     abandoned: Vec<Running>,
@@ -215,6 +275,8 @@ impl Pipeline {
         for r in self.nodes.iter_mut().rev() {
             if !kept.contains(&r.shared.name) {
                 r.stop();
+                // A changed definition starts from its configuration again.
+                self.overrides.remove(&r.shared.name);
                 summary.stopped.push(r.shared.name.clone());
             }
         }
@@ -246,7 +308,7 @@ impl Pipeline {
             while i < pending.len() {
                 let pc = pending[i];
                 // Multi-input plugins (`input = [..]`): once every input exists.
-                if pc.kind.multi_input() {
+                if pc.kind.multi_input() || pc.inputs.len() > 1 {
                     if pc.inputs.iter().all(|n| specs.contains_key(n)) {
                         let outs = self.start_multi_plugin(pc, &specs)?;
                         specs.insert(pc.name.clone(), outs);
@@ -371,6 +433,9 @@ impl Pipeline {
             stop,
             activity: Mutex::new(None),
             stalls: AtomicU64::new(0),
+            control: Mutex::new(Vec::new()),
+            control_pending: AtomicBool::new(false),
+            overrides: Arc::clone(self.overrides.entry(name.to_owned()).or_default()),
         });
         let (tx, rx) = mpsc::channel::<Result<(), String>>();
         let thread_shared = Arc::clone(&shared);
@@ -399,8 +464,53 @@ impl Pipeline {
     pub fn start_empty() -> Pipeline {
         Pipeline {
             nodes: Vec::new(),
+            overrides: HashMap::new(),
             abandoned: Vec::new(),
         }
+    }
+
+    /// Hands a `panoptes set` change to the thread of the node called `target`; the answer
+    /// arrives on the returned receiver. Errors: the `panoptes_proto::CONTROL_*` code and text.
+    ///
+    /// # Errors
+    /// No running node has that name.
+    pub fn request_set(
+        &self,
+        target: &str,
+        key: &str,
+        value: &str,
+    ) -> Result<crate::control::Routed, (u32, String)> {
+        let Some(node) = self.nodes.iter().find(|r| r.shared.name == target) else {
+            return Err((
+                panoptes_proto::CONTROL_UNKNOWN_TARGET,
+                format!(
+                    "no source or plugin called `{target}` (running: {})",
+                    self.node_names().join(", ")
+                ),
+            ));
+        };
+        let (tx, rx) = mpsc::channel();
+        let withdrawn = Arc::new(AtomicBool::new(false));
+        let command = crate::control::SetCommand {
+            key: key.to_owned(),
+            value: value.to_owned(),
+            reply: tx,
+            withdrawn: Arc::clone(&withdrawn),
+        };
+        match node.shared.control.lock() {
+            Ok(mut q) => q.push(command),
+            Err(_) => {
+                return Err((
+                    panoptes_proto::CONTROL_TIMEOUT,
+                    format!("`{target}` is not taking changes (it panicked)"),
+                ));
+            }
+        }
+        node.shared.control_pending.store(true, Ordering::Release);
+        Ok(crate::control::Routed {
+            answer: rx,
+            withdrawn,
+        })
     }
 
     /// The names of the running nodes, in start order.
@@ -476,7 +586,7 @@ impl Pipeline {
                 .iter()
                 .map(|r| (r.shared.name.clone(), r.specs.clone()))
                 .collect();
-            let started = if pc.kind.multi_input() {
+            let started = if pc.kind.multi_input() || pc.inputs.len() > 1 {
                 self.start_multi_plugin(&pc, &specs).map(|_| ())
             } else {
                 let want = pc.kind.input_stream();
@@ -670,7 +780,9 @@ fn run_source(
         src,
         || source::build(config, base).map_err(|e| e.to_string()),
         |src| {
+            shared.reapply_overrides(&mut |k, v| src.set(k, v));
             while !shared.ctx.stopping() {
+                shared.apply_controls(&mut |k, v| src.set(k, v));
                 match src.step(&shared.ctx, &mut outputs) {
                     Ok(()) => {}
                     // A lost sample (no free loan, failed delivery) is counted by the
@@ -717,7 +829,9 @@ fn run_plugin(
         plugin,
         || plugin::build(config, input_spec).map_err(|e| e.to_string()),
         |plugin| {
+            shared.reapply_overrides(&mut |k, v| plugin.set(k, v));
             while !shared.ctx.stopping() {
+                shared.apply_controls(&mut |k, v| plugin.set(k, v));
                 let result = input.process(source::IDLE_TICK, MAX_DRAIN, |inp| {
                     // One beat per input: the stall check measures single calls.
                     shared.ctx.beat();
@@ -875,6 +989,7 @@ impl StatusReporter {
                         drops: st.drops_counted.then(|| st.drops.load(Ordering::Relaxed)),
                         loan_failures: st.loan_failures.load(Ordering::Relaxed),
                         source_drops: st.source_drops.load(Ordering::Relaxed),
+                        clock: st.clock.load(),
                     });
                 }
             }

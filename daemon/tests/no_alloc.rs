@@ -144,6 +144,39 @@ height = 960
 emulate = true
 emulate_loop_frames = 2
 
+# The v4l2 source over the fake V4L2 layer: YUYV converted into the NV12 loan, NV12 into an
+# RGB8 loan, H.264 copied to raw and decoded into the loan (MJPEG left out, as above).
+[[source]]
+name = "v4l2-yuyv"
+kind = "v4l2"
+format = "yuyv"
+width = 128
+height = 64
+fps = 240.0
+emulate = true
+emulate_loop_frames = 2
+
+[[source]]
+name = "v4l2-nv12"
+kind = "v4l2"
+format = "nv12"
+width = 128
+height = 64
+fps = 240.0
+output = "rgb8"
+emulate = true
+emulate_loop_frames = 2
+
+[[source]]
+name = "v4l2-h264"
+kind = "v4l2"
+format = "h264"
+width = 320
+height = 160
+fps = 120.0
+emulate = true
+emulate_loop_frames = 4
+
 # The supervision diagnostic, as a plain pass-through (no fault configured).
 [[plugin]]
 name = "frames-copy"

@@ -224,7 +224,7 @@ pub mod flags {
 /// The user header of a `frames` service; the payload is `[u8]` of `payload_len` bytes.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
-#[type_name("panoptes::FrameHeader.v2")]
+#[type_name("panoptes::FrameHeader.v3")]
 pub struct FrameHeader {
     /// Sequence number of this frame on this service, starting at 0, without gaps at the source.
     pub seq: u64,
@@ -261,6 +261,13 @@ pub struct FrameHeader {
     /// [`t_us`]: FrameHeader::t_us
     /// [`t_end_us`]: FrameHeader::t_end_us
     pub t_end_us: i64,
+    /// Host `CLOCK_MONOTONIC` estimate of ``t_us``, nanoseconds: the source's clock fit (a
+    /// drift-tracking map from sensor time to host time, see `panoptes status`) for cameras,
+    /// exact for simulated and replayed sources; 0 when unknown (no fit yet).
+    pub t_host_ns: u64,
+    /// Host `CLOCK_MONOTONIC` when the data arrived (the completion of the USB buffer the
+    /// frame's last data came from), nanoseconds; 0 for sources without an arrival (simulations).
+    pub arrival_ns: u64,
 }
 
 impl FrameHeader {
@@ -275,7 +282,7 @@ impl FrameHeader {
 /// `count` elements ([`Event`], [`ImuSample`] or [`Trigger`]).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
-#[type_name("panoptes::EventPacketHeader.v1")]
+#[type_name("panoptes::EventPacketHeader.v2")]
 pub struct EventPacketHeader {
     /// Sequence number of this packet on this service, starting at 0.
     pub seq: u64,
@@ -298,12 +305,19 @@ pub struct EventPacketHeader {
     pub flags: u32,
     /// Reserved, zero.
     pub reserved: u32,
+    /// Host `CLOCK_MONOTONIC` estimate of ``t_first_us``, nanoseconds: the source's clock fit (a
+    /// drift-tracking map from sensor time to host time, see `panoptes status`) for cameras,
+    /// exact for simulated and replayed sources; 0 when unknown (no fit yet).
+    pub t_host_ns: u64,
+    /// Host `CLOCK_MONOTONIC` when the data arrived (the completion of the USB buffer the
+    /// packet's elements came from), nanoseconds; 0 for sources without an arrival (simulations).
+    pub arrival_ns: u64,
 }
 
 /// The user header of a `raw` service; the payload is `[u8]` of `len` bytes of sensor words.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
-#[type_name("panoptes::RawPacketHeader.v1")]
+#[type_name("panoptes::RawPacketHeader.v2")]
 pub struct RawPacketHeader {
     /// Sequence number of this packet on this service, starting at 0.
     pub seq: u64,
@@ -323,6 +337,13 @@ pub struct RawPacketHeader {
     pub height: u32,
     /// [`flags`] bits.
     pub flags: u32,
+    /// Host `CLOCK_MONOTONIC` estimate of ``t_first_us``, nanoseconds: the source's clock fit (a
+    /// drift-tracking map from sensor time to host time, see `panoptes status`) for cameras,
+    /// exact for simulated and replayed sources; 0 when unknown (no fit yet, or `t_first_us` is -1).
+    pub t_host_ns: u64,
+    /// Host `CLOCK_MONOTONIC` when the data arrived (the completion of the USB buffer the
+    /// words came from), nanoseconds; 0 for sources without an arrival (simulations).
+    pub arrival_ns: u64,
 }
 
 /// One change-detection event: 16 bytes, naturally aligned for numpy structured views.
@@ -400,6 +421,153 @@ pub struct StatusHeader {
     pub len: u64,
 }
 
+/// The daemon's control service (`panoptes/daemon/control`, request-response):
+/// [`ControlRequest`] in, [`ControlResponse`] out (`panoptes set`).
+#[must_use]
+pub fn control_service_name() -> String {
+    format!("{SERVICE_PREFIX}/{DAEMON_NODE}/control")
+}
+
+/// Longest source or plugin name a control request carries, bytes.
+pub const CONTROL_TARGET_MAX: usize = 128;
+/// Longest key a control request carries, bytes.
+pub const CONTROL_KEY_MAX: usize = 128;
+/// Longest value a control request carries, bytes.
+pub const CONTROL_VALUE_MAX: usize = 1024;
+/// Longest message a control response carries, bytes.
+pub const CONTROL_MESSAGE_MAX: usize = 1024;
+
+/// [`ControlResponse::code`]: the change was applied (the message says what was written).
+pub const CONTROL_OK: u32 = 0;
+/// [`ControlResponse::code`]: no source or plugin has that name.
+pub const CONTROL_UNKNOWN_TARGET: u32 = 1;
+/// [`ControlResponse::code`]: the target has no such parameter.
+pub const CONTROL_UNKNOWN_KEY: u32 = 2;
+/// [`ControlResponse::code`]: the value is malformed or out of range.
+pub const CONTROL_BAD_VALUE: u32 = 3;
+/// [`ControlResponse::code`]: the device refused or failed the change.
+pub const CONTROL_DEVICE: u32 = 4;
+/// [`ControlResponse::code`]: the target did not answer in time (stalled or restarting).
+pub const CONTROL_TIMEOUT: u32 = 5;
+/// [`ControlResponse::code`]: the request itself was malformed (lengths, UTF-8).
+pub const CONTROL_MALFORMED: u32 = 6;
+
+/// Copies `text` into `buf`, returning its length; `None` when it does not fit.
+fn put(buf: &mut [u8], text: &str) -> Option<u32> {
+    let b = text.as_bytes();
+    let dst = buf.get_mut(..b.len())?;
+    dst.copy_from_slice(b);
+    u32::try_from(b.len()).ok()
+}
+
+/// The first `len` bytes of `buf` as UTF-8; `None` when out of range or not UTF-8.
+fn get(buf: &[u8], len: u32) -> Option<&str> {
+    core::str::from_utf8(buf.get(..usize::try_from(len).ok()?)?).ok()
+}
+
+/// `panoptes set TARGET KEY VALUE`: change a runtime parameter of a source or plugin.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[type_name("panoptes::ControlRequest.v1")]
+pub struct ControlRequest {
+    /// Bytes of `target` in use.
+    pub target_len: u32,
+    /// Bytes of `key` in use.
+    pub key_len: u32,
+    /// Bytes of `value` in use.
+    pub value_len: u32,
+    /// Reserved, 0.
+    pub reserved: u32,
+    /// The source or plugin name, UTF-8.
+    pub target: [u8; CONTROL_TARGET_MAX],
+    /// The parameter, UTF-8.
+    pub key: [u8; CONTROL_KEY_MAX],
+    /// The new value, UTF-8.
+    pub value: [u8; CONTROL_VALUE_MAX],
+}
+
+impl Default for ControlRequest {
+    fn default() -> Self {
+        ControlRequest {
+            target_len: 0,
+            key_len: 0,
+            value_len: 0,
+            reserved: 0,
+            target: [0; CONTROL_TARGET_MAX],
+            key: [0; CONTROL_KEY_MAX],
+            value: [0; CONTROL_VALUE_MAX],
+        }
+    }
+}
+
+impl ControlRequest {
+    /// A request; `None` when a part is longer than its field.
+    #[must_use]
+    pub fn new(target: &str, key: &str, value: &str) -> Option<Self> {
+        let mut r = ControlRequest::default();
+        r.target_len = put(&mut r.target, target)?;
+        r.key_len = put(&mut r.key, key)?;
+        r.value_len = put(&mut r.value, value)?;
+        Some(r)
+    }
+
+    /// The target, key and value; `None` when the lengths or the UTF-8 are wrong.
+    #[must_use]
+    pub fn parts(&self) -> Option<(&str, &str, &str)> {
+        Some((
+            get(&self.target, self.target_len)?,
+            get(&self.key, self.key_len)?,
+            get(&self.value, self.value_len)?,
+        ))
+    }
+}
+
+/// The daemon's answer to a [`ControlRequest`].
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[type_name("panoptes::ControlResponse.v1")]
+pub struct ControlResponse {
+    /// `CONTROL_OK`, `CONTROL_UNKNOWN_TARGET`, ... (u32 code, never a Rust enum).
+    pub code: u32,
+    /// Bytes of `message` in use.
+    pub message_len: u32,
+    /// What was done, or why not, UTF-8 (cut at a character boundary when too long).
+    pub message: [u8; CONTROL_MESSAGE_MAX],
+}
+
+impl Default for ControlResponse {
+    fn default() -> Self {
+        ControlResponse {
+            code: CONTROL_OK,
+            message_len: 0,
+            message: [0; CONTROL_MESSAGE_MAX],
+        }
+    }
+}
+
+impl ControlResponse {
+    /// A response; a message longer than the field is cut at a character boundary.
+    #[must_use]
+    pub fn new(code: u32, message: &str) -> Self {
+        let mut end = message.len().min(CONTROL_MESSAGE_MAX);
+        while !message.is_char_boundary(end) {
+            end -= 1;
+        }
+        let mut r = ControlResponse {
+            code,
+            ..ControlResponse::default()
+        };
+        r.message_len = put(&mut r.message, &message[..end]).unwrap_or(0);
+        r
+    }
+
+    /// The message; empty when malformed.
+    #[must_use]
+    pub fn message(&self) -> &str {
+        get(&self.message, self.message_len).unwrap_or("")
+    }
+}
+
 // Compile-time proof that every wire type is ZeroCopySend.
 const _: () = {
     const fn assert_zero_copy<T: ZeroCopySend>() {}
@@ -410,11 +578,30 @@ const _: () = {
     assert_zero_copy::<ImuSample>();
     assert_zero_copy::<Trigger>();
     assert_zero_copy::<StatusHeader>();
+    assert_zero_copy::<ControlRequest>();
+    assert_zero_copy::<ControlResponse>();
 };
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn control_messages_round_trip_and_refuse_overlong_parts() {
+        let Some(r) = ControlRequest::new("cam", "bias_diff_on", "20") else {
+            panic!("a short request fits");
+        };
+        assert_eq!(r.parts(), Some(("cam", "bias_diff_on", "20")));
+        assert!(ControlRequest::new("cam", &"k".repeat(CONTROL_KEY_MAX + 1), "1").is_none());
+        let mut bad = r;
+        bad.key_len = 4000;
+        assert_eq!(bad.parts(), None);
+        let long = "é".repeat(CONTROL_MESSAGE_MAX);
+        let resp = ControlResponse::new(CONTROL_BAD_VALUE, &long);
+        assert_eq!(resp.code, CONTROL_BAD_VALUE);
+        assert!(resp.message().len() <= CONTROL_MESSAGE_MAX && resp.message().starts_with('é'));
+        assert_eq!(control_service_name(), "panoptes/daemon/control");
+    }
 
     #[test]
     fn service_names_round_trip() {

@@ -45,6 +45,9 @@ pub fn run(cli: &Cli) -> anyhow::Result<i32> {
     match &cli.command {
         Command::List => list(&node, cli.json, &mut out),
         Command::Status => status(&node, cli.json, timeout, &mut out),
+        Command::Set { source, key, value } => {
+            set(&node, source, key, value, cli.json, timeout, &mut out)
+        }
         Command::Echo {
             service,
             count,
@@ -143,6 +146,43 @@ fn list(node: &Node, json: bool, out: &mut impl Write) -> anyhow::Result<i32> {
     Ok(0)
 }
 
+/// `panoptes set SOURCE KEY VALUE`.
+fn set(
+    node: &Node,
+    target: &str,
+    key: &str,
+    value: &str,
+    json: bool,
+    timeout: Duration,
+    out: &mut impl Write,
+) -> anyhow::Result<i32> {
+    match panoptes_client::set_parameter(node, target, key, value, timeout) {
+        Ok(done) => {
+            if json {
+                let v = serde_json::json!({
+                    "source": target, "key": key, "value": value, "ok": true, "message": done,
+                });
+                writeln!(out, "{v}")?;
+            } else {
+                writeln!(out, "{target}: {key} = {value}: {done}")?;
+            }
+            Ok(0)
+        }
+        Err(panoptes_client::ClientError::Refused { code, message }) => {
+            if json {
+                let v = serde_json::json!({
+                    "source": target, "key": key, "value": value, "ok": false, "code": code,
+                    "message": message,
+                });
+                writeln!(out, "{v}")?;
+            }
+            eprintln!("panoptes set: {target}: {message}");
+            Ok(1)
+        }
+        Err(e) => Err(e.into()),
+    }
+}
+
 fn status(node: &Node, json: bool, timeout: Duration, out: &mut impl Write) -> anyhow::Result<i32> {
     let report = panoptes_client::fetch_status(node, timeout)?;
     let all = report
@@ -200,6 +240,13 @@ fn status(node: &Node, json: bool, timeout: Duration, out: &mut impl Write) -> a
                 s.subscribers,
                 restarts
             )?;
+            if let Some(c) = &s.clock {
+                writeln!(
+                    out,
+                    "{:<7} {:<16} clock fit: offset {} ns, drift {:+.2} ppm, residual {:.1} us, {} restart(s)",
+                    "", "", c.offset_ns, c.drift_ppm, c.residual_us, c.restarts
+                )?;
+            }
         }
     }
     if report.dead_nodes_cleaned > 0 {
@@ -226,6 +273,7 @@ impl HeaderJson for FrameHeader {
             "width": self.width, "height": self.height, "stride": self.stride,
             "pixel_format": self.pixel_format, "exposure_us": self.exposure_us,
             "flags": self.flags, "planes": self.planes, "t_end_us": self.t_end_us,
+            "t_host_ns": self.t_host_ns, "arrival_ns": self.arrival_ns,
         })
     }
 }
@@ -236,7 +284,7 @@ impl HeaderJson for EventPacketHeader {
             "seq": self.seq, "count": self.count, "t_first_us": self.t_first_us,
             "t_last_us": self.t_last_us, "host_ns": self.host_ns,
             "dropped_before": self.dropped_before, "width": self.width, "height": self.height,
-            "flags": self.flags,
+            "flags": self.flags, "t_host_ns": self.t_host_ns, "arrival_ns": self.arrival_ns,
         })
     }
 }
@@ -247,6 +295,7 @@ impl HeaderJson for RawPacketHeader {
             "seq": self.seq, "host_ns": self.host_ns, "t_first_us": self.t_first_us,
             "t_last_us": self.t_last_us, "len": self.len, "format": self.format,
             "width": self.width, "height": self.height, "flags": self.flags,
+            "t_host_ns": self.t_host_ns, "arrival_ns": self.arrival_ns,
         })
     }
 }

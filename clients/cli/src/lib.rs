@@ -48,6 +48,18 @@ pub enum Command {
     Devices,
     /// Show the daemon's status: sources, plugins, rates, drops, subscribers.
     Status,
+    /// Change a runtime parameter of a running source or plugin (a bias, the ROI, rate
+    /// control, a view's angles ...). Only what changed is written to the device; the change
+    /// lasts until the daemon stops or a reload changes that node's configuration. Prints
+    /// what the daemon did; exits 1 with its reason when it refuses.
+    Set {
+        /// The source or plugin name (as in the configuration and `panoptes status`).
+        source: String,
+        /// The parameter, for example `bias_diff_on`, `roi`, `erc_rate_mev_s`, `yaw_deg`.
+        key: String,
+        /// The new value.
+        value: String,
+    },
     /// Print received headers.
     Echo {
         /// Service name: `panoptes/<node>/<stream>` or `<node>/<stream>`.

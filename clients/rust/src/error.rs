@@ -143,6 +143,17 @@ pub enum ClientError {
     /// The status report is not valid JSON of a [`crate::StatusReport`].
     #[error("invalid status report: {0}")]
     StatusDecode(#[from] serde_json::Error),
+    /// A control request could not be sent or its answer not received.
+    #[error("control request failed: {0}")]
+    Control(String),
+    /// The daemon refused the change (the code is one of `panoptes_proto::CONTROL_*`).
+    #[error("{message}")]
+    Refused {
+        /// `panoptes_proto::CONTROL_*` code.
+        code: u32,
+        /// The daemon's explanation.
+        message: String,
+    },
 }
 
 fn domain_text(domain: &Option<String>) -> String {

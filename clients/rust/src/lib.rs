@@ -7,6 +7,7 @@
 //!   subscribers whose views ([`FrameRef`], [`EventsRef`]) borrow shared memory; [`Mux`] waits
 //!   on several at once. Subscribers reconnect by themselves when the daemon restarts.
 //! - [`list_services`], [`fetch_status`] / [`StatusReport`].
+//! - [`set_parameter`]: change a runtime parameter of a source or plugin (`panoptes set`).
 //! - [`monotonic_ns`]: the clock of the headers' `host_ns`.
 //! - [`testing`]: a publisher that creates services like the daemon, for tests.
 //!
@@ -26,6 +27,7 @@
 //! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
 
+pub mod control;
 pub mod error;
 pub mod ipc;
 pub mod list;
@@ -34,9 +36,12 @@ pub mod subscriber;
 pub mod testing;
 pub mod time;
 
+pub use control::set_parameter;
 pub use error::{ClientError, OpenError, RecvError, Result};
 pub use list::{ServiceInfo, list_services};
-pub use status::{ActivityStatus, NodeStatus, StatusReport, StreamStatus, fetch_status};
+pub use status::{
+    ActivityStatus, ClockFitStatus, NodeStatus, StatusReport, StreamStatus, fetch_status,
+};
 pub use subscriber::{
     EventSubscriber, Events, EventsRef, FrameRef, FrameSubscriber, Frames, Imu, ImuRef,
     ImuSubscriber, Mux, MuxSource, Raw, RawRef, RawSubscriber, Ready, Received, SeqStats, Status,

@@ -5,6 +5,8 @@
 //! above the transport (configuration requests, start/stop order, decoder) runs without
 //! hardware.
 
+use std::collections::BTreeMap;
+
 use panoptes_proto::Stream;
 use serde::Deserialize;
 
@@ -47,6 +49,69 @@ pub struct Davis346Config {
     /// `max_packet_events`: largest events packet, 1..=16777216; a window with more events is
     /// split. Default 262144.
     pub max_packet_events: u32,
+    /// `biases`: bias overrides by libcaer's name without the chip prefix, each two numbers:
+    /// `[voltage, current]` of a voltage DAC (0..=63, 0..=7), `[coarse, fine]` of a
+    /// coarse-fine current (0..=7, 0..=255), `[ref, reg]` of a shifted source (0..=63,
+    /// 0..=63); for example `biases = { onbn = [5, 255], diffbn = [4, 39] }`. The other
+    /// biases keep libcaer's defaults. Default: none.
+    pub biases: BTreeMap<String, [u32; 2]>,
+}
+
+/// The DAVIS346 biases by name, with the largest value of each of their two numbers
+/// (libcaer's names and generators; the daemon checks this table against its driver).
+pub const DAVIS346_BIASES: [(&str, [u32; 2]); 28] = [
+    ("apsoverflowlevel", VDAC),
+    ("apscas", VDAC),
+    ("adcrefhigh", VDAC),
+    ("adcreflow", VDAC),
+    ("adctestvoltage", VDAC),
+    ("localbufbn", CF),
+    ("padfollbn", CF),
+    ("diffbn", CF),
+    ("onbn", CF),
+    ("offbn", CF),
+    ("pixinvbn", CF),
+    ("prbp", CF),
+    ("prsfbp", CF),
+    ("refrbp", CF),
+    ("readoutbufbp", CF),
+    ("apsrosfbn", CF),
+    ("adccompbp", CF),
+    ("colsellowbn", CF),
+    ("dacbufbp", CF),
+    ("lcoltimeoutbn", CF),
+    ("aepdbn", CF),
+    ("aepuxbp", CF),
+    ("aepuybp", CF),
+    ("ifrefrbn", CF),
+    ("ifthrbn", CF),
+    ("biasbuffer", CF),
+    ("ssp", SS),
+    ("ssn", SS),
+];
+const VDAC: [u32; 2] = [63, 7];
+const CF: [u32; 2] = [7, 255];
+const SS: [u32; 2] = [63, 63];
+
+/// Checks one bias override: a known name and both numbers in range; the reason when not.
+///
+/// # Errors
+/// The reason, naming the bias.
+pub fn check_davis346_bias(name: &str, value: [u32; 2]) -> Result<(), String> {
+    let Some((_, max)) = DAVIS346_BIASES.iter().find(|(n, _)| *n == name) else {
+        let names: Vec<&str> = DAVIS346_BIASES.iter().map(|(n, _)| *n).collect();
+        return Err(format!(
+            "unknown bias `{name}` (known: {})",
+            names.join(", ")
+        ));
+    };
+    if value[0] > max[0] || value[1] > max[1] {
+        return Err(format!(
+            "`{name}` takes [0..={}, 0..={}] (got [{}, {}])",
+            max[0], max[1], value[0], value[1]
+        ));
+    }
+    Ok(())
 }
 
 impl Default for Davis346Config {
@@ -64,6 +129,7 @@ impl Default for Davis346Config {
             frame_interval_us: 40_000,
             packet_us: 1000,
             max_packet_events: 262_144,
+            biases: BTreeMap::new(),
         }
     }
 }
@@ -107,6 +173,11 @@ impl KindParams for Davis346Config {
                     self.frame_interval_us, self.exposure_us
                 ),
             );
+        }
+        for (name, value) in &self.biases {
+            if let Err(reason) = check_davis346_bias(name, *value) {
+                check.fail("biases", reason);
+            }
         }
         check.range("packet_us", self.packet_us, 100..=1_000_000);
         check.range(

@@ -13,18 +13,20 @@ mod sim_panoramic;
 mod sim_surround;
 mod test_frames;
 mod uvc;
+mod v4l2;
 
 use panoptes_proto::Stream;
 use serde::Deserialize;
 
-pub use davis346::Davis346Config;
+pub use davis346::{DAVIS346_BIASES, Davis346Config, check_davis346_bias};
 pub use evk4::Evk4Config;
 pub use replay::ReplayConfig;
 pub use sim_events::SimEventsConfig;
-pub use sim_panoramic::SimPanoramicConfig;
+pub use sim_panoramic::{SimLens, SimPanoramicConfig};
 pub use sim_surround::{SIM_RIG, SimSurroundConfig};
 pub use test_frames::{TestFrameFormat, TestFramesConfig};
 pub use uvc::{UvcCodec, UvcConfig, UvcEmulatedScene, UvcModel, UvcOutput};
+pub use v4l2::{V4l2Config, V4l2Exposure, V4l2Format};
 
 use crate::parse::{KindMeta, Registered, register};
 use crate::qos::{Qos, QosTable};
@@ -38,6 +40,7 @@ pub(crate) const SOURCE_KINDS: &[Registered<SourceKind>] = &[
     register::<Davis346Config, SourceKind>(),
     register::<Evk4Config, SourceKind>(),
     register::<UvcConfig, SourceKind>(),
+    register::<V4l2Config, SourceKind>(),
     register::<SimSurroundConfig, SourceKind>(),
 ];
 
@@ -91,6 +94,8 @@ pub enum SourceKind {
     /// `uvc`: a UVC camera (RICOH THETA, ...) through the user-space UVC driver (or its
     /// emulator).
     Uvc(UvcConfig),
+    /// `v4l2`: a camera the kernel drives, captured through V4L2 (or the fake V4L2 layer).
+    V4l2(V4l2Config),
 }
 
 impl SourceKind {
@@ -121,6 +126,7 @@ impl SourceKind {
             SourceKind::SimSurround(_) => KindMeta::of::<SimSurroundConfig>(),
             SourceKind::Evk4(_) => KindMeta::of::<Evk4Config>(),
             SourceKind::Uvc(_) => KindMeta::of::<UvcConfig>(),
+            SourceKind::V4l2(_) => KindMeta::of::<V4l2Config>(),
         }
     }
 }

@@ -101,6 +101,13 @@ pub struct UvcConfig {
     pub raw: bool,
     /// `transfers`: payload buffers in the USB ring, 4..=1024. Default 128.
     pub transfers: u32,
+    /// `exposure_us`: manual exposure on the camera terminal (UVC units of 100 us,
+    /// rounded), 100..=10000000; 0 (default): the camera's automatic exposure. Changed at run
+    /// time with `panoptes set NAME exposure_us N`.
+    pub exposure_us: u32,
+    /// `gain`: gain on the processing unit, 0..=65535 (the camera's own scale); -1
+    /// (default): the camera's default. `panoptes set NAME gain N` at run time.
+    pub gain: i32,
     /// `emulate`: use the UVC device emulator instead of USB. Default false.
     pub emulate: bool,
     /// `emulate_scene`: `"equirect"` (default) or `"dual-fisheye"`.
@@ -118,6 +125,13 @@ pub struct UvcConfig {
     /// `emulate_error_every`: every n-th frame carries a payload with the UVC `ERR` bit
     /// (0 = never), 0..=100000. Default 0.
     pub emulate_error_every: u64,
+    /// `emulate_iso_payload`: the emulated camera streams isochronously (as most webcams),
+    /// with this `dwMaxPayloadTransferSize` in bytes per microframe, 128..=3072, which picks
+    /// its alternate setting; 0 (default): bulk, as the THETAs.
+    pub emulate_iso_payload: u32,
+    /// `emulate_lost_packet_every`: with `emulate_iso_payload`, every n-th isochronous packet
+    /// with data is lost on the bus (0 = never), 0..=100000. Default 0.
+    pub emulate_lost_packet_every: u64,
 }
 
 impl Default for UvcConfig {
@@ -134,6 +148,8 @@ impl Default for UvcConfig {
             output: UvcOutput::Nv12,
             raw: true,
             transfers: 128,
+            exposure_us: 0,
+            gain: -1,
             emulate: false,
             emulate_scene: UvcEmulatedScene::Equirect,
             emulate_fov_deg: 195.0,
@@ -141,6 +157,8 @@ impl Default for UvcConfig {
             emulate_loop_frames: 8,
             emulate_idr_period: 0,
             emulate_error_every: 0,
+            emulate_iso_payload: 0,
+            emulate_lost_packet_every: 0,
         }
     }
 }
@@ -173,10 +191,22 @@ impl KindParams for UvcConfig {
         }
         check.range("fps", self.fps, 0.1..=240.0);
         check.range("transfers", self.transfers, 4..=1024);
+        if self.exposure_us != 0 {
+            check.range("exposure_us", self.exposure_us, 100..=10_000_000);
+        }
+        check.range("gain", self.gain, -1..=65535);
         check.range("emulate_fov_deg", self.emulate_fov_deg, 90.0..=250.0);
         check.range("emulate_loop_frames", self.emulate_loop_frames, 1..=300);
         check.range("emulate_idr_period", self.emulate_idr_period, 0..=300);
         check.range("emulate_error_every", self.emulate_error_every, 0..=100_000);
+        if self.emulate_iso_payload != 0 {
+            check.range("emulate_iso_payload", self.emulate_iso_payload, 128..=3072);
+        }
+        check.range(
+            "emulate_lost_packet_every",
+            self.emulate_lost_packet_every,
+            0..=100_000,
+        );
         if self.model != UvcModel::Generic && self.codec != UvcCodec::H264 {
             check.fail(
                 "codec",

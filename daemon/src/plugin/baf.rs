@@ -42,6 +42,26 @@ impl Baf {
 }
 
 impl Plugin for Baf {
+    /// `duration_us`: the new support window applies from the next packet on; the pixels'
+    /// history is kept (as dv-processing's `setDuration`).
+    fn set(&mut self, key: &str, value: &str) -> Result<String, crate::control::SetError> {
+        use crate::control::{self, SetError};
+        if key != "duration_us" {
+            return Err(SetError::unknown(key, &["duration_us"]));
+        }
+        let v: u32 = control::parse(key, value)?;
+        if !(1..=10_000_000).contains(&v) {
+            return Err(SetError::bad(key, format!("{v} is outside 1..=10000000")));
+        }
+        let old = self.filter.duration_us();
+        self.filter
+            .set_duration_us(i64::from(v))
+            .map_err(|e| SetError::bad(key, e.to_string()))?;
+        Ok(format!(
+            "support window {v} us from the next packet (was {old} us)"
+        ))
+    }
+
     fn outputs(&self) -> Vec<StreamSpec> {
         vec![StreamSpec {
             stream: Stream::Events,

@@ -37,6 +37,15 @@ pub trait MultiPlugin: Send {
         inputs: &[Option<Input<'_>>],
         out: &mut Outputs,
     ) -> Result<(), PluginError>;
+
+    /// Changes a runtime parameter (`panoptes set`), called on the plugin's thread between two
+    /// sets; see [`crate::plugin::Plugin::set`].
+    ///
+    /// # Errors
+    /// Unknown key, bad value.
+    fn set(&mut self, key: &str, _value: &str) -> Result<String, crate::control::SetError> {
+        Err(crate::control::SetError::unknown(key, &[]))
+    }
 }
 
 /// Most inputs of a multi-input plugin.
@@ -373,6 +382,8 @@ impl MultiPlugin for BevPlugin {
             let hdr = loan.header_mut();
             hdr.t_us = first.t_us;
             hdr.t_end_us = first.t_end_us;
+            hdr.t_host_ns = first.t_host_ns;
+            hdr.arrival_ns = first.arrival_ns;
             hdr.width = self.out_w;
             hdr.height = self.out_h;
             hdr.stride = self.out_w * 3;
@@ -402,6 +413,9 @@ pub fn build(
 ) -> Result<Box<dyn MultiPlugin>, PluginError> {
     match kind {
         panoptes_config::PluginKind::Bev(c) => Ok(Box::new(BevPlugin::new(name, c, inputs)?)),
+        panoptes_config::PluginKind::DualFisheye(c) => Ok(Box::new(
+            super::dual_fisheye::Stitcher::build(name, c, inputs)?,
+        )),
         other => Err(PluginError::Input(format!(
             "{} reads one input",
             other.kind_name()

@@ -79,6 +79,8 @@ impl Plugin for Downscale {
             hdr.pixel_format = self.pixel_format;
             hdr.exposure_us = header.exposure_us;
             hdr.t_end_us = header.t_end_us;
+            hdr.t_host_ns = header.t_host_ns;
+            hdr.arrival_ns = header.arrival_ns;
             hdr.dropped_before = header.dropped_before;
         }
         // Dropping the loan on error returns it unsent.

@@ -34,6 +34,34 @@ impl FaultInject {
 }
 
 impl Plugin for FaultInject {
+    /// Arms a fault at run time: `panic_after N` / `stall_after N` misbehave on the Nth input
+    /// frame from now (0 disarms), `stall_ms` sets the stall's length. A rebuilt instance gets
+    /// the change again (the runtime reapplies it), so an armed panic repeats after each
+    /// restart, which is what shows the reapplication.
+    fn set(&mut self, key: &str, value: &str) -> Result<String, crate::control::SetError> {
+        use crate::control::{self, SetError};
+        let v: u64 = match key {
+            "panic_after" | "stall_after" | "stall_ms" => control::parse(key, value)?,
+            _ => {
+                return Err(SetError::unknown(
+                    key,
+                    &["panic_after", "stall_after", "stall_ms"],
+                ));
+            }
+        };
+        let at = if v == 0 { 0 } else { self.seen + v };
+        match key {
+            "panic_after" => self.config.panic_after = at,
+            "stall_after" => self.config.stall_after = at,
+            _ => self.config.stall_ms = v,
+        }
+        Ok(if key == "stall_ms" || v == 0 {
+            format!("{key} = {v}")
+        } else {
+            format!("armed: input frame {v} from now")
+        })
+    }
+
     fn outputs(&self) -> Vec<StreamSpec> {
         vec![self.spec.clone()]
     }

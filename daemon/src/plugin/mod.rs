@@ -65,6 +65,16 @@ pub trait Plugin: Send {
     fn take_activity(&mut self) -> Option<panoptes_client::ActivityStatus> {
         None
     }
+
+    /// Changes a runtime parameter (`panoptes set`), called on the plugin's thread between two
+    /// `process` calls. Returns what was done, for the reply. Slow work (a new lookup table)
+    /// must be started here and swapped in later without blocking `process`.
+    ///
+    /// # Errors
+    /// Unknown key, bad value.
+    fn set(&mut self, key: &str, _value: &str) -> Result<String, crate::control::SetError> {
+        Err(crate::control::SetError::unknown(key, &[]))
+    }
 }
 
 /// The stream a plugin kind consumes.

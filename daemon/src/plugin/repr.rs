@@ -23,6 +23,7 @@ use panoptes_repr::{
 };
 
 use super::{Input, Plugin, PluginError};
+use crate::control::{self, SetError};
 use crate::publish::StreamSpec;
 use crate::source::Outputs;
 
@@ -60,6 +61,14 @@ pub trait Repr: Send {
     /// Statistics for the status report, once per new value.
     fn take_activity(&mut self) -> Option<panoptes_client::ActivityStatus> {
         None
+    }
+    /// `panoptes set` for this representation's own parameters; `None`: not one of them.
+    fn set(&mut self, _key: &str, _value: &str) -> Option<Result<String, SetError>> {
+        None
+    }
+    /// The keys [`set`](Self::set) takes.
+    fn settable(&self) -> &'static [&'static str] {
+        &[]
     }
 }
 
@@ -278,6 +287,42 @@ impl<R: Repr> Plugin for Windowed<R> {
     fn take_activity(&mut self) -> Option<panoptes_client::ActivityStatus> {
         self.repr.take_activity()
     }
+
+    /// `period_us` / `every_events` change the schedule from the next window on (the current
+    /// one closes at its old end); the representation's own keys go to it.
+    fn set(&mut self, key: &str, value: &str) -> Result<String, SetError> {
+        match (key, self.schedule) {
+            ("period_us", Schedule::Period(old)) => {
+                let v: u32 = control::parse(key, value)?;
+                if !(100..=10_000_000).contains(&v) {
+                    return Err(SetError::bad(key, format!("{v} is outside 100..=10000000")));
+                }
+                self.schedule = Schedule::Period(v);
+                Ok(format!(
+                    "windows of {v} us from the next one (were {old} us)"
+                ))
+            }
+            ("every_events", Schedule::Events(old)) => {
+                let v: u32 = control::parse(key, value)?;
+                if !(1..=16_777_216).contains(&v) {
+                    return Err(SetError::bad(key, format!("{v} is outside 1..=16777216")));
+                }
+                self.schedule = Schedule::Events(v);
+                Ok(format!(
+                    "windows of {v} events from the next one (were {old})"
+                ))
+            }
+            _ => self.repr.set(key, value).unwrap_or_else(|| {
+                let mut known: Vec<&str> = match self.schedule {
+                    Schedule::Period(_) => vec!["period_us"],
+                    Schedule::Events(_) => vec!["every_events"],
+                    Schedule::Packet => vec![],
+                };
+                known.extend_from_slice(self.repr.settable());
+                Err(SetError::unknown(key, &known))
+            }),
+        }
+    }
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -397,6 +442,22 @@ impl Repr for TimeSurfaceRepr {
     }
     fn reset(&mut self) {
         self.surface.reset();
+    }
+    fn set(&mut self, key: &str, value: &str) -> Option<Result<String, SetError>> {
+        (key == "tau_us").then(|| {
+            let v: u64 = control::parse(key, value)?;
+            if !(1..=3_600_000_000).contains(&v) {
+                return Err(SetError::bad(key, format!("{v} is outside 1..=3600000000")));
+            }
+            let old = self.tau_us;
+            self.tau_us = v as f64;
+            Ok(format!(
+                "decay constant {v} us from the next output (was {old} us)"
+            ))
+        })
+    }
+    fn settable(&self) -> &'static [&'static str] {
+        &["tau_us"]
     }
 }
 

@@ -116,7 +116,9 @@ fn run_multi_plugin(
         plugin,
         || bev::build(&config.name, &config.kind, input_specs).map_err(|e| e.to_string()),
         |plugin| {
+            shared.reapply_overrides(&mut |k, v| plugin.set(k, v));
             while !shared.ctx.stopping() {
+                shared.apply_controls(&mut |k, v| plugin.set(k, v));
                 if let Err(e) = pair_and_process(
                     &mut subs,
                     &mut held,

@@ -37,6 +37,8 @@ use panoptes_usb::{
 };
 
 use super::{Outputs, Source, SourceContext, SourceError};
+use crate::clock::ClockFit;
+use crate::control::{self, SetError};
 use crate::publish::{PublishError, StreamSpec};
 
 /// Sensor width (DVS and APS).
@@ -55,6 +57,10 @@ const STEP_BUDGET: Duration = Duration::from_millis(20);
 pub const MAX_STAGED_EVENTS: usize = 1 << 20;
 /// Staged IMU samples and triggers; a fuller buffer is published early.
 const SIDE_CAPACITY: usize = 1024;
+/// Allowance for the clock fit's error when bounding the device time of the words after a
+/// loss (see [`Decoder::resync`]): wraps are 32.768 ms, so the placement stays right for data
+/// up to ~24 ms older than its arrival suggests.
+const RESYNC_SLACK_US: i64 = 8000;
 /// Seed of the emulator's scene.
 const EMULATOR_SEED: u64 = 346;
 
@@ -126,6 +132,10 @@ struct Packer {
     overflow_bytes_seen: u64,
     /// The first publish error of this step (the rest of the buffer is still published).
     error: Option<PublishError>,
+    /// Device time to host time, from (device time after a buffer's words, its arrival).
+    clock: ClockFit,
+    /// When the transfer of the buffer being decoded completed (`CLOCK_MONOTONIC` ns).
+    arrival_ns: u64,
 }
 
 impl Davis346Source {
@@ -165,6 +175,8 @@ impl Davis346Source {
                 frame_flag: 0,
                 overflow_bytes_seen: 0,
                 error: None,
+                clock: ClockFit::default(),
+                arrival_ns: 0,
             },
         };
         if let Err(e) = source.open() {
@@ -242,18 +254,7 @@ impl Davis346Source {
             SourceError::Device(format!("{which}: {e}"))
         };
         let mut camera = Davis346::open(transport).map_err(dev)?;
-        let config = Davis346Config {
-            dvs: p.dvs,
-            aps: p.aps,
-            imu_accel: p.imu,
-            imu_gyro: p.imu,
-            imu_temp: p.imu,
-            aps_exposure_us: p.exposure_us,
-            aps_frame_interval_us: p.frame_interval_us,
-            transfers: TRANSFERS,
-            timings,
-            ..Davis346Config::default()
-        };
+        let config = driver_config(p, timings).map_err(SourceError::Params)?;
         camera.configure(&config).map_err(dev)?;
         let decoder = camera.decoder();
         let (w, h) = (decoder.config().width(), decoder.config().height());
@@ -286,6 +287,8 @@ impl Packer {
         self.n_triggers = 0;
         self.window = None;
         self.overflow_bytes_seen = stats.overflow_bytes;
+        // A new stream restarts the device's time base.
+        self.clock.reset();
     }
 
     fn keep(&mut self, r: Result<(), PublishError>) {
@@ -313,6 +316,16 @@ impl Packer {
             self.trigger_flag = flags::FIRST_AFTER_OVERFLOW;
             self.frame_flag = flags::FIRST_AFTER_OVERFLOW;
             self.window = None;
+            // The lost words held timestamp wraps: re-place the time base at the next
+            // timestamp word, no later than the device time at this buffer's arrival.
+            if let Some(d) = self.decoder.as_mut() {
+                let t = d.time_us();
+                let latest = self.clock.host_ns(t).map_or(t, |h| {
+                    let since_us = (self.arrival_ns as i64).saturating_sub(h as i64) / 1000;
+                    t.saturating_add(since_us.max(0) + RESYNC_SLACK_US)
+                });
+                d.resync(latest);
+            }
         }
         let mut rest = bytes;
         while !rest.is_empty() {
@@ -325,6 +338,16 @@ impl Packer {
                 &mut self.imu[self.n_imu..],
                 &mut self.triggers[self.n_triggers..],
             );
+            // The newest event (else IMU sample) of the words had arrived with the buffer. Not
+            // the decoder's time: a frame's end-of-exposure stamp may lie ahead of the events.
+            let newest = match (d.events, d.imu) {
+                (0, 0) => None,
+                (0, k) => Some(self.imu[self.n_imu + k - 1].t_us),
+                (k, _) => Some(self.events[self.n_events + k - 1].t),
+            };
+            if let Some(t) = newest {
+                self.clock.update(t, self.arrival_ns);
+            }
             rest = &rest[d.consumed..];
             self.n_imu += d.imu;
             self.n_triggers += d.triggers;
@@ -418,9 +441,13 @@ impl Packer {
         let hdr = loan.header_mut();
         hdr.t_first_us = t_first;
         hdr.t_last_us = t_last;
+        hdr.t_host_ns = self.clock.map(t_first);
+        hdr.arrival_ns = self.arrival_ns;
         hdr.width = u32::from(WIDTH);
         hdr.height = u32::from(HEIGHT);
-        loan.send().map(drop)
+        let sent = loan.send().map(drop);
+        out.events().stats().clock.store(self.clock.state());
+        sent
     }
 
     /// Publishes the staged IMU samples and triggers.
@@ -430,6 +457,7 @@ impl Packer {
                 out.imu(),
                 &self.imu[..self.n_imu],
                 |s| s.t_us,
+                (&self.clock, self.arrival_ns),
                 std::mem::take(&mut self.imu_flag),
             );
             self.keep(r);
@@ -440,6 +468,7 @@ impl Packer {
                 out.triggers(),
                 &self.triggers[..self.n_triggers],
                 |t| t.t_us,
+                (&self.clock, self.arrival_ns),
                 std::mem::take(&mut self.trigger_flag),
             );
             self.keep(r);
@@ -452,7 +481,7 @@ impl Packer {
         let Some(frame) = self.decoder.as_mut().and_then(Decoder::take_frame) else {
             return;
         };
-        let r = send_frame(out, frame, flag);
+        let r = send_frame(out, frame, (&self.clock, self.arrival_ns), flag);
         self.keep(r);
     }
 }
@@ -461,6 +490,7 @@ fn send_side<T: crate::publish::Pod>(
     publisher: &mut crate::publish::StreamPublisher<T, panoptes_proto::EventPacketHeader>,
     src: &[T],
     time: impl Fn(&T) -> i64,
+    (clock, arrival_ns): (&ClockFit, u64),
     flag: u32,
 ) -> Result<(), PublishError> {
     let mut loan = publisher.loan(src.len())?;
@@ -468,6 +498,8 @@ fn send_side<T: crate::publish::Pod>(
     let hdr = loan.header_mut();
     hdr.t_first_us = src.first().map_or(0, &time);
     hdr.t_last_us = src.last().map_or(0, &time);
+    hdr.t_host_ns = clock.host_ns(hdr.t_first_us).unwrap_or(0);
+    hdr.arrival_ns = arrival_ns;
     hdr.width = u32::from(WIDTH);
     hdr.height = u32::from(HEIGHT);
     hdr.flags |= flag;
@@ -475,7 +507,12 @@ fn send_side<T: crate::publish::Pod>(
 }
 
 /// One APS frame as GRAY16 (little-endian), written straight into the loan.
-fn send_frame(out: &mut Outputs, f: &ApsFrame, flag: u32) -> Result<(), PublishError> {
+fn send_frame(
+    out: &mut Outputs,
+    f: &ApsFrame,
+    (clock, arrival_ns): (&ClockFit, u64),
+    flag: u32,
+) -> Result<(), PublishError> {
     let px = f.pixels();
     let mut loan = out.frames().loan(px.len() * 2)?;
     for (dst, v) in loan.payload_mut().chunks_exact_mut(2).zip(px) {
@@ -485,6 +522,8 @@ fn send_frame(out: &mut Outputs, f: &ApsFrame, flag: u32) -> Result<(), PublishE
     hdr.t_us = f.t_start_exposure_us;
     hdr.t_end_us = f.t_end_exposure_us.max(f.t_start_exposure_us);
     hdr.exposure_us = u32::try_from(hdr.t_end_us - hdr.t_us).unwrap_or(u32::MAX);
+    hdr.t_host_ns = clock.host_ns(hdr.t_us).unwrap_or(0);
+    hdr.arrival_ns = arrival_ns;
     hdr.width = u32::from(f.width);
     hdr.height = u32::from(f.height);
     hdr.stride = u32::from(f.width) * 2;
@@ -494,6 +533,10 @@ fn send_frame(out: &mut Outputs, f: &ApsFrame, flag: u32) -> Result<(), PublishE
 }
 
 impl Source for Davis346Source {
+    fn set(&mut self, key: &str, value: &str) -> Result<String, SetError> {
+        self.apply_setting(key, value)
+    }
+
     fn streams(&self) -> Vec<StreamSpec> {
         let spec = |stream, max_len| StreamSpec {
             stream,
@@ -533,6 +576,7 @@ impl Source for Davis346Source {
             match stream.next_buffer(WAIT) {
                 Ok(Some(buf)) => {
                     data = true;
+                    self.packer.arrival_ns = buf.arrival_ns();
                     let lost = buf.dropped_before();
                     self.packer.buffer(&buf, lost, stream.stats(), out);
                 }
@@ -567,6 +611,123 @@ impl Source for Davis346Source {
             Some(e) => Err(e.into()),
             None => Ok(()),
         }
+    }
+}
+
+/// The driver configuration of `p`: libcaer's defaults with the configured producers,
+/// exposure, frame interval and bias overrides.
+fn driver_config(p: &Params, timings: Timings) -> Result<Davis346Config, String> {
+    let mut config = Davis346Config {
+        dvs: p.dvs,
+        aps: p.aps,
+        imu_accel: p.imu,
+        imu_gyro: p.imu,
+        imu_temp: p.imu,
+        aps_exposure_us: p.exposure_us,
+        aps_frame_interval_us: p.frame_interval_us,
+        transfers: TRANSFERS,
+        timings,
+        ..Davis346Config::default()
+    };
+    for (name, [a, b]) in &p.biases {
+        let bias = config
+            .biases
+            .get_mut(name)
+            .ok_or_else(|| format!("biases: unknown bias `{name}`"))?;
+        *bias = bias
+            .with_pair(*a, *b)
+            .map_err(|e| format!("biases: {name}: {e}"))?;
+    }
+    Ok(config)
+}
+
+/// The keys `panoptes set` accepts for a `davis346` source besides `bias_<name>`.
+const SETTABLE: [&str; 6] = [
+    "bias_<name>",
+    "dvs",
+    "aps",
+    "imu",
+    "exposure_us",
+    "frame_interval_us",
+];
+
+/// Two numbers, `a,b` or `[a, b]`.
+fn parse_pair(key: &str, value: &str) -> Result<[u32; 2], SetError> {
+    let v = value.trim().trim_start_matches('[').trim_end_matches(']');
+    let parts: Result<Vec<u32>, _> = v.split(',').map(|p| p.trim().parse::<u32>()).collect();
+    match parts.as_deref() {
+        Ok([a, b]) => Ok([*a, *b]),
+        _ => Err(SetError::bad(
+            key,
+            format!("`{value}`: expected two numbers, e.g. 5,255"),
+        )),
+    }
+}
+
+impl Davis346Source {
+    /// `panoptes set`: changes one setting and writes to the camera only what it changes
+    /// ([`Davis346::update`]); an unplugged camera gets it when reopened.
+    fn apply_setting(&mut self, key: &str, value: &str) -> Result<String, SetError> {
+        let mut next = self.params.clone();
+        let bias = key
+            .strip_prefix("bias_")
+            .or_else(|| key.strip_prefix("biases."));
+        if let Some(name) = bias {
+            let pair = parse_pair(key, value)?;
+            panoptes_config::check_davis346_bias(name, pair).map_err(|e| SetError::bad(key, e))?;
+            next.biases.insert(name.to_owned(), pair);
+        } else {
+            match key {
+                "dvs" => next.dvs = control::parse(key, value)?,
+                "aps" => next.aps = control::parse(key, value)?,
+                "imu" => next.imu = control::parse(key, value)?,
+                "exposure_us" => {
+                    let v: u32 = control::parse(key, value)?;
+                    if !(1..=1_000_000).contains(&v) {
+                        return Err(SetError::bad(key, format!("{v} is outside 1..=1000000")));
+                    }
+                    next.exposure_us = v;
+                }
+                "frame_interval_us" => {
+                    let v: u32 = control::parse(key, value)?;
+                    if !(1000..=10_000_000).contains(&v) {
+                        return Err(SetError::bad(
+                            key,
+                            format!("{v} is outside 1000..=10000000"),
+                        ));
+                    }
+                    next.frame_interval_us = v;
+                }
+                _ => return Err(SetError::unknown(key, &SETTABLE)),
+            }
+        }
+        if next.aps && next.exposure_us >= next.frame_interval_us {
+            return Err(SetError::bad(
+                key,
+                format!(
+                    "exposure_us ({}) must stay shorter than frame_interval_us ({})",
+                    next.exposure_us, next.frame_interval_us
+                ),
+            ));
+        }
+        if next == self.params {
+            return Ok("unchanged (0 registers written)".to_owned());
+        }
+        let Some(d) = self.device.as_mut() else {
+            self.params = next;
+            self.packer.dvs = self.params.dvs;
+            return Ok("stored; the camera is not open, it gets it when reopened".to_owned());
+        };
+        let config =
+            driver_config(&next, d.camera.config().timings).map_err(|e| SetError::bad(key, e))?;
+        let written = d
+            .camera
+            .update(&config, d.stream.is_some())
+            .map_err(|e| SetError::Device(format!("davis346: {e}")))?;
+        self.params = next;
+        self.packer.dvs = self.params.dvs;
+        tracing::info!(key, value, registers = written, "davis346 setting changed");
+        Ok(format!("{written} register(s) written"))
     }
 }
 
@@ -630,6 +791,19 @@ buffer = 16
 
     #[test]
     fn publishes_events_imu_and_frames_from_the_emulator() {
+        // Every header carries the clock fit's host time of its sensor time (not in the
+        // future) and the arrival of its USB buffer.
+        let host_times = |t_host_ns: u64, arrival_ns: u64, what: &dyn std::fmt::Debug| {
+            let now = crate::clock::monotonic_ns();
+            assert!(
+                arrival_ns > 0 && arrival_ns <= now,
+                "arrival {arrival_ns}, now {now}: {what:?}"
+            );
+            assert!(
+                t_host_ns > 0 && t_host_ns <= now + 5_000_000,
+                "t_host {t_host_ns}, now {now}: {what:?}"
+            );
+        };
         let p = params(CONFIG);
         let config = Config::from_str(CONFIG, "davis.toml").unwrap();
         let qos = &config.sources[0].qos;
@@ -652,6 +826,7 @@ buffer = 16
         let (mut n_ev, mut n_imu, mut n_frames, mut packets) = (0u64, 0u64, 0u64, 0u64);
         let mut last_t = i64::MIN;
         let mut overflowed = false;
+        let mut hist: Vec<(u64, i64, i64, u64)> = Vec::new();
         let deadline = Instant::now() + Duration::from_secs(30);
         while (n_ev < 300_000 || n_imu < 100 || n_frames < 3) && Instant::now() < deadline {
             src.step(&ctx, &mut out).unwrap();
@@ -666,6 +841,11 @@ buffer = 16
                     last_t = i64::MIN;
                 }
                 assert_eq!((h.width, h.height), (346, 260));
+                host_times(h.t_host_ns, h.arrival_ns, &h);
+                hist.push((h.seq, h.t_first_us, h.t_last_us, h.count));
+                if hist.len() > 8 {
+                    hist.remove(0);
+                }
                 if let (Some(a), Some(b)) = (ev.first(), ev.last()) {
                     assert_eq!((h.t_first_us, h.t_last_us), (a.t, b.t));
                     // One packet never spans two 2 ms windows.
@@ -674,7 +854,11 @@ buffer = 16
                     assert_eq!(h.t_first_us % 2000, 0);
                 }
                 for e in ev {
-                    assert!(e.t >= last_t, "time order: {last_t} then {}", e.t);
+                    assert!(
+                        e.t >= last_t,
+                        "time order: {last_t} then {} in {h:?}; last packets (seq, t_first, t_last, count): {hist:?}",
+                        e.t
+                    );
                     assert!(e.x < 346 && e.y < 260 && e.p <= 1);
                     last_t = e.t;
                 }
@@ -682,6 +866,7 @@ buffer = 16
                 packets += 1;
             }
             while let Some(s) = imu.recv_timeout(Duration::ZERO).unwrap() {
+                host_times(s.header().t_host_ns, s.header().arrival_ns, s.header());
                 for x in s.payload() {
                     if !overflowed {
                         assert_eq!(x.accel_g[1], -1.0);
@@ -693,6 +878,7 @@ buffer = 16
                 let h = *f.header();
                 assert_eq!((h.width, h.height, h.stride), (346, 260, 692));
                 assert_eq!(h.pixel_format, pixel_format::GRAY16);
+                host_times(h.t_host_ns, h.arrival_ns, &h);
                 assert_eq!(h.exposure_us, 4000);
                 assert_eq!(h.t_end_us - h.t_us, 4000);
                 let d = f.data();

@@ -8,14 +8,25 @@
 //! - decodes it with `panoptes-codec`'s EVT 3.0 decoder in two passes, counting the events of a
 //!   slice of at most `max_packet_events` events' worth of words, loaning an `events` sample of
 //!   exactly that many events and decoding straight into it (no staging copy);
-//! - publishes the buffer's words unchanged on `raw` (one copy into the loan; the header names
-//!   EVT 3.0 and carries the first and last event time of the buffer, -1 when it has none);
+//! - publishes the buffer's words unchanged on `raw` (the header names EVT 3.0 and carries the
+//!   first and last event time of the buffer, -1 when it has none). The USB transfers land
+//!   straight in `raw` samples: the source holds up to `max_loaned - 1` of them in the raw
+//!   publisher ([`hold`](crate::publish::StreamPublisher::hold)) and lends them to the stream
+//!   ([`BulkStream::lend`]); a filled one is decoded in place and sent as it is, then a fresh
+//!   one is lent in its place. A buffer that landed in the ring's own memory (no lent sample
+//!   was free) is copied into a `raw` loan. The driver and transport code are the same on USB
+//!   and on the emulator;
 //! - publishes the EXT_TRIGGER edges it held on `triggers`.
 //!
 //! Losses are never silent: when the USB ring overflowed, the next events packet reports the
 //! lost 16-bit words in `dropped_before` (the events they held are unknown) with
 //! `flags::FIRST_AFTER_OVERFLOW`, the raw and trigger packets carry the flag, and decoding
 //! restarts at the next TIME_HIGH word.
+//!
+//! Clocks: every header carries `arrival_ns`, when the USB transfer of its buffer completed
+//! (stamped by the ring's producer), and `t_host_ns`, the host time of its first sensor time from the source's
+//! [`ClockFit`](crate::clock::ClockFit), fed (last event time of each slice, the buffer's
+//! arrival); the fit restarts with each stream and is shown in `panoptes status`.
 //!
 //! Unplugging: when the device goes away (`NoDevice`), the step reopens it by itself (every
 //! [`REOPEN_POLL_EMULATED`] for the emulator, [`REOPEN_POLL_USB`] for USB) for up to
@@ -36,10 +47,12 @@ use panoptes_drivers::evk4::emulator::Recording;
 use panoptes_drivers::evk4::{self, Erc, Evk4, Evk4Config, Evk4Emulator, Evk4Error, Roi};
 use panoptes_proto::{Event, Stream, Trigger, flags, raw_format};
 use panoptes_usb::{
-    BulkStream, EmulatedTransport, StreamError, StreamStats, TransferError, Transport,
+    BulkStream, EmulatedTransport, MAX_LENT, StreamError, StreamStats, TransferError, Transport,
 };
 
 use super::{Outputs, Source, SourceContext, SourceError};
+use crate::clock::ClockFit;
+use crate::control::{self, SetError};
 use crate::publish::{PublishError, StreamSpec};
 
 /// Sensor width.
@@ -104,8 +117,24 @@ pub struct Evk4Source {
     ever_streamed: bool,
     /// Whether the last open or start failed because the device went away.
     lost: bool,
+    /// A stream was started and has no `raw` samples lent to it yet.
+    lend_pending: bool,
+    /// The raw publisher's slot of the buffer being published, when it is a lent sample.
+    lent: Option<usize>,
+    /// Raw samples to keep lent to the stream (slots `0..lend_target`).
+    lend_target: usize,
+    /// A slot could not be lent again (no free sample): retried at the next step.
+    lend_short: bool,
+    /// Hotplug watch of a USB camera: reopen on arrival, stop on departure.
+    watcher: Option<panoptes_usb::DeviceWatcher>,
+    /// The watcher's departures when the stream started.
+    departures_seen: u64,
     /// The first publish error of this step (the rest of the buffer is still published).
     error: Option<PublishError>,
+    /// Sensor time to host time, from (last event time of a buffer, its arrival).
+    clock: ClockFit,
+    /// When the transfer of the buffer being published completed (`CLOCK_MONOTONIC` ns).
+    arrival_ns: u64,
 }
 
 fn describe(serial: &str) -> String {
@@ -183,8 +212,19 @@ impl Evk4Source {
             reconnects: 0,
             ever_streamed: false,
             lost: false,
+            lend_pending: false,
+            lent: None,
+            lend_target: 0,
+            lend_short: false,
+            watcher: None,
+            departures_seen: 0,
             error: None,
+            clock: ClockFit::default(),
+            arrival_ns: 0,
         };
+        if source.recording.is_none() {
+            source.watch();
+        }
         if let Err(e) = source.open() {
             tracing::warn!(error = %e, "evk4: camera not available yet");
         }
@@ -201,6 +241,16 @@ impl Evk4Source {
     #[must_use]
     pub fn reconnects(&self) -> u64 {
         self.reconnects
+    }
+
+    /// The USB stream's counters (`None` while not streaming): `lent_buffers` of `buffers`
+    /// landed straight in `raw` samples.
+    #[must_use]
+    pub fn usb_stats(&self) -> Option<StreamStats> {
+        self.device
+            .as_ref()
+            .and_then(|d| d.stream.as_ref())
+            .map(BulkStream::stats)
     }
 
     /// The emulated cable (emulated cameras only), for tests that unplug on command.
@@ -279,6 +329,10 @@ impl Evk4Source {
         d.stream = Some(stream);
         self.reset_decoder();
         self.ever_streamed = true;
+        self.lend_pending = true;
+        self.departures_seen = self.watcher.as_ref().map_or(0, |w| w.departures());
+        // The sensor's time base restarted with the stream.
+        self.clock.reset();
         Ok(())
     }
 
@@ -306,6 +360,66 @@ impl Evk4Source {
         self.start()
     }
 
+    /// Starts the hotplug watch of a USB camera; without USB (or hotplug and device listing)
+    /// says so once and leaves reopening to polls.
+    fn watch(&mut self) {
+        match panoptes_usb::DeviceWatcher::new(&evk4::device_filter()) {
+            Ok(w) => {
+                tracing::info!(mode = ?w.mode(), "evk4: watching USB for the camera");
+                self.watcher = Some(w);
+            }
+            // Without USB the open says so (and the runtime retries with back-off).
+            Err(e @ panoptes_usb::OpenError::NoUsb(_)) => {
+                tracing::debug!(error = %e, "evk4: no USB hotplug watch");
+            }
+            Err(e) => tracing::warn!(
+                error = %e,
+                "evk4: no USB hotplug watch; an unplugged camera is looked for by polling"
+            ),
+        }
+    }
+
+    /// Lends `raw` samples to a freshly started stream: up to the raw publisher's
+    /// `max_loaned - 1` (one loan stays free for buffers that must be copied) and at most the
+    /// ring's transfer count. Samples held for an earlier stream are released first.
+    fn lend_raw(&mut self, out: &mut Outputs) {
+        let Some(stream) = self.device.as_ref().and_then(|d| d.stream.as_ref()) else {
+            return;
+        };
+        let raw = out.raw();
+        let stopper = stream.stopper();
+        // Every release of a held sample (and dropping the publisher) stops this stream and
+        // waits until it touches no memory first: the lent samples outlive their use.
+        raw.set_hold_guard(Box::new(move || stopper.stop_and_wait()));
+        self.lend_target = raw
+            .max_loaned()
+            .saturating_sub(1)
+            .min(self.config.transfers)
+            .min(MAX_LENT);
+        self.lend_short = false;
+        for slot in 0..self.lend_target {
+            if !lend_sample(stream, out, slot, self.config.transfer_len) {
+                self.lend_short = true;
+                break;
+            }
+        }
+    }
+
+    /// Lends again the slots that could not be lent (subscribers held every sample then).
+    fn lend_missing(&mut self, out: &mut Outputs) {
+        let Some(stream) = self.device.as_ref().and_then(|d| d.stream.as_ref()) else {
+            return;
+        };
+        self.lend_short = false;
+        for slot in 0..self.lend_target {
+            if !out.raw().is_held(slot) && !lend_sample(stream, out, slot, self.config.transfer_len)
+            {
+                self.lend_short = true;
+                break;
+            }
+        }
+    }
+
     /// Reopens an unplugged camera within [`REOPEN_WINDOW`].
     fn reconnect(&mut self, ctx: &SourceContext) -> Result<(), SourceError> {
         if let Some(mut d) = self.device.take() {
@@ -315,13 +429,17 @@ impl Evk4Source {
             }
         }
         let emulated = self.recording.is_some();
-        let reopened = super::reopen(ctx, emulated, || {
+        let watcher = self.watcher.take();
+        let reopened = super::reopen_watched(ctx, emulated, watcher.as_ref(), || {
             let r = self.open().and_then(|()| self.start());
             if r.is_err() {
                 self.device = None;
             }
             r
         });
+        // The watch was lent to the loop (so `start` could not read it): count from now.
+        self.departures_seen = watcher.as_ref().map_or(0, |w| w.departures());
+        self.watcher = watcher;
         match reopened {
             Ok(()) => {
                 self.reconnects += 1;
@@ -382,7 +500,19 @@ impl Evk4Source {
             }
             self.flush_triggers(flag, out);
         }
-        let r = send_raw(out, bytes, t_first, t_last, flag);
+        let host = (
+            if t_first < 0 {
+                0
+            } else {
+                self.clock.host_ns(t_first).unwrap_or(0)
+            },
+            self.arrival_ns,
+        );
+        let r = match self.lent.take() {
+            // The words are already in the sample: send it in place.
+            Some(slot) => send_lent(out, slot, bytes.len(), (t_first, t_last), host, flag),
+            None => send_raw(out, bytes, (t_first, t_last), host, flag),
+        };
         self.keep(r);
     }
 
@@ -405,12 +535,18 @@ impl Evk4Source {
         debug_assert_eq!(written, n);
         let ev = loan.payload_mut();
         let (a, b) = (ev[0].t, ev[n - 1].t);
+        // The buffer's newest event had arrived by `arrival_ns`.
+        self.clock.update(b, self.arrival_ns);
         let hdr = loan.header_mut();
         hdr.t_first_us = a;
         hdr.t_last_us = b;
+        hdr.t_host_ns = self.clock.map(a);
+        hdr.arrival_ns = self.arrival_ns;
         hdr.width = u32::from(WIDTH);
         hdr.height = u32::from(HEIGHT);
-        loan.send()?;
+        let sent = loan.send();
+        out.events().stats().clock.store(self.clock.state());
+        sent?;
         Ok((a, b))
     }
 
@@ -425,6 +561,8 @@ impl Evk4Source {
             let hdr = loan.header_mut();
             hdr.t_first_us = self.triggers[0].t_us;
             hdr.t_last_us = self.triggers[self.triggers.len() - 1].t_us;
+            hdr.t_host_ns = self.clock.host_ns(hdr.t_first_us).unwrap_or(0);
+            hdr.arrival_ns = self.arrival_ns;
             hdr.width = u32::from(WIDTH);
             hdr.height = u32::from(HEIGHT);
             hdr.flags |= flag;
@@ -439,8 +577,8 @@ impl Evk4Source {
 fn send_raw(
     out: &mut Outputs,
     bytes: &[u8],
-    t_first: i64,
-    t_last: i64,
+    (t_first, t_last): (i64, i64),
+    (t_host_ns, arrival_ns): (u64, u64),
     flag: u32,
 ) -> Result<(), PublishError> {
     let mut loan = out.raw().loan(bytes.len())?;
@@ -448,6 +586,52 @@ fn send_raw(
     let hdr = loan.header_mut();
     hdr.t_first_us = t_first;
     hdr.t_last_us = t_last;
+    hdr.t_host_ns = t_host_ns;
+    hdr.arrival_ns = arrival_ns;
+    hdr.format = raw_format::EVT3;
+    hdr.width = u32::from(WIDTH);
+    hdr.height = u32::from(HEIGHT);
+    hdr.flags |= flag;
+    loan.send().map(drop)
+}
+
+/// Holds a `raw` sample of `len` bytes in `slot` of the raw publisher and lends it to
+/// `stream`. `false` when no sample could be held or lent (the stream then fills its own
+/// buffers, which are copied).
+fn lend_sample(stream: &BulkStream, out: &mut Outputs, slot: usize, len: usize) -> bool {
+    let Ok(ptr) = out.raw().hold(slot, len) else {
+        return false;
+    };
+    #[expect(
+        unsafe_code,
+        reason = "lending a held shared-memory sample to the USB stream"
+    )]
+    // SAFETY: the sample stays held by the raw publisher, unwritten, until it is sent (only
+    // once the stream handed it back filled: `send_lent`) or released; every release, and
+    // dropping the publisher, first runs the guard `lend_raw` installed, which stops this
+    // stream and waits until it touches no memory. `len` bytes were loaned.
+    let lent = unsafe { stream.lend(ptr, len, slot as u64) };
+    lent.is_ok()
+}
+
+/// The lent `raw` sample in `slot`, filled in place with `len` bytes of EVT 3.0 words, sent
+/// as it is (the header as [`send_raw`] writes it).
+fn send_lent(
+    out: &mut Outputs,
+    slot: usize,
+    len: usize,
+    (t_first, t_last): (i64, i64),
+    (t_host_ns, arrival_ns): (u64, u64),
+    flag: u32,
+) -> Result<(), PublishError> {
+    let Some(mut loan) = out.raw().send_held(slot, len) else {
+        return Ok(());
+    };
+    let hdr = loan.header_mut();
+    hdr.t_first_us = t_first;
+    hdr.t_last_us = t_last;
+    hdr.t_host_ns = t_host_ns;
+    hdr.arrival_ns = arrival_ns;
     hdr.format = raw_format::EVT3;
     hdr.width = u32::from(WIDTH);
     hdr.height = u32::from(HEIGHT);
@@ -456,6 +640,10 @@ fn send_raw(
 }
 
 impl Source for Evk4Source {
+    fn set(&mut self, key: &str, value: &str) -> Result<String, SetError> {
+        self.apply_setting(key, value)
+    }
+
     fn streams(&self) -> Vec<StreamSpec> {
         let spec = |stream, max_len| StreamSpec {
             stream,
@@ -492,18 +680,42 @@ impl Source for Evk4Source {
         if !self.is_streaming() {
             return Ok(());
         }
+        if std::mem::take(&mut self.lend_pending) {
+            self.lend_raw(out);
+        } else if self.lend_short {
+            self.lend_missing(out);
+        }
         let budget = Instant::now() + STEP_BUDGET;
         let mut data = false;
         let mut gone = false;
         while !ctx.stopping() {
+            if self
+                .watcher
+                .as_ref()
+                .is_some_and(|w| w.departures() > self.departures_seen)
+            {
+                // The camera left (hotplug): stop the stream now, not on its transfer errors.
+                gone = true;
+                break;
+            }
             let Some(stream) = self.device.as_mut().and_then(|d| d.stream.take()) else {
                 break;
             };
             let r = match stream.next_buffer(WAIT) {
                 Ok(Some(buf)) => {
                     data = true;
+                    self.arrival_ns = buf.arrival_ns();
                     let lost = buf.dropped_before();
+                    let lent = buf.lent_token().and_then(|t| usize::try_from(t).ok());
+                    self.lent = lent;
                     self.buffer(&buf, lost, stream.stats(), out);
+                    drop(buf);
+                    // The sample went out; lend a fresh one in its place.
+                    if let Some(slot) = lent
+                        && !lend_sample(&stream, out, slot, self.config.transfer_len)
+                    {
+                        self.lend_short = true;
+                    }
                     Ok(true)
                 }
                 Ok(None) => {
@@ -548,6 +760,124 @@ impl Source for Evk4Source {
             Some(e) => Err(e.into()),
             None => Ok(()),
         }
+    }
+}
+
+/// The keys `panoptes set` accepts for an `evk4` source (the configuration's names).
+const SETTABLE: [&str; 17] = [
+    "bias_pr",
+    "bias_fo",
+    "bias_hpf",
+    "bias_diff_on",
+    "bias_diff",
+    "bias_diff_off",
+    "bias_inv",
+    "bias_refr",
+    "bias_reqpuy",
+    "bias_reqpux",
+    "bias_sendreqpdy",
+    "bias_unknown_1",
+    "bias_unknown_2",
+    "roi",
+    "erc_rate_mev_s",
+    "erc_period_us",
+    "trigger_in",
+];
+
+/// `x, y, width, height` (brackets optional) inside the sensor, or `off` / `none` / `full`.
+fn parse_roi(value: &str) -> Result<Option<Roi>, SetError> {
+    let v = value
+        .trim()
+        .trim_start_matches('[')
+        .trim_end_matches(']')
+        .trim();
+    if v.is_empty() || ["off", "none", "full"].contains(&v.to_ascii_lowercase().as_str()) {
+        return Ok(None);
+    }
+    let parts: Result<Vec<u32>, _> = v.split(',').map(|p| p.trim().parse::<u32>()).collect();
+    match parts.as_deref() {
+        Ok([x, y, w, h])
+            if *w > 0 && *h > 0 && x + w <= u32::from(WIDTH) && y + h <= u32::from(HEIGHT) =>
+        {
+            Ok(Some(Roi {
+                x: *x as u16,
+                y: *y as u16,
+                width: *w as u16,
+                height: *h as u16,
+            }))
+        }
+        _ => Err(SetError::bad(
+            "roi",
+            format!(
+                "`{value}`: expected x,y,width,height with width, height > 0 inside {WIDTH}x{HEIGHT}, or off"
+            ),
+        )),
+    }
+}
+
+impl Evk4Source {
+    /// `panoptes set`: changes one setting of the configuration and writes to the camera only
+    /// the registers it changes ([`Evk4::update`]). An unplugged camera gets the new
+    /// configuration when it is reopened.
+    fn apply_setting(&mut self, key: &str, value: &str) -> Result<String, SetError> {
+        let mut next = self.config.clone();
+        if let Some(i) = evk4::BIASES.iter().position(|b| b.name == key) {
+            let v: i32 = control::parse(key, value)?;
+            if !(-255..=255).contains(&v) {
+                return Err(SetError::bad(key, format!("{v} is outside -255..=255")));
+            }
+            next.bias_offsets[i] = v;
+        } else {
+            match key {
+                "roi" => next.roi = parse_roi(value)?,
+                "erc_rate_mev_s" => {
+                    let rate: f64 = control::parse(key, value)?;
+                    if rate == 0.0 {
+                        next.erc = None;
+                    } else if (0.001..=1000.0).contains(&rate) {
+                        let period = self
+                            .config
+                            .erc
+                            .map_or(self.params.erc_period_us as u16, |e| e.reference_period_us);
+                        next.erc = Some(Erc::for_rate(rate * 1e6, period));
+                    } else {
+                        return Err(SetError::bad(
+                            key,
+                            format!("{rate} is neither 0 (off) nor in 0.001..=1000"),
+                        ));
+                    }
+                }
+                "erc_period_us" => {
+                    let period: u16 = control::parse(key, value)?;
+                    if !(1..=1023).contains(&period) {
+                        return Err(SetError::bad(key, format!("{period} is outside 1..=1023")));
+                    }
+                    self.params.erc_period_us = u32::from(period);
+                    if let Some(e) = self.config.erc {
+                        let rate = f64::from(e.max_events_per_period) * 1e6
+                            / f64::from(e.reference_period_us);
+                        next.erc = Some(Erc::for_rate(rate, period));
+                    }
+                }
+                "trigger_in" => next.trigger_in = control::parse(key, value)?,
+                _ => return Err(SetError::unknown(key, &SETTABLE)),
+            }
+        }
+        if next == self.config {
+            return Ok("unchanged (0 registers written)".to_owned());
+        }
+        let Some(d) = self.device.as_mut() else {
+            self.config = next;
+            return Ok("stored; the camera is not open, it gets it when reopened".to_owned());
+        };
+        let before = d.camera.register_writes();
+        d.camera
+            .update(&next)
+            .map_err(|e| SetError::Device(format!("{}: {e}", describe(&self.params.serial))))?;
+        let written = d.camera.register_writes() - before;
+        self.config = next;
+        tracing::info!(key, value, registers = written, "evk4 setting changed");
+        Ok(format!("{written} register(s) written"))
     }
 }
 
@@ -601,6 +931,76 @@ mod tests {
         let domain = format!("evk4{tag}{}", std::process::id());
         let iox = ipc::iceoryx_config_for(Some(&domain)).unwrap();
         ipc::node_with_signals("evk4-unit", &iox, SignalHandlingMode::Disabled).unwrap()
+    }
+
+    #[test]
+    fn set_writes_only_the_registers_a_change_needs() {
+        let Some(path) = fixture("events/moving_edges_evt3.raw") else {
+            return;
+        };
+        let text = format!(
+            "[[source]]\nname = \"cam\"\nkind = \"evk4\"\nemulate = {path:?}\nbias_diff_on = 5\n"
+        );
+        let (_, p) = setup(&text);
+        let mut src = Evk4Source::new(&p, None).unwrap();
+        assert!(src.device.is_some(), "the emulated camera opens at build");
+        // One bias: one register; the same value again: none.
+        assert_eq!(
+            src.set("bias_diff_on", "20").unwrap(),
+            "1 register(s) written"
+        );
+        assert_eq!(src.config.bias_offsets[3], 20);
+        assert_eq!(
+            src.set("bias_diff_on", " 20 ").unwrap(),
+            "unchanged (0 registers written)"
+        );
+        // A window: the 40 column and 23 row masks and the apply bit.
+        assert_eq!(
+            src.set("roi", "[100, 50, 200, 100]").unwrap(),
+            "64 register(s) written"
+        );
+        assert_eq!(
+            src.config.roi,
+            Some(Roi {
+                x: 100,
+                y: 50,
+                width: 200,
+                height: 100
+            })
+        );
+        assert_eq!(src.set("roi", "off").unwrap(), "64 register(s) written");
+        assert_eq!(src.config.roi, None);
+        assert!(
+            src.set("erc_rate_mev_s", "2.5")
+                .unwrap()
+                .ends_with("register(s) written")
+        );
+        let erc = src.config.erc.unwrap();
+        assert_eq!(erc.reference_period_us, 200);
+        assert_eq!(erc.max_events_per_period, 500);
+        src.set("erc_period_us", "100").unwrap();
+        assert_eq!(src.config.erc.unwrap().max_events_per_period, 250);
+        assert_eq!(
+            src.set("trigger_in", "false").unwrap(),
+            "1 register(s) written"
+        );
+        // Refusals name the key and what is wrong; nothing changes.
+        let before = src.config.clone();
+        let e = src.set("bias_nope", "1").unwrap_err().to_string();
+        assert!(
+            e.starts_with("unknown key `bias_nope` (settable: bias_pr, "),
+            "{e}"
+        );
+        let e = src.set("bias_fo", "300").unwrap_err().to_string();
+        assert_eq!(e, "bias_fo: 300 is outside -255..=255");
+        let e = src.set("roi", "1200,0,100,10").unwrap_err().to_string();
+        assert!(
+            e.starts_with("roi: `1200,0,100,10`: expected x,y,width,height"),
+            "{e}"
+        );
+        let e = src.set("erc_rate_mev_s", "fast").unwrap_err().to_string();
+        assert!(e.starts_with("erc_rate_mev_s: `fast`: "), "{e}");
+        assert_eq!(src.config, before);
     }
 
     #[test]
@@ -687,6 +1087,10 @@ mod tests {
         assert_eq!(sum_y, want["sum_y"].as_u64().unwrap());
         assert_eq!(on, want["on_count"].as_u64().unwrap());
         assert!(bytes == words, "raw payloads differ from the file's words");
+        // Transfers landed in lent raw samples (the raw QoS allows 4 loans: 3 lent).
+        let usb = src.usb_stats().unwrap();
+        assert!(usb.lent_buffers > 0, "{usb:?}");
+        assert_eq!(usb.overflow_buffers, 0, "{usb:?}");
     }
 
     #[test]

@@ -13,6 +13,7 @@ pub mod sim_panoramic;
 pub mod sim_surround;
 pub mod test_frames;
 pub mod uvc;
+pub mod v4l2;
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -53,6 +54,16 @@ pub trait Source: Send {
     /// Waits until the next data is due and publishes it. Returns when there is nothing more
     /// to do for now; the runtime calls it again until shutdown ([`SourceContext::stopping`]).
     fn step(&mut self, ctx: &SourceContext, out: &mut Outputs) -> Result<(), SourceError>;
+
+    /// Changes a runtime parameter (`panoptes set`: a bias, the ROI, rate control ...), called
+    /// on the source's thread between two steps. Only what changed is written to the device.
+    /// Returns what was done, for the reply.
+    ///
+    /// # Errors
+    /// Unknown key, bad value, the device refused.
+    fn set(&mut self, key: &str, _value: &str) -> Result<String, crate::control::SetError> {
+        Err(crate::control::SetError::unknown(key, &[]))
+    }
 }
 
 /// Builds the source a config entry describes; relative paths in it are taken from `base`
@@ -69,6 +80,7 @@ pub fn build(
         SourceKind::Davis346(c) => Box::new(davis346::Davis346Source::new(c)?),
         SourceKind::Evk4(c) => Box::new(evk4::Evk4Source::new(c, base)?),
         SourceKind::Uvc(c) => Box::new(uvc::UvcSource::new(c)?),
+        SourceKind::V4l2(c) => Box::new(v4l2::V4l2Source::new(c)?),
         SourceKind::SimSurround(c) => Box::new(sim_surround::SimSurround::new(c, base)?),
     })
 }
@@ -182,6 +194,27 @@ impl Outputs {
             v.push((p.service_name().to_owned(), Stream::Triggers, p.stats()));
         }
         v
+    }
+
+    /// Sets the exact sensor-to-host map of every stream (simulated and replayed sources):
+    /// headers the source leaves with `t_host_ns` 0 get it from the map.
+    pub fn set_time_map(&mut self, map: crate::clock::TimeMap) {
+        let m = Some(map);
+        if let Some(p) = &mut self.frames {
+            p.set_time_map(m);
+        }
+        if let Some(p) = &mut self.events {
+            p.set_time_map(m);
+        }
+        if let Some(p) = &mut self.raw {
+            p.set_time_map(m);
+        }
+        if let Some(p) = &mut self.imu {
+            p.set_time_map(m);
+        }
+        if let Some(p) = &mut self.triggers {
+            p.set_time_map(m);
+        }
     }
 
     /// Connects new subscribers of every stream (and hands them the history).
@@ -311,6 +344,58 @@ pub fn reopen(
             Err(e) => last = Some(e),
         }
         std::thread::sleep(poll);
+    }
+    Err(last)
+}
+
+/// Longest wait for a hotplug arrival between two attempts of [`reopen_watched`] (a safety
+/// net should an event be missed).
+pub const REOPEN_WATCH_WAIT: Duration = Duration::from_secs(1);
+/// After an arrival, attempts follow each other this quickly for [`REOPEN_AFTER_ARRIVAL`] (a
+/// device that just appeared may need a moment before it can be opened: udev permissions).
+pub const REOPEN_POLL_ARRIVED: Duration = Duration::from_millis(20);
+/// See [`REOPEN_POLL_ARRIVED`].
+pub const REOPEN_AFTER_ARRIVAL: Duration = Duration::from_millis(500);
+
+/// [`reopen`] driven by a hotplug `watcher` (USB cameras): after a failed attempt it waits for
+/// the camera's arrival and tries again at once, instead of polling (one attempt per
+/// [`REOPEN_WATCH_WAIT`] at most without an arrival). Without a watcher, [`reopen`].
+pub fn reopen_watched(
+    ctx: &SourceContext,
+    emulated: bool,
+    watcher: Option<&panoptes_usb::DeviceWatcher>,
+    mut open: impl FnMut() -> Result<(), SourceError>,
+) -> Result<(), Option<SourceError>> {
+    let Some(w) = watcher else {
+        return reopen(ctx, emulated, open);
+    };
+    let deadline = Instant::now() + REOPEN_WINDOW;
+    let mut last = None;
+    let mut seen = w.arrivals();
+    let mut quick_until = None::<Instant>;
+    while !ctx.stopping() && Instant::now() < deadline {
+        match open() {
+            Ok(()) => return Ok(()),
+            Err(e) => last = Some(e),
+        }
+        if quick_until.is_some_and(|t| Instant::now() < t) {
+            std::thread::sleep(REOPEN_POLL_ARRIVED);
+            continue;
+        }
+        // Wait for an arrival in short slices, so a stop is honoured.
+        let until = (Instant::now() + REOPEN_WATCH_WAIT).min(deadline);
+        while !ctx.stopping() {
+            let now = Instant::now();
+            if now >= until {
+                break;
+            }
+            let n = w.wait_arrival(seen, (until - now).min(REOPEN_POLL_EMULATED * 25));
+            if n > seen {
+                seen = n;
+                quick_until = Some(Instant::now() + REOPEN_AFTER_ARRIVAL);
+                break;
+            }
+        }
     }
     Err(last)
 }

@@ -573,6 +573,9 @@ pub struct Replay {
     /// Last file timestamp seen (to compute a loop's length).
     t_last: i64,
     start: Option<Instant>,
+    /// `panoptes set speed` re-anchored `start`: the published time map follows at the next
+    /// step.
+    retimed: bool,
     finished_logged: bool,
     skipped_frames_logged: bool,
 }
@@ -648,6 +651,7 @@ impl Replay {
             shift_us: 0,
             t_last: i64::MIN,
             start: None,
+            retimed: false,
             finished_logged: false,
             skipped_frames_logged: false,
         })
@@ -901,7 +905,48 @@ fn send_frame(publisher: &mut FramePublisher, f: &Frame, shift: i64) -> Result<(
     loan.send().map(drop)
 }
 
+impl Replay {
+    /// `panoptes set NAME speed X`: the pace changes from the next packet on, without a jump:
+    /// the playback clock is re-anchored so that the next window is due now.
+    fn set_speed(&mut self, value: &str) -> Result<String, crate::control::SetError> {
+        use crate::control::{self, SetError};
+        let v: f64 = control::parse("speed", value)?;
+        if !(0.001..=1000.0).contains(&v) {
+            return Err(SetError::bad(
+                "speed",
+                format!("{v} is outside 0.001..=1000"),
+            ));
+        }
+        if self.speed <= 0.0 {
+            return Err(SetError::bad(
+                "speed",
+                "this replay plays as fast as possible (speed = 0 in its configuration); \
+                 only a paced replay changes pace at run time",
+            ));
+        }
+        let old = self.speed;
+        if let (Some(_), Some(t0)) = (self.start, self.t0) {
+            let played_s = (self.window_end + self.shift_us - t0) as f64 / 1e6;
+            let now = Instant::now();
+            self.start = Some(
+                now.checked_sub(Duration::from_secs_f64(played_s / v))
+                    .unwrap_or(now),
+            );
+            self.retimed = true;
+        }
+        self.speed = v;
+        Ok(format!("playing at {v}x from the next packet (was {old}x)"))
+    }
+}
+
 impl Source for Replay {
+    fn set(&mut self, key: &str, value: &str) -> Result<String, crate::control::SetError> {
+        match key {
+            "speed" => self.set_speed(value),
+            _ => Err(crate::control::SetError::unknown(key, &["speed"])),
+        }
+    }
+
     fn streams(&self) -> Vec<StreamSpec> {
         let spec = |stream, max_len, width, height, pixel_format| StreamSpec {
             stream,
@@ -964,7 +1009,12 @@ impl Source for Replay {
                 }
                 self.t0 = Some(t0);
                 self.window_end = t0 + self.packet_us;
-                *self.start.insert(Instant::now())
+                let now = Instant::now();
+                if self.speed > 0.0 {
+                    // Paced: sensor time t is due at `now + (t - t0) / speed`, exactly.
+                    out.set_time_map(crate::clock::TimeMap::starting_at(now, t0, self.speed));
+                }
+                *self.start.insert(now)
             }
         };
         if self.ended {
@@ -975,6 +1025,10 @@ impl Source for Replay {
             };
         }
         let t0 = self.t0.unwrap_or(0);
+        if self.retimed {
+            self.retimed = false;
+            out.set_time_map(crate::clock::TimeMap::starting_at(start, t0, self.speed));
+        }
         if self.speed > 0.0 {
             let due = start
                 + Duration::from_secs_f64(

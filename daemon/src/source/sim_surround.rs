@@ -77,6 +77,8 @@ impl Source for SimSurround {
     }
 
     fn step(&mut self, ctx: &SourceContext, out: &mut Outputs) -> Result<(), SourceError> {
+        // Timestamps are CLOCK_MONOTONIC: the host time of each is exact.
+        out.set_time_map(crate::clock::TimeMap::MONOTONIC);
         let now_ns = crate::clock::monotonic_ns();
         let k = now_ns / self.period_ns + 1;
         let due = Instant::now() + Duration::from_nanos(k * self.period_ns - now_ns);

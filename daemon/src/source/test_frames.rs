@@ -53,6 +53,12 @@ impl Source for TestFrames {
     }
 
     fn step(&mut self, ctx: &SourceContext, out: &mut Outputs) -> Result<(), SourceError> {
+        if self.start.is_none() {
+            // Sensor time 0 is now: the host time of every timestamp is exact.
+            let now = Instant::now();
+            self.start = Some(now);
+            out.set_time_map(crate::clock::TimeMap::starting_at(now, 0, 1.0));
+        }
         let start = *self.start.get_or_insert_with(Instant::now);
         let due = out.skip_late_frames(start, self.period, &mut self.frame);
         if !out.sleep_until(ctx, due) {

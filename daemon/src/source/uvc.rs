@@ -31,6 +31,7 @@ use panoptes_uvc::device::{CameraFrame, StreamRequest, UvcCamera, UvcStream};
 use panoptes_uvc::emulator::{CameraModel, Faults, ModelFormat, ModelFrame, SimScene, UvcEmulator};
 
 use super::{Outputs, Source, SourceContext, SourceError};
+use crate::control::{self, SetError};
 use crate::publish::{PublishError, StreamSpec};
 
 /// Longest wait for the first payload of a step.
@@ -135,6 +136,9 @@ fn emulated_model(params: &Params) -> CameraModel {
             }];
         }
     }
+    if params.emulate_iso_payload > 0 {
+        model = model.isochronous(params.emulate_iso_payload);
+    }
     model
 }
 
@@ -202,6 +206,7 @@ impl UvcSource {
             emu.set_h264(0, p.emulate_idr_period);
             emu.set_faults(Faults {
                 error_every: p.emulate_error_every,
+                lost_packet_every: p.emulate_lost_packet_every,
                 ..Faults::default()
             });
             Box::new(EmulatedTransport::new(emu))
@@ -225,6 +230,7 @@ impl UvcSource {
                 fps: p.fps,
             })
             .map_err(dev)?;
+        apply_controls(&mut camera, p.exposure_us, p.gain).map_err(dev)?;
         let stream = camera.start(p.transfers as usize).map_err(dev)?;
         tracing::info!(
             usb = ?camera.transport().info(),
@@ -233,6 +239,7 @@ impl UvcSource {
             height = n.height,
             fps = n.fps(),
             payload_bytes = n.control.max_payload_transfer_size,
+            isochronous_alt = n.iso.map(|i| i.alt),
             "uvc: streaming"
         );
         self.pipeline.frame_us = (1e6 / n.fps()) as i64;
@@ -364,6 +371,10 @@ fn send_raw(
 }
 
 impl Source for UvcSource {
+    fn set(&mut self, key: &str, value: &str) -> Result<String, SetError> {
+        self.apply_setting(key, value)
+    }
+
     fn streams(&self) -> Vec<StreamSpec> {
         let (w, h) = (self.params.width, self.params.height);
         let mut v = vec![StreamSpec {
@@ -420,6 +431,61 @@ impl Source for UvcSource {
     }
 }
 
+/// Manual exposure (`exposure_us` > 0) and gain (`gain` >= 0) of the configuration; the
+/// camera's own automatic exposure and default gain otherwise.
+fn apply_controls(
+    camera: &mut UvcCamera<Box<dyn Transport>>,
+    exposure_us: u32,
+    gain: i32,
+) -> Result<(), panoptes_uvc::device::UvcError> {
+    if exposure_us > 0 {
+        let got = camera.set_exposure_us(exposure_us)?;
+        tracing::info!(wanted = exposure_us, applied = got, "uvc: manual exposure");
+    }
+    if let Ok(g) = u16::try_from(gain) {
+        let got = camera.set_gain(g)?;
+        tracing::info!(wanted = g, applied = got, "uvc: gain");
+    }
+    Ok(())
+}
+
+impl UvcSource {
+    /// `panoptes set`: `exposure_us` (100..=10000000) and `gain` (0..=65535) are written to
+    /// the camera's controls at once; the reply says what the camera applied. A camera that
+    /// is not open gets them when it is.
+    fn apply_setting(&mut self, key: &str, value: &str) -> Result<String, SetError> {
+        let mut next = self.params.clone();
+        match key {
+            "exposure_us" => {
+                let v: u32 = control::parse(key, value)?;
+                if !(100..=10_000_000).contains(&v) {
+                    return Err(SetError::bad(key, format!("{v} is outside 100..=10000000")));
+                }
+                next.exposure_us = v;
+            }
+            "gain" => {
+                let v: u16 = control::parse(key, value)?;
+                next.gain = i32::from(v);
+            }
+            _ => return Err(SetError::unknown(key, &["exposure_us", "gain"])),
+        }
+        let Some(d) = self.device.as_mut() else {
+            self.params = next;
+            return Ok("stored; the camera is not open, it gets it when opened".to_owned());
+        };
+        let e = |e: panoptes_uvc::device::UvcError| SetError::Device(e.to_string());
+        let done = if key == "gain" {
+            let got = d.camera.set_gain(next.gain as u16).map_err(e)?;
+            format!("gain {got} applied")
+        } else {
+            let got = d.camera.set_exposure_us(next.exposure_us).map_err(e)?;
+            format!("manual exposure {got} us applied")
+        };
+        self.params = next;
+        Ok(done)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     #![allow(clippy::unwrap_used)]
@@ -446,6 +512,44 @@ mod tests {
         let iox = ipc::iceoryx_config_for(Some(&domain)).unwrap();
         let node = ipc::node_with_signals(tag, &iox, SignalHandlingMode::Disabled).unwrap();
         Outputs::create(&node, "t", &src.streams(), &Default::default()).unwrap()
+    }
+
+    #[test]
+    fn exposure_and_gain_reach_the_camera_controls_at_open_and_at_run_time() {
+        let p = params(
+            "[[source]]\nname = \"t\"\nkind = \"uvc\"\nmodel = \"generic\"\ncodec = \"mjpeg\"\n\
+             width = 320\nheight = 160\noutput = \"rgb8\"\nemulate = true\n\
+             emulate_loop_frames = 1\nexposure_us = 5000\ngain = 7\n",
+        );
+        let mut src = UvcSource::new(&p).unwrap();
+        // Before the camera is open, a change is kept for the open.
+        assert_eq!(
+            src.set("gain", "9").unwrap(),
+            "stored; the camera is not open, it gets it when opened"
+        );
+        let mut out = outputs(&src, "uvc-ctl");
+        let ctx = SourceContext::new(Arc::new(AtomicBool::new(false)));
+        while !src.is_streaming() {
+            src.step(&ctx, &mut out).unwrap();
+        }
+        // The camera answers GET_CUR with what it applied: the emulator clamps exposure to
+        // 1 ms..1 s and rounds to its 100 us unit.
+        assert_eq!(
+            src.set("exposure_us", "250").unwrap(),
+            "manual exposure 1000 us applied"
+        );
+        assert_eq!(
+            src.set("exposure_us", "12345").unwrap(),
+            "manual exposure 12300 us applied"
+        );
+        assert_eq!(src.set("gain", "3").unwrap(), "gain 3 applied");
+        assert_eq!(src.params.gain, 3);
+        let e = src.set("gain", "-4").unwrap_err().to_string();
+        assert!(e.starts_with("gain: `-4`: "), "{e}");
+        let e = src.set("exposure_us", "50").unwrap_err().to_string();
+        assert_eq!(e, "exposure_us: 50 is outside 100..=10000000");
+        let e = src.set("zoom", "2").unwrap_err().to_string();
+        assert_eq!(e, "unknown key `zoom` (settable: exposure_us, gain)");
     }
 
     #[test]
