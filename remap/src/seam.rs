@@ -438,6 +438,57 @@ mod tests {
     }
 
     #[test]
+    fn blend_gives_the_formulas_bits_and_samples_every_4th_pixel() {
+        let mut seed = 0x9E37_79B9_u32;
+        let mut next = move || {
+            seed ^= seed << 13;
+            seed ^= seed >> 17;
+            seed ^= seed << 5;
+            seed
+        };
+        for ch in [1usize, 3, 4] {
+            for n in [0usize, 1, 15, 16, 17, 47, 48, 100, 128] {
+                let a0: Vec<u8> = (0..n * ch).map(|_| next() as u8).collect();
+                let b: Vec<u8> = (0..n * ch).map(|_| next() as u8).collect();
+                let ws: Vec<u16> = (0..n)
+                    .map(|_| (next() % (u32::from(WEIGHT_ONE) + 1)) as u16)
+                    .collect();
+                let g = [
+                    core::array::from_fn(|_| 2048 + next() % 6000),
+                    core::array::from_fn(|_| 2048 + next() % 6000),
+                ];
+                let mut a = a0.clone();
+                let mut stats = SeamStats::default();
+                blend(&mut a, &b, &ws, &g, ch, 3, &mut stats);
+                let one = u32::from(WEIGHT_ONE);
+                let r = 1u32 << (GAIN_BITS - 1);
+                let mut want_stats = SeamStats::default();
+                for j in 0..n {
+                    let w = u32::from(ws[j]);
+                    let (pa, pb) = (&a0[j * ch..(j + 1) * ch], &b[j * ch..(j + 1) * ch]);
+                    if (3 + j).is_multiple_of(STATS_EVERY)
+                        && pa.iter().chain(pb).all(|&v| (8..=247).contains(&v))
+                    {
+                        for c in 0..ch {
+                            want_stats.sums[0][c] += u64::from(pa[c]);
+                            want_stats.sums[1][c] += u64::from(pb[c]);
+                        }
+                        want_stats.count += 1;
+                    }
+                    for c in 0..ch {
+                        let ka = (w * g[0][c] + r) >> GAIN_BITS;
+                        let kb = ((one - w) * g[1][c] + r) >> GAIN_BITS;
+                        let v = (u32::from(pa[c]) * ka + u32::from(pb[c]) * kb + (1 << 14)) >> 15;
+                        assert_eq!(a[j * ch + c], v.min(255) as u8, "ch {ch} n {n} px {j}");
+                    }
+                }
+                assert_eq!(stats.count, want_stats.count);
+                assert_eq!(stats.sums, want_stats.sums);
+            }
+        }
+    }
+
+    #[test]
     fn matches_separate_remaps_and_blends() {
         let (ow, oh, sw, sh) = (300, 40, 120, 80);
         let [m0, m1] = maps(ow, oh, sw, sh);

@@ -14,6 +14,7 @@ pub mod sim_surround;
 pub mod test_frames;
 pub mod uvc;
 pub mod v4l2;
+pub mod video;
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};

@@ -23,16 +23,16 @@
 use std::time::Duration;
 
 use panoptes_config::{UvcCodec, UvcConfig as Params, UvcEmulatedScene, UvcModel, UvcOutput};
-use panoptes_proto::{Stream, flags, pixel_format, raw_format};
 use panoptes_usb::{DeviceFilter, EmulatedTransport, Transport};
-use panoptes_uvc::codec::{H264Decoder, MjpegDecoder, OutputFormat, h264_is_idr};
+use panoptes_uvc::codec::OutputFormat;
 use panoptes_uvc::descriptor::Codec;
-use panoptes_uvc::device::{CameraFrame, StreamRequest, UvcCamera, UvcStream};
+use panoptes_uvc::device::{StreamRequest, UvcCamera, UvcStream};
 use panoptes_uvc::emulator::{CameraModel, Faults, ModelFormat, ModelFrame, SimScene, UvcEmulator};
 
+use super::video::{FramePublisher, Incoming};
 use super::{Outputs, Source, SourceContext, SourceError};
 use crate::control::{self, SetError};
-use crate::publish::{PublishError, StreamSpec};
+use crate::publish::StreamSpec;
 
 /// Longest wait for the first payload of a step.
 pub const WAIT: Duration = Duration::from_millis(20);
@@ -64,34 +64,13 @@ impl std::fmt::Debug for Device {
     }
 }
 
-/// Decoder and publishing state: everything between an assembled frame and the loans.
-#[derive(Debug)]
-struct Pipeline {
-    codec: Codec,
-    width: u32,
-    height: u32,
-    output: OutputFormat,
-    raw: bool,
-    frame_us: i64,
-    mjpeg: MjpegDecoder,
-    h264: Option<H264Decoder>,
-    /// After a lost H.264 frame: drop frames until the next IDR.
-    need_idr: bool,
-    /// `FIRST_AFTER_OVERFLOW` still to be set on the next `frames` / `raw` sample.
-    frames_flag: u32,
-    raw_flag: u32,
-    /// Frames that did not decode.
-    decode_errors: u64,
-    /// The first publish error of this step.
-    error: Option<PublishError>,
-}
-
 /// The UVC source.
 #[derive(Debug)]
 pub struct UvcSource {
     params: Params,
     device: Option<Device>,
-    pipeline: Pipeline,
+    codec: Codec,
+    video: FramePublisher,
 }
 
 fn codec_of(c: UvcCodec) -> Codec {
@@ -147,33 +126,26 @@ impl UvcSource {
     /// camera is retried with back-off by the runtime), not here.
     pub fn new(params: &Params) -> Result<Self, SourceError> {
         let codec = codec_of(params.codec);
-        let h264 = match codec {
-            Codec::H264 => {
-                Some(H264Decoder::new().map_err(|e| SourceError::Params(e.to_string()))?)
-            }
-            _ => None,
+        let incoming = match codec {
+            Codec::H264 => Incoming::H264,
+            _ => Incoming::Mjpeg,
+        };
+        let output = match params.output {
+            UvcOutput::Nv12 => OutputFormat::Nv12,
+            UvcOutput::Rgb8 => OutputFormat::Rgb8,
         };
         Ok(UvcSource {
             params: params.clone(),
             device: None,
-            pipeline: Pipeline {
-                codec,
-                width: params.width,
-                height: params.height,
-                output: match params.output {
-                    UvcOutput::Nv12 => OutputFormat::Nv12,
-                    UvcOutput::Rgb8 => OutputFormat::Rgb8,
-                },
-                raw: params.raw,
-                frame_us: (1e6 / params.fps) as i64,
-                mjpeg: MjpegDecoder::new(),
-                h264,
-                need_idr: false,
-                frames_flag: 0,
-                raw_flag: 0,
-                decode_errors: 0,
-                error: None,
-            },
+            codec,
+            video: FramePublisher::new(
+                "uvc",
+                incoming,
+                (params.width, params.height),
+                output,
+                params.raw,
+                params.fps,
+            )?,
         })
     }
 
@@ -186,7 +158,7 @@ impl UvcSource {
     /// Frames that did not decode so far.
     #[must_use]
     pub fn decode_errors(&self) -> u64 {
-        self.pipeline.decode_errors
+        self.video.decode_errors
     }
 
     fn open(&mut self) -> Result<(), SourceError> {
@@ -224,7 +196,7 @@ impl UvcSource {
         let mut camera = UvcCamera::open(transport).map_err(dev)?;
         let n = camera
             .negotiate(&StreamRequest {
-                codec: self.pipeline.codec,
+                codec: self.codec,
                 width: p.width as u16,
                 height: p.height as u16,
                 fps: p.fps,
@@ -234,7 +206,7 @@ impl UvcSource {
         let stream = camera.start(p.transfers as usize).map_err(dev)?;
         tracing::info!(
             usb = ?camera.transport().info(),
-            codec = self.pipeline.codec.name(),
+            codec = self.codec.name(),
             width = n.width,
             height = n.height,
             fps = n.fps(),
@@ -242,8 +214,7 @@ impl UvcSource {
             isochronous_alt = n.iso.map(|i| i.alt),
             "uvc: streaming"
         );
-        self.pipeline.frame_us = (1e6 / n.fps()) as i64;
-        self.pipeline.need_idr = self.pipeline.codec == Codec::H264;
+        self.video.restart((1e6 / n.fps()) as i64);
         self.device = Some(Device {
             camera,
             stream: Some(stream),
@@ -252,155 +223,13 @@ impl UvcSource {
     }
 }
 
-impl Pipeline {
-    fn keep(&mut self, r: Result<(), PublishError>) {
-        if let Err(e) = r
-            && self.error.is_none()
-        {
-            self.error = Some(e);
-        }
-    }
-
-    fn lost(&mut self, n: u64, out: &mut Outputs) {
-        out.frames().note_dropped(n);
-        self.frames_flag = flags::FIRST_AFTER_OVERFLOW;
-        self.raw_flag = flags::FIRST_AFTER_OVERFLOW;
-        if self.codec == Codec::H264 {
-            self.need_idr = true;
-        }
-    }
-
-    fn frame(&mut self, f: &CameraFrame<'_>, out: &mut Outputs) {
-        let data = f.frame.data;
-        if f.frame.dropped_before > 0 {
-            self.lost(f.frame.dropped_before, out);
-        }
-        let t_us = f.t_us.unwrap_or(-1);
-        if self.raw {
-            let r = send_raw(
-                out,
-                data,
-                t_us,
-                self.codec,
-                self.width,
-                self.height,
-                self.raw_flag,
-            );
-            if r.is_ok() {
-                self.raw_flag = 0;
-            }
-            self.keep(r);
-        }
-        if self.need_idr {
-            if !h264_is_idr(data) {
-                out.frames().note_dropped(1);
-                return;
-            }
-            self.need_idr = false;
-        }
-        let (w, h, output) = (self.width, self.height, self.output);
-        let len = output.image_len(w, h);
-        let mut loan = match out.frames().loan(len) {
-            Ok(l) => l,
-            Err(e) => {
-                // The publisher counted the loss; H.264 frames after it lack their reference.
-                self.frames_flag = flags::FIRST_AFTER_OVERFLOW;
-                self.need_idr = self.codec == Codec::H264;
-                self.keep(Err(e));
-                return;
-            }
-        };
-        let decoded = match self.h264.as_mut() {
-            Some(dec) => dec.decode(data, w, h, output, loan.payload_mut()),
-            None => self.mjpeg.decode(data, w, h, output, loan.payload_mut()),
-        };
-        match decoded {
-            Ok(()) => {
-                let hdr = loan.header_mut();
-                hdr.t_us = t_us.max(0);
-                hdr.t_end_us = hdr.t_us + self.frame_us;
-                hdr.width = w;
-                hdr.height = h;
-                hdr.stride = output.stride(w);
-                hdr.pixel_format = match output {
-                    OutputFormat::Nv12 => pixel_format::NV12,
-                    OutputFormat::Rgb8 => pixel_format::RGB8,
-                };
-                hdr.flags |= self.frames_flag;
-                let r = loan.send().map(drop);
-                if r.is_ok() {
-                    self.frames_flag = 0;
-                }
-                self.keep(r);
-            }
-            Err(e) => {
-                drop(loan);
-                self.decode_errors += 1;
-                if self.decode_errors.is_power_of_two() {
-                    tracing::warn!(error = %e, count = self.decode_errors, "uvc: a frame did not decode");
-                }
-                self.lost(1, out);
-            }
-        }
-    }
-}
-
-fn send_raw(
-    out: &mut Outputs,
-    data: &[u8],
-    t_us: i64,
-    codec: Codec,
-    width: u32,
-    height: u32,
-    flag: u32,
-) -> Result<(), PublishError> {
-    let mut loan = out.raw().loan(data.len())?;
-    loan.payload_mut().copy_from_slice(data);
-    let hdr = loan.header_mut();
-    hdr.t_first_us = t_us;
-    hdr.t_last_us = t_us;
-    hdr.format = match codec {
-        Codec::H264 => raw_format::H264,
-        Codec::Mjpeg => raw_format::MJPEG,
-        _ => raw_format::UNKNOWN,
-    };
-    hdr.width = width;
-    hdr.height = height;
-    hdr.flags |= flag;
-    loan.send().map(drop)
-}
-
 impl Source for UvcSource {
     fn set(&mut self, key: &str, value: &str) -> Result<String, SetError> {
         self.apply_setting(key, value)
     }
 
     fn streams(&self) -> Vec<StreamSpec> {
-        let (w, h) = (self.params.width, self.params.height);
-        let mut v = vec![StreamSpec {
-            stream: Stream::Frames,
-            max_len: self.pipeline.output.image_len(w, h) as u64,
-            width: w,
-            height: h,
-            pixel_format: match self.pipeline.output {
-                OutputFormat::Nv12 => pixel_format::NV12,
-                OutputFormat::Rgb8 => pixel_format::RGB8,
-            },
-        }];
-        if self.params.raw {
-            v.push(StreamSpec {
-                stream: Stream::Raw,
-                // A compressed frame is far smaller than this; the pool grows if not.
-                max_len: u64::from(w) * u64::from(h) / 2,
-                width: w,
-                height: h,
-                pixel_format: match self.pipeline.codec {
-                    Codec::H264 => pixel_format::H264,
-                    _ => pixel_format::MJPEG,
-                },
-            });
-        }
-        v
+        self.video.streams()
     }
 
     fn step(&mut self, ctx: &SourceContext, out: &mut Outputs) -> Result<(), SourceError> {
@@ -412,8 +241,19 @@ impl Source for UvcSource {
             .stream
             .as_mut()
             .expect("a device streams until dropped");
-        let pipeline = &mut self.pipeline;
-        let polled = stream.poll(WAIT, STEP_PAYLOADS, |f| pipeline.frame(&f, out));
+        let video = &mut self.video;
+        let (w, h, output) = (self.params.width, self.params.height, video.output());
+        let polled = stream.poll(WAIT, STEP_PAYLOADS, |f| {
+            if f.frame.dropped_before > 0 {
+                video.lost(f.frame.dropped_before, out);
+            }
+            video.publish(
+                f.frame.data,
+                f.t_us.unwrap_or(-1),
+                out,
+                |d, data, payload| d.decode(data, w, h, output, payload),
+            );
+        });
         match polled {
             Ok(_) => {
                 ctx.beat();
@@ -424,10 +264,7 @@ impl Source for UvcSource {
                 return Err(SourceError::Device(format!("the camera stream ended: {e}")));
             }
         }
-        match self.pipeline.error.take() {
-            Some(PublishError::Loan(_)) | None => Ok(()),
-            Some(e) => Err(e.into()),
-        }
+        self.video.take_error()
     }
 }
 
@@ -591,7 +428,7 @@ mod tests {
         }
         assert!(src.is_streaming());
         assert_eq!(src.decode_errors(), 0);
-        assert_eq!(stats[1].1, Stream::Raw);
+        assert_eq!(stats[1].1, panoptes_proto::Stream::Raw);
         assert!(
             stats[1]
                 .2

@@ -25,8 +25,7 @@ use std::time::Duration;
 use panoptes_config::{
     UvcEmulatedScene, UvcOutput, V4l2Config as Params, V4l2Exposure, V4l2Format,
 };
-use panoptes_proto::{Stream, flags, pixel_format, raw_format};
-use panoptes_uvc::codec::{H264Decoder, MjpegDecoder, OutputFormat, h264_is_idr};
+use panoptes_uvc::codec::OutputFormat;
 use panoptes_uvc::convert;
 use panoptes_uvc::emulator::SimScene;
 use panoptes_uvc::v4l2::{
@@ -34,9 +33,10 @@ use panoptes_uvc::v4l2::{
     set_controls,
 };
 
+use super::video::{FramePublisher, Incoming};
 use super::{Outputs, Source, SourceContext, SourceError};
 use crate::control::{self, SetError};
-use crate::publish::{PublishError, StreamSpec};
+use crate::publish::StreamSpec;
 
 /// Longest wait for the first frame of a step.
 pub const WAIT: Duration = Duration::from_millis(20);
@@ -129,26 +129,14 @@ struct Pipeline {
     width: u32,
     height: u32,
     bytes_per_line: usize,
-    output: OutputFormat,
-    raw: bool,
-    frame_us: i64,
-    mjpeg: MjpegDecoder,
-    h264: Option<H264Decoder>,
-    /// After a lost H.264 frame: drop frames until the next IDR.
-    need_idr: bool,
-    /// `FIRST_AFTER_OVERFLOW` still to be set on the next `frames` / `raw` sample.
-    frames_flag: u32,
-    raw_flag: u32,
     last_sequence: Option<u32>,
     first_timestamp_us: Option<i64>,
-    /// Frames that did not convert or decode.
-    decode_errors: u64,
     /// Frames the driver flagged as erroneous.
     error_frames: u64,
     /// Frames the driver dropped (sequence gaps).
     sequence_gaps: u64,
-    /// The first publish error of this step.
-    error: Option<PublishError>,
+    /// Raw copies, decoding and conversion into the loans, loss accounting.
+    video: FramePublisher,
 }
 
 /// The V4L2 source.
@@ -172,12 +160,23 @@ impl V4l2Source {
     /// Builds the source. The device is opened by the first [`Source::step`] (so a missing
     /// camera is retried with back-off by the runtime), not here.
     pub fn new(params: &Params) -> Result<Self, SourceError> {
-        let h264 = match params.format {
-            V4l2Format::H264 => {
-                Some(H264Decoder::new().map_err(|e| SourceError::Params(e.to_string()))?)
-            }
-            _ => None,
+        let incoming = match params.format {
+            V4l2Format::H264 => Incoming::H264,
+            V4l2Format::Mjpeg => Incoming::Mjpeg,
+            V4l2Format::Yuyv | V4l2Format::Nv12 => Incoming::Uncompressed,
         };
+        let output = match params.output {
+            UvcOutput::Nv12 => OutputFormat::Nv12,
+            UvcOutput::Rgb8 => OutputFormat::Rgb8,
+        };
+        let video = FramePublisher::new(
+            "v4l2",
+            incoming,
+            (params.width, params.height),
+            output,
+            params.publishes_raw(),
+            params.fps,
+        )?;
         Ok(V4l2Source {
             params: params.clone(),
             device: None,
@@ -186,23 +185,11 @@ impl V4l2Source {
                 width: params.width,
                 height: params.height,
                 bytes_per_line: 0,
-                output: match params.output {
-                    UvcOutput::Nv12 => OutputFormat::Nv12,
-                    UvcOutput::Rgb8 => OutputFormat::Rgb8,
-                },
-                raw: params.publishes_raw(),
-                frame_us: (1e6 / params.fps) as i64,
-                mjpeg: MjpegDecoder::new(),
-                h264,
-                need_idr: false,
-                frames_flag: 0,
-                raw_flag: 0,
                 last_sequence: None,
                 first_timestamp_us: None,
-                decode_errors: 0,
                 error_frames: 0,
                 sequence_gaps: 0,
-                error: None,
+                video,
             },
         })
     }
@@ -217,7 +204,7 @@ impl V4l2Source {
     #[must_use]
     pub fn losses(&self) -> (u64, u64, u64) {
         let p = &self.pipeline;
-        (p.error_frames, p.sequence_gaps, p.decode_errors)
+        (p.error_frames, p.sequence_gaps, p.video.decode_errors)
     }
 
     fn open(&mut self) -> Result<(), SourceError> {
@@ -254,8 +241,7 @@ impl V4l2Source {
         );
         let pl = &mut self.pipeline;
         pl.bytes_per_line = n.format.bytes_per_line as usize;
-        pl.frame_us = (1e6 / n.interval.fps()) as i64;
-        pl.need_idr = pl.format == V4l2Format::H264;
+        pl.video.restart((1e6 / n.interval.fps()) as i64);
         pl.last_sequence = None;
         pl.first_timestamp_us = None;
         self.device = Some(device);
@@ -264,29 +250,12 @@ impl V4l2Source {
 }
 
 impl Pipeline {
-    fn keep(&mut self, r: Result<(), PublishError>) {
-        if let Err(e) = r
-            && self.error.is_none()
-        {
-            self.error = Some(e);
-        }
-    }
-
-    fn lost(&mut self, n: u64, out: &mut Outputs) {
-        out.frames().note_dropped(n);
-        self.frames_flag = flags::FIRST_AFTER_OVERFLOW;
-        self.raw_flag = flags::FIRST_AFTER_OVERFLOW;
-        if self.format == V4l2Format::H264 {
-            self.need_idr = true;
-        }
-    }
-
     fn frame(&mut self, c: Captured<'_>, out: &mut Outputs) {
         if let Some(last) = self.last_sequence {
             let gap = c.sequence.wrapping_sub(last).wrapping_sub(1);
             if gap > 0 && gap < 1 << 30 {
                 self.sequence_gaps += u64::from(gap);
-                self.lost(u64::from(gap), out);
+                self.video.lost(u64::from(gap), out);
             }
         }
         self.last_sequence = Some(c.sequence);
@@ -294,107 +263,29 @@ impl Pipeline {
         let t_us = (c.timestamp_us - first).max(0);
         if c.error {
             self.error_frames += 1;
-            self.lost(1, out);
+            self.video.lost(1, out);
             return;
         }
-        let data = c.data;
-        if self.raw {
-            let r = self.send_raw(out, data, t_us);
-            if r.is_ok() {
-                self.raw_flag = 0;
-            }
-            self.keep(r);
-        }
-        if self.need_idr {
-            if !h264_is_idr(data) {
-                out.frames().note_dropped(1);
-                return;
-            }
-            self.need_idr = false;
-        }
-        let (w, h, output) = (self.width, self.height, self.output);
-        let mut loan = match out.frames().loan(output.image_len(w, h)) {
-            Ok(l) => l,
-            Err(e) => {
-                // The publisher counted the loss; H.264 frames after it lack their reference.
-                self.frames_flag = flags::FIRST_AFTER_OVERFLOW;
-                self.need_idr = self.format == V4l2Format::H264;
-                self.keep(Err(e));
-                return;
-            }
-        };
-        let (wu, hu, bpl) = (w as usize, h as usize, self.bytes_per_line);
-        let payload = loan.payload_mut();
-        let result = match (self.format, output) {
-            (V4l2Format::Yuyv, OutputFormat::Nv12) => {
-                convert::yuyv_to_nv12(data, bpl, wu, hu, payload).map_err(|e| e.to_string())
-            }
-            (V4l2Format::Yuyv, OutputFormat::Rgb8) => {
-                convert::yuyv_to_rgb8(data, bpl, wu, hu, payload).map_err(|e| e.to_string())
-            }
-            (V4l2Format::Nv12, OutputFormat::Nv12) => {
-                convert::nv12_copy(data, bpl, wu, hu, payload).map_err(|e| e.to_string())
-            }
-            (V4l2Format::Nv12, OutputFormat::Rgb8) => {
-                convert::nv12_to_rgb8(data, bpl, wu, hu, payload).map_err(|e| e.to_string())
-            }
-            (V4l2Format::Mjpeg, _) => self
-                .mjpeg
-                .decode(data, w, h, output, payload)
-                .map_err(|e| e.to_string()),
-            (V4l2Format::H264, _) => match self.h264.as_mut() {
-                Some(dec) => dec
-                    .decode(data, w, h, output, payload)
-                    .map_err(|e| e.to_string()),
-                None => Err("no H.264 decoder".to_owned()),
-            },
-        };
-        match result {
-            Ok(()) => {
-                let hdr = loan.header_mut();
-                hdr.t_us = t_us;
-                hdr.t_end_us = t_us + self.frame_us;
-                hdr.width = w;
-                hdr.height = h;
-                hdr.stride = output.stride(w);
-                hdr.pixel_format = match output {
-                    OutputFormat::Nv12 => pixel_format::NV12,
-                    OutputFormat::Rgb8 => pixel_format::RGB8,
-                };
-                hdr.flags |= self.frames_flag;
-                let r = loan.send().map(drop);
-                if r.is_ok() {
-                    self.frames_flag = 0;
+        let (format, bpl) = (self.format, self.bytes_per_line);
+        let (w, h, output) = (self.width, self.height, self.video.output());
+        let (wu, hu) = (w as usize, h as usize);
+        self.video.publish(c.data, t_us, out, |d, data, payload| {
+            match (format, output) {
+                (V4l2Format::Yuyv, OutputFormat::Nv12) => {
+                    convert::yuyv_to_nv12(data, bpl, wu, hu, payload).map_err(|e| e.to_string())
                 }
-                self.keep(r);
-            }
-            Err(e) => {
-                drop(loan);
-                self.decode_errors += 1;
-                if self.decode_errors.is_power_of_two() {
-                    // Formatting only on the 1st, 2nd, 4th ... failure.
-                    tracing::warn!(error = %e, count = self.decode_errors, "v4l2: a frame did not convert or decode");
+                (V4l2Format::Yuyv, OutputFormat::Rgb8) => {
+                    convert::yuyv_to_rgb8(data, bpl, wu, hu, payload).map_err(|e| e.to_string())
                 }
-                self.lost(1, out);
+                (V4l2Format::Nv12, OutputFormat::Nv12) => {
+                    convert::nv12_copy(data, bpl, wu, hu, payload).map_err(|e| e.to_string())
+                }
+                (V4l2Format::Nv12, OutputFormat::Rgb8) => {
+                    convert::nv12_to_rgb8(data, bpl, wu, hu, payload).map_err(|e| e.to_string())
+                }
+                (V4l2Format::Mjpeg | V4l2Format::H264, _) => d.decode(data, w, h, output, payload),
             }
-        }
-    }
-
-    fn send_raw(&self, out: &mut Outputs, data: &[u8], t_us: i64) -> Result<(), PublishError> {
-        let mut loan = out.raw().loan(data.len())?;
-        loan.payload_mut().copy_from_slice(data);
-        let hdr = loan.header_mut();
-        hdr.t_first_us = t_us;
-        hdr.t_last_us = t_us;
-        hdr.format = match self.format {
-            V4l2Format::H264 => raw_format::H264,
-            V4l2Format::Mjpeg => raw_format::MJPEG,
-            _ => raw_format::UNKNOWN,
-        };
-        hdr.width = self.width;
-        hdr.height = self.height;
-        hdr.flags |= self.raw_flag;
-        loan.send().map(drop)
+        });
     }
 }
 
@@ -404,31 +295,7 @@ impl Source for V4l2Source {
     }
 
     fn streams(&self) -> Vec<StreamSpec> {
-        let (w, h) = (self.params.width, self.params.height);
-        let mut v = vec![StreamSpec {
-            stream: Stream::Frames,
-            max_len: self.pipeline.output.image_len(w, h) as u64,
-            width: w,
-            height: h,
-            pixel_format: match self.pipeline.output {
-                OutputFormat::Nv12 => pixel_format::NV12,
-                OutputFormat::Rgb8 => pixel_format::RGB8,
-            },
-        }];
-        if self.pipeline.raw {
-            v.push(StreamSpec {
-                stream: Stream::Raw,
-                // A compressed frame is far smaller than this; the pool grows if not.
-                max_len: u64::from(w) * u64::from(h) / 2,
-                width: w,
-                height: h,
-                pixel_format: match self.pipeline.format {
-                    V4l2Format::H264 => pixel_format::H264,
-                    _ => pixel_format::MJPEG,
-                },
-            });
-        }
-        v
+        self.pipeline.video.streams()
     }
 
     fn step(&mut self, ctx: &SourceContext, out: &mut Outputs) -> Result<(), SourceError> {
@@ -456,10 +323,7 @@ impl Source for V4l2Source {
         }
         ctx.beat();
         out.update_connections();
-        match self.pipeline.error.take() {
-            Some(PublishError::Loan(_)) | None => Ok(()),
-            Some(e) => Err(e.into()),
-        }
+        self.pipeline.video.take_error()
     }
 }
 
