@@ -251,6 +251,36 @@ impl Daemon {
             .expect("run panoptes")
     }
 
+    /// Receives `count` frames of `service` with the probe in another process and returns the
+    /// last one's bytes and its header (JSON). Checks that `count` frames arrived and that the
+    /// probe's summary names the last one.
+    #[must_use]
+    pub fn last_frame(&self, service: &str, count: u32) -> (Vec<u8>, serde_json::Value) {
+        let dump = self.scratch_path(&format!("{}.bin", service.replace('/', "_")));
+        let probe = self.spawn_in_domain(
+            &bin("panoptes-probe"),
+            &[
+                service,
+                "--count",
+                &count.to_string(),
+                "--frames-json",
+                "--dump",
+                dump.to_str().expect("utf-8 path"),
+                "--timeout-s",
+                "60",
+            ],
+        );
+        let (ok, stdout, stderr) = finish(probe, Duration::from_secs(90));
+        assert!(ok, "probe of {service} failed: {stderr}");
+        let lines = json_lines(&stdout);
+        let frames: Vec<_> = lines.iter().filter(|l| l.get("planes").is_some()).collect();
+        assert_eq!(frames.len(), count as usize, "{stdout}");
+        let summary = lines.last().cloned().expect("summary");
+        assert_eq!(summary["last_t_us"], frames[frames.len() - 1]["t_us"]);
+        let last = frames[frames.len() - 1].clone();
+        (std::fs::read(&dump).expect("dump"), last)
+    }
+
     /// Starts a command (the probe, the CLI) in this daemon's domain, stdout piped.
     #[must_use]
     pub fn spawn_in_domain(&self, program: &Path, args: &[&str]) -> Child {

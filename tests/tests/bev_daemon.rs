@@ -2,35 +2,8 @@
 //! timestamp), received in another process and measured against the exact ground texture:
 //! PSNR, geometric error, gaps inside the covered area, steps at the seams, gain balance.
 
-use std::time::Duration;
-
 use panoptes_bev::{BevMaps, metrics, sim};
-use panoptes_tests::{Daemon, Scratch, bin, finish, json_lines};
-
-/// Receives `count` frames of `service`; the last one's payload and header.
-fn last_frame(d: &Daemon, service: &str, count: u32) -> (Vec<u8>, serde_json::Value) {
-    let dump = d.scratch_path(&format!("{}.bin", service.replace('/', "_")));
-    let probe = d.spawn_in_domain(
-        &bin("panoptes-probe"),
-        &[
-            service,
-            "--count",
-            &count.to_string(),
-            "--frames-json",
-            "--dump",
-            dump.to_str().expect("utf-8 path"),
-            "--timeout-s",
-            "60",
-        ],
-    );
-    let (ok, stdout, stderr) = finish(probe, Duration::from_secs(90));
-    assert!(ok, "probe of {service} failed: {stderr}");
-    let lines = json_lines(&stdout);
-    let frames: Vec<_> = lines.iter().filter(|l| l.get("planes").is_some()).collect();
-    assert_eq!(frames.len(), count as usize, "{stdout}");
-    let last = frames[frames.len() - 1].clone();
-    (std::fs::read(&dump).expect("dump"), last)
-}
+use panoptes_tests::{Daemon, Scratch};
 
 #[test]
 fn bev_plugin_on_sim_surround() {
@@ -53,7 +26,7 @@ fn bev_plugin_on_sim_surround() {
     );
     let d = Daemon::start(&toml);
     let (w, h) = (rig.grid.width() as usize, rig.grid.height() as usize);
-    let (data, header) = last_frame(&d, "panoptes/bev/frames", 4);
+    let (data, header) = d.last_frame("panoptes/bev/frames", 4);
     assert_eq!(
         (
             header["width"].as_u64(),

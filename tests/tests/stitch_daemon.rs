@@ -3,10 +3,8 @@
 //! (PSNR away from and across the seam), from one side-by-side source and from two sources of
 //! one lens each, and dewarp / equirect outputs of the right size.
 
-use std::time::Duration;
-
 use panoptes_sim::PanoramaScene;
-use panoptes_tests::{Daemon, bin, finish, json_lines};
+use panoptes_tests::Daemon;
 
 const SEED: u64 = 1;
 const FOV_DEG: f64 = 195.0;
@@ -17,33 +15,6 @@ fn texture_width(height: u32) -> u32 {
     ((f * std::f64::consts::TAU).ceil() as u32)
         .next_power_of_two()
         .clamp(512, 8192)
-}
-
-/// Receives `count` frames of `service`; the last one's payload and summary.
-fn last_frame(d: &Daemon, service: &str, count: u32) -> (Vec<u8>, serde_json::Value) {
-    let dump = d.scratch_path(&format!("{}.bin", service.replace('/', "_")));
-    let probe = d.spawn_in_domain(
-        &bin("panoptes-probe"),
-        &[
-            service,
-            "--count",
-            &count.to_string(),
-            "--frames-json",
-            "--dump",
-            dump.to_str().expect("utf-8 path"),
-            "--timeout-s",
-            "60",
-        ],
-    );
-    let (ok, stdout, stderr) = finish(probe, Duration::from_secs(90));
-    assert!(ok, "probe of {service} failed: {stderr}");
-    let lines = json_lines(&stdout);
-    let frames: Vec<_> = lines.iter().filter(|l| l.get("planes").is_some()).collect();
-    assert_eq!(frames.len(), count as usize, "{stdout}");
-    let summary = lines.last().cloned().expect("summary");
-    assert_eq!(summary["last_t_us"], frames[frames.len() - 1]["t_us"]);
-    let last = frames[frames.len() - 1].clone();
-    (std::fs::read(&dump).expect("dump"), last)
 }
 
 /// PSNR over the pixels `keep` selects (by output pixel index).
@@ -102,7 +73,7 @@ fn psnr_box4(a: &[u8], b: &[u8], w: usize, h: usize, half_overlap: f64) -> (f64,
 fn check_stitch(d: &Daemon, name: &str, lens_h: u32) -> (f64, f64) {
     let w = texture_width(lens_h) as usize;
     let h = w / 2;
-    let (data, header) = last_frame(d, &format!("panoptes/{name}/frames"), 3);
+    let (data, header) = d.last_frame(&format!("panoptes/{name}/frames"), 3);
     assert_eq!(
         (
             header["width"].as_u64(),
@@ -194,7 +165,7 @@ fn fisheye_plugins_on_sim_panoramic() {
     }
 
     // Dewarp: three views, three planes of 320x240 RGB8 in one frame.
-    let (data, header) = last_frame(&d, "panoptes/views/frames", 2);
+    let (data, header) = d.last_frame("panoptes/views/frames", 2);
     assert_eq!(
         (
             header["width"].as_u64(),
@@ -212,7 +183,7 @@ fn fisheye_plugins_on_sim_panoramic() {
     }
 
     // Equirect of the front lens: 512x256, one plane, black behind the lens.
-    let (data, header) = last_frame(&d, "panoptes/front/frames", 2);
+    let (data, header) = d.last_frame("panoptes/front/frames", 2);
     assert_eq!(
         (
             header["width"].as_u64(),
