@@ -18,6 +18,10 @@
 //! lost data words (an upper bound on the lost events) in `dropped_before` with
 //! `flags::FIRST_AFTER_OVERFLOW`, and the next IMU, trigger and frame samples carry the flag.
 //!
+//! Unplugging: on USB a hotplug watch ([`panoptes_usb::DeviceWatcher`]) stops the stream when
+//! the camera leaves and reopens it as soon as it is back (within [`super::REOPEN_WINDOW`],
+//! otherwise the runtime restarts the node); without hotplug support, by polling.
+//!
 //! A camera that is missing when the source is built does not fail the daemon: the first step
 //! reports the [`SourceError::Device`], and the runtime rebuilds the source with back-off until
 //! the camera appears.
@@ -106,6 +110,10 @@ pub struct Davis346Source {
     cable: Option<Arc<Cable>>,
     /// Recoveries from unplugs so far.
     reconnects: u64,
+    /// Hotplug watch of a USB camera: reopen on arrival, stop on departure.
+    watcher: Option<panoptes_usb::DeviceWatcher>,
+    /// The watcher's departures when the stream started.
+    departures_seen: u64,
 }
 
 /// Decoder and staging: everything between a bulk buffer and the loans.
@@ -158,6 +166,8 @@ impl Davis346Source {
             device: None,
             cable,
             reconnects: 0,
+            watcher: None,
+            departures_seen: 0,
             packer: Packer {
                 decoder: None,
                 packet_us: i64::from(params.packet_us.max(1)),
@@ -179,6 +189,9 @@ impl Davis346Source {
                 arrival_ns: 0,
             },
         };
+        if !params.emulate {
+            source.watch();
+        }
         if let Err(e) = source.open() {
             tracing::warn!(error = %e, "davis346: camera not available yet");
         }
@@ -197,18 +210,40 @@ impl Davis346Source {
         self.reconnects
     }
 
-    /// Reopens an unplugged camera without a node restart (see [`super::reopen`]); then the
-    /// runtime is told.
+    /// Starts the hotplug watch of a USB camera; without USB (or hotplug and device listing)
+    /// says so once and leaves reopening to polls.
+    fn watch(&mut self) {
+        let serial = (!self.params.serial.is_empty()).then_some(self.params.serial.as_str());
+        match panoptes_usb::DeviceWatcher::new(&device_filter(serial)) {
+            Ok(w) => {
+                tracing::info!(mode = ?w.mode(), "davis346: watching USB for the camera");
+                self.watcher = Some(w);
+            }
+            // Without USB the open says so (and the runtime retries with back-off).
+            Err(e @ panoptes_usb::OpenError::NoUsb(_)) => {
+                tracing::debug!(error = %e, "davis346: no USB hotplug watch");
+            }
+            Err(e) => tracing::warn!(
+                error = %e,
+                "davis346: no USB hotplug watch; an unplugged camera is looked for by polling"
+            ),
+        }
+    }
+
+    /// Reopens an unplugged camera without a node restart (see [`super::reopen_watched`]: on a
+    /// hotplug arrival, or by polling without a watch); then the runtime is told.
     fn reconnect(&mut self, ctx: &SourceContext) -> Result<(), SourceError> {
         self.device = None;
         let emulated = self.params.emulate;
-        let reopened = super::reopen(ctx, emulated, || {
+        let watcher = self.watcher.take();
+        let reopened = super::reopen_watched(ctx, emulated, watcher.as_ref(), || {
             let r = self.open();
             if r.is_err() {
                 self.device = None;
             }
             r
         });
+        self.watcher = watcher;
         match reopened {
             Ok(()) => {
                 self.reconnects += 1;
@@ -271,6 +306,7 @@ impl Davis346Source {
             "davis346 streaming"
         );
         self.packer.reset(decoder, stream.stats());
+        self.departures_seen = self.watcher.as_ref().map_or(0, |w| w.departures());
         self.device = Some(Device {
             camera,
             stream: Some(stream),
@@ -573,6 +609,15 @@ impl Source for Davis346Source {
         let mut data = false;
         let mut gone = false;
         while !ctx.stopping() {
+            if self
+                .watcher
+                .as_ref()
+                .is_some_and(|w| w.departures() > self.departures_seen)
+            {
+                // The camera left (hotplug): reopen now, not on its transfer errors.
+                gone = true;
+                break;
+            }
             match stream.next_buffer(WAIT) {
                 Ok(Some(buf)) => {
                     data = true;
