@@ -38,7 +38,7 @@ body() { python3 -c 'import sys; d=open(sys.argv[1],"rb").read(); p=0
 while d.startswith(b"%",p): p=d.index(b"\n",p)+1
 sys.stdout.buffer.write(d[p:])' "$1"; }
 rm -rf corpus
-mkdir -p corpus/{evt3_decoder,evt2_decoder,evt21_decoder,raw_file,aedat4,dat,csv,npy,config_toml}
+mkdir -p corpus/{evt3_decoder,evt2_decoder,evt21_decoder,raw_file,aedat4,dat,csv,npy,config_toml,lz4_block}
 body "$work/ev3.raw" > corpus/evt3_decoder/synthetic_evt3_words.bin
 body "$work/ev2.raw" > corpus/evt2_decoder/synthetic_evt2_words.bin
 body "$work/ev21.raw" > corpus/evt21_decoder/synthetic_evt21_words.bin
@@ -50,4 +50,16 @@ cp "$work/ev.dat" corpus/dat/synthetic.dat
 head -c 4096 "$work/ev.csv" > corpus/csv/synthetic.csv
 cp "$work/ev.npy" corpus/npy/synthetic.npy
 cp ../config/examples/*.toml corpus/config_toml/
+# lz4_block: the first events packet's LZ4 frame, and its first block after one input byte.
+python3 - "$work/ev.aedat4" <<'PY'
+import struct, sys
+f = open(sys.argv[1], "rb").read()
+p = 18 + struct.unpack_from("<I", f, 14)[0]
+size = struct.unpack_from("<i", f, p + 4)[0]
+frame = f[p + 8 : p + 8 + size]
+open("corpus/lz4_block/frame", "wb").write(frame)
+q = 7 + (8 if frame[4] & 8 else 0)
+word = struct.unpack_from("<I", frame, q)[0]
+open("corpus/lz4_block/block", "wb").write(b"\x00" + frame[q + 4 : q + 4 + (word & 0x7FFFFFFF)])
+PY
 du -sh corpus

@@ -7,7 +7,8 @@
 //!
 //! Groups: `evt3` (count; decode into an exact slice with the run-time-selected kernels and
 //! with the scalar code; count + decode in 8 KiB chunks as the daemon does into a loaned
-//! sample; encode), `evt2` (decode), `aedat4` (read, write).
+//! sample; encode), `evt2` (decode), `aedat4` (read, write), `lz4` (the AEDAT4 records in
+//! 64 KiB LZ4 blocks: `panoptes_codec::lz4::decode_block` against lz4_flex's block decoder).
 
 use std::io::Cursor;
 
@@ -156,6 +157,47 @@ fn bench(c: &mut Criterion) {
                 Aedat4Writer::new(&mut file, GEOMETRY, &[StreamKind::Events]).expect("writer");
             w.write(&ev).expect("write");
             w.finish().expect("finish");
+        });
+    });
+    g.finish();
+
+    // The events as AEDAT4 records (16 bytes each) in independent 64 KiB LZ4 blocks, as our
+    // writer stores them: our block decoder against lz4_flex's.
+    let records: Vec<u8> = ev
+        .iter()
+        .flat_map(|e| {
+            let mut r = [0u8; 16];
+            r[..8].copy_from_slice(&e.t.to_le_bytes());
+            r[8..10].copy_from_slice(&e.x.to_le_bytes());
+            r[10..12].copy_from_slice(&e.y.to_le_bytes());
+            r[12] = e.p;
+            r
+        })
+        .collect();
+    let blocks: Vec<Vec<u8>> = records
+        .chunks(64 << 10)
+        .map(lz4_flex::block::compress)
+        .collect();
+    let mut g = c.benchmark_group("lz4");
+    g.throughput(Throughput::Elements(ev.len() as u64));
+    let mut out = vec![0u8; (64 << 10) + panoptes_codec::lz4::BLOCK_SLACK];
+    g.bench_function("decode_blocks_ours", |b| {
+        b.iter(|| {
+            let mut total = 0;
+            for block in &blocks {
+                total += panoptes_codec::lz4::decode_block(block, &mut out, 0, 0, 64 << 10)
+                    .expect("decode");
+            }
+            assert_eq!(total, records.len());
+        });
+    });
+    g.bench_function("decode_blocks_lz4_flex", |b| {
+        b.iter(|| {
+            let mut total = 0;
+            for block in &blocks {
+                total += lz4_flex::block::decompress_into(block, &mut out).expect("decode");
+            }
+            assert_eq!(total, records.len());
         });
     });
     g.finish();

@@ -21,6 +21,7 @@ pub mod dat;
 pub mod error;
 pub mod evt;
 pub mod file;
+pub mod lz4;
 mod pairs;
 pub mod summary;
 pub mod text;

@@ -244,6 +244,104 @@ fn for_each_chunk(
     Ok(opened)
 }
 
+/// Worker threads for reading an AEDAT4 file: more than one when more than one CPU is
+/// available (the packets' LZ4 decompression is then spread over them).
+fn aedat_threads() -> usize {
+    std::thread::available_parallelism()
+        .map_or(1, usize::from)
+        .min(4)
+}
+
+/// Counts the bytes read through it (for progress output on the reading thread).
+struct CountingRead<R> {
+    inner: R,
+    n: std::rc::Rc<std::cell::Cell<u64>>,
+}
+
+impl<R: std::io::Read> std::io::Read for CountingRead<R> {
+    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+        let n = self.inner.read(buf)?;
+        self.n.set(self.n.get() + n as u64);
+        Ok(n)
+    }
+}
+
+/// Like [`for_each_chunk`], and for an AEDAT4 file with more than one CPU available through
+/// [`panoptes_codec::aedat::Aedat4Reader::read_events_parallel`] (same events, order and
+/// errors). With `exact_chunks`, `f` gets the same chunks as from [`for_each_chunk`] (events
+/// copied into one buffer of `CHUNK`), else any split (one packet's events per call, no copy).
+/// Returns the format name and the declared geometry.
+fn for_each_batch(
+    input: &Path,
+    label: &'static str,
+    exact_chunks: bool,
+    mut f: impl FnMut(&[Event]) -> anyhow::Result<()>,
+) -> anyhow::Result<(&'static str, Option<Geometry>)> {
+    let threads = aedat_threads();
+    let opened =
+        panoptes_codec::open(input).with_context(|| format!("opening {}", input.display()))?;
+    if opened.format != "aedat4" || threads <= 1 {
+        drop(opened);
+        let opened = for_each_chunk(input, label, f)?;
+        return Ok((opened.format, opened.reader.geometry()));
+    }
+    let (format, file_len) = (opened.format, opened.file_len);
+    drop(opened);
+    let bytes_read = std::rc::Rc::new(std::cell::Cell::new(0u64));
+    let file =
+        std::fs::File::open(input).with_context(|| format!("opening {}", input.display()))?;
+    let mut reader = panoptes_codec::aedat::Aedat4Reader::new(std::io::BufReader::with_capacity(
+        1 << 20,
+        CountingRead {
+            inner: file,
+            n: std::rc::Rc::clone(&bytes_read),
+        },
+    ))
+    .with_context(|| format!("opening {}", input.display()))?;
+    let geometry = panoptes_codec::EventReader::geometry(&reader);
+    let mut progress = Progress::new(label, file_len);
+    let mut count = 0u64;
+    let mut failed: Option<anyhow::Error> = None;
+    let mut buf: Vec<Event> = Vec::with_capacity(if exact_chunks { CHUNK } else { 0 });
+    let mut call = |events: &[Event], failed: &mut Option<anyhow::Error>| {
+        if failed.is_none()
+            && let Err(e) = f(events)
+        {
+            *failed = Some(e);
+        }
+    };
+    reader
+        .read_events_parallel(threads, |mut events| {
+            if failed.is_some() {
+                return;
+            }
+            count += events.len() as u64;
+            if !exact_chunks {
+                call(events, &mut failed);
+            } else {
+                while !events.is_empty() {
+                    let n = (CHUNK - buf.len()).min(events.len());
+                    buf.extend_from_slice(&events[..n]);
+                    events = &events[n..];
+                    if buf.len() == CHUNK {
+                        call(&buf, &mut failed);
+                        buf.clear();
+                    }
+                }
+            }
+            progress.update(count, bytes_read.get());
+        })
+        .with_context(|| format!("reading {}", input.display()))?;
+    if let Some(e) = failed {
+        return Err(e);
+    }
+    if !buf.is_empty() {
+        f(&buf)?;
+    }
+    progress.done();
+    Ok((format, geometry))
+}
+
 /// What `panoptes events render` computes.
 #[derive(Debug)]
 struct RenderParams {
@@ -454,17 +552,16 @@ impl Progress {
 
 fn info(file: &Path, json: bool, out: &mut impl Write) -> anyhow::Result<i32> {
     let mut summary = Summary::default();
-    let opened = for_each_chunk(file, "reading", |c| {
+    let (format, geometry) = for_each_batch(file, "reading", false, |c| {
         summary.add(c);
         Ok(())
     })?;
-    let geometry = opened.reader.geometry();
     // The sums are exact 128-bit integers; JSON numbers have no size limit, but serde_json's
     // Value holds 64 bits only (a damaged file's timestamps overflow that), so the line is
     // written field by field, each value rendered by itself.
     let opt = |v: Option<String>| v.unwrap_or_else(|| "null".to_owned());
     let fields: [(&str, String); 10] = [
-        ("format", serde_json::Value::from(opened.format).to_string()),
+        ("format", serde_json::Value::from(format).to_string()),
         ("width", opt(geometry.map(|g| g.width.to_string()))),
         ("height", opt(geometry.map(|g| g.height.to_string()))),
         ("count", summary.count.to_string()),
@@ -503,7 +600,7 @@ fn convert(
     let mut writer = panoptes_codec::create(output, output_format(format), geometry)
         .with_context(|| format!("creating {}", output.display()))?;
     let mut count = 0u64;
-    for_each_chunk(input, "converting", |c| {
+    for_each_batch(input, "converting", true, |c| {
         count += c.len() as u64;
         writer
             .write(c)

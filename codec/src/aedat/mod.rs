@@ -353,17 +353,11 @@ fn decompress(
             dst.extend_from_slice(src);
             return Ok(dst.len());
         }
-        // Independent blocks decode straight into `dst`; linked blocks (dv-processing's) use
-        // the previous output as dictionary, also in place.
-        Compression::Lz4 | Compression::Lz4High if src.get(4).is_some() => {
-            return lz4_frames(src, dst)
-                .map_err(|reason| corrupt(offset, format!("LZ4 decompression failed: {reason}")));
-        }
+        // Straight into `dst`, linked blocks (dv-processing's) after the previous output, which
+        // is their dictionary; checksums verified when the frames carry them.
         Compression::Lz4 | Compression::Lz4High => {
-            dst.clear();
-            lz4_flex::frame::FrameDecoder::new(src)
-                .take(MAX_DECOMPRESSED_BYTES)
-                .read_to_end(dst)
+            return crate::lz4::decode_frames(src, dst, MAX_DECOMPRESSED_BYTES)
+                .map_err(|e| corrupt(offset, format!("LZ4 decompression failed: {e}")));
         }
         Compression::Zstd | Compression::ZstdHigh => {
             dst.clear();
@@ -380,105 +374,6 @@ fn decompress(
         )
     })?;
     Ok(dst.len())
-}
-
-/// Makes `dst` at least `len` bytes long (growing only: a reused buffer is not zero-filled
-/// again).
-fn ensure_len(dst: &mut Vec<u8>, len: usize) {
-    if dst.len() < len {
-        dst.resize(len, 0);
-    }
-}
-
-/// Decodes concatenated LZ4 frames straight into `dst[..n]` (block by block, linked blocks
-/// using the previous output as dictionary) and returns `n`. Block and content checksums are
-/// skipped: the flatbuffer checks that follow catch structural damage. (liblz4 through the `lz4`
-/// crate was measured slower than lz4_flex on these blocks: 145 against 130 ms for big.aedat4.)
-fn lz4_frames(mut src: &[u8], dst: &mut Vec<u8>) -> Result<usize, String> {
-    fn take<'a>(src: &mut &'a [u8], n: usize) -> Result<&'a [u8], String> {
-        if src.len() < n {
-            return Err("truncated frame".into());
-        }
-        let (head, rest) = src.split_at(n);
-        *src = rest;
-        Ok(head)
-    }
-    fn u32_of(b: &[u8]) -> u32 {
-        u32::from_le_bytes([b[0], b[1], b[2], b[3]])
-    }
-    let mut pos = 0usize;
-    while !src.is_empty() {
-        let magic = u32_of(take(&mut src, 4)?);
-        if (0x184D_2A50..=0x184D_2A5F).contains(&magic) {
-            let n = u32_of(take(&mut src, 4)?) as usize;
-            take(&mut src, n)?;
-            continue;
-        }
-        if magic != 0x184D_2204 {
-            return Err(format!("bad frame magic {magic:#x}"));
-        }
-        let d = take(&mut src, 2)?;
-        let (flg, bd) = (d[0], d[1]);
-        if flg >> 6 != 1 {
-            return Err("unsupported frame version".into());
-        }
-        if flg & 1 != 0 {
-            return Err("dictionary frames are not supported".into());
-        }
-        let independent = flg & 0x20 != 0;
-        let block_checksum = flg & 0x10 != 0;
-        let content_checksum = flg & 0x04 != 0;
-        let max_block = match (bd >> 4) & 7 {
-            4 => 64 << 10,
-            5 => 256 << 10,
-            6 => 1 << 20,
-            7 => 4 << 20,
-            _ => return Err("bad block size".into()),
-        };
-        if flg & 0x08 != 0 {
-            take(&mut src, 8)?;
-        }
-        take(&mut src, 1)?; // header checksum
-        let frame_start = pos;
-        loop {
-            let word = u32_of(take(&mut src, 4)?);
-            if word == 0 {
-                break;
-            }
-            let len = (word & 0x7FFF_FFFF) as usize;
-            let block = take(&mut src, len)?;
-            if block_checksum {
-                take(&mut src, 4)?;
-            }
-            if pos as u64 + max_block as u64 > MAX_DECOMPRESSED_BYTES {
-                return Err("decompressed packet too large".into());
-            }
-            if word & 0x8000_0000 != 0 {
-                if len > max_block {
-                    return Err("block larger than the declared maximum".into());
-                }
-                ensure_len(dst, pos + len);
-                dst[pos..pos + len].copy_from_slice(block);
-                pos += len;
-                continue;
-            }
-            ensure_len(dst, pos + max_block);
-            let (before, out) = dst.split_at_mut(pos);
-            let out = &mut out[..max_block];
-            let n = if independent {
-                lz4_flex::block::decompress_into(block, out).map_err(|e| e.to_string())?
-            } else {
-                let dict = &before[frame_start.max(pos.saturating_sub(64 << 10))..];
-                lz4_flex::block::decompress_into_with_dict(block, out, dict)
-                    .map_err(|e| e.to_string())?
-            };
-            pos += n;
-        }
-        if content_checksum {
-            take(&mut src, 4)?;
-        }
-    }
-    Ok(pos)
 }
 
 /// An LZ4 frame encoder with 64 KiB blocks, as dv-processing writes them. lz4_flex would pick
@@ -730,13 +625,15 @@ impl<R: Read> Aedat4Reader<R> {
                 jobs.push(job_tx);
                 results.push(res_rx);
             }
-            let mut free: Vec<Job> = Vec::new();
+            // Spent jobs go back to the worker that decoded them, so that each worker reuses
+            // the same few buffers (warm in its core's cache).
+            let mut free: Vec<Vec<Job>> = (0..threads).map(|_| Vec::new()).collect();
             let (mut submitted, mut collected) = (0usize, 0usize);
             let mut read_error = None;
             let mut end = false;
             loop {
                 while !end && submitted - collected < threads * depth {
-                    let mut job = free.pop().unwrap_or_default();
+                    let mut job = free[submitted % threads].pop().unwrap_or_default();
                     match self.read_packet(&mut job.raw) {
                         Ok(Some((stream, at))) => {
                             job.at = at;
@@ -755,7 +652,8 @@ impl<R: Read> Aedat4Reader<R> {
                 if collected == submitted {
                     break;
                 }
-                let Ok((job, result)) = results[collected % threads].recv() else {
+                let worker = collected % threads;
+                let Ok((job, result)) = results[worker].recv() else {
                     // Only when a worker panicked (the scope then re-raises the panic).
                     self.done = true;
                     return Err(CodecError::Invalid("an AEDAT4 worker thread failed".into()));
@@ -770,7 +668,7 @@ impl<R: Read> Aedat4Reader<R> {
                 if !events.is_empty() {
                     f(events);
                 }
-                free.push(job);
+                free[worker].push(job);
             }
             drop(jobs);
             match read_error {
