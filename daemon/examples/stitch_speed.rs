@@ -77,25 +77,56 @@ fn main() -> anyhow::Result<()> {
         ..FrameHeader::default()
     };
     let mut out = vec![0u8; st.frame_len()];
-    for _ in 0..5 {
+    // A hash of the first frame and of the 5th (gains from the previous frames' overlap), to
+    // compare kernels: every kernel choice gives the same bytes.
+    let mut hash = Vec::new();
+    for k in 0..5 {
         st.stitch_into(&header, &nv12, &mut out)?;
+        if k == 0 || k == 4 {
+            hash.push(fnv1a(&out));
+        }
     }
     let mut times = Vec::with_capacity(frames);
+    let cpu0 = cpu_ns();
     for _ in 0..frames {
         let t = Instant::now();
         st.stitch_into(&header, &nv12, &mut out)?;
         times.push(t.elapsed().as_secs_f64());
     }
+    // CPU time of all threads over the timed frames (0 where /proc is missing).
+    let cpu_ms = (cpu_ns().saturating_sub(cpu0)) as f64 / 1e6 / frames as f64;
     times.sort_by(f64::total_cmp);
     let median = times[times.len() / 2];
     let [g0, g1] = st.gains();
     println!(
-        "{{\"threads\":{threads},\"frames\":{frames},\"median_ms\":{:.2},\"min_ms\":{:.2},\"fps\":{:.1},\"overlap_px\":{},\"build_s\":{build_s:.2},\"gain_ratio\":{:.4}}}",
+        "{{\"threads\":{threads},\"frames\":{frames},\"median_ms\":{:.2},\"min_ms\":{:.2},\"fps\":{:.1},\"overlap_px\":{},\"build_s\":{build_s:.2},\"gain_ratio\":{:.4},\"cpu_ms_per_frame\":{cpu_ms:.2},\"out_hash\":\"{:016x}-{:016x}\"}}",
         median * 1e3,
         times[0] * 1e3,
         1.0 / median,
         st.overlap_pixels(),
-        g1[1] / g0[1]
+        g1[1] / g0[1],
+        hash[0],
+        hash[1]
     );
     Ok(())
+}
+
+/// Nanoseconds run so far by every thread of this process (`/proc/self/task/*/schedstat`,
+/// first field), 0 where that is not available.
+fn cpu_ns() -> u64 {
+    let Ok(tasks) = std::fs::read_dir("/proc/self/task") else {
+        return 0;
+    };
+    tasks
+        .flatten()
+        .filter_map(|t| std::fs::read_to_string(t.path().join("schedstat")).ok())
+        .filter_map(|s| s.split_whitespace().next()?.parse::<u64>().ok())
+        .sum()
+}
+
+/// 64-bit FNV-1a of `b`.
+fn fnv1a(b: &[u8]) -> u64 {
+    b.iter().fold(0xcbf2_9ce4_8422_2325, |h, &x| {
+        (h ^ u64::from(x)).wrapping_mul(0x0000_0100_0000_01b3)
+    })
 }

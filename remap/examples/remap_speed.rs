@@ -223,8 +223,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         ..RemapOptions::default()
     })?;
     println!(
-        "remap_speed: output {OW}x{OH}, best of {runs}, SIMD (AVX2) active: {}",
-        one.simd_active()
+        "remap_speed: output {OW}x{OH}, best of {runs}, SIMD kernels: {}",
+        one.simd_kernels()
     );
     let mpx = (OW * OH) as f64 / 1e6;
     let mut out = vec![0u8; OW * OH * 3];
@@ -253,9 +253,16 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let ms2 = best_ms(runs, || {
             two.remap(&lut, &src, &mut out, OW * 3).expect("remap")
         });
+        // The same call with the AVX2 packed kernels (identical bytes), for comparison.
+        one.set_avx512(false);
+        let ms_avx2 = best_ms(runs, || {
+            one.remap(&lut, &src, &mut out, OW * 3).expect("remap")
+        });
+        one.set_avx512(true);
+        one.remap(&lut, &src, &mut out, OW * 3)?;
         let err = check_rgb(map, &img, *sw, *sh, &out);
         println!(
-            "{name:12} src {sw}x{sh} RGB8: 1 thread {ms1:6.2} ms ({:6.1} Mpx/s) | 2 threads {ms2:6.2} ms ({:6.1} Mpx/s) | scalar 1 thread {ms_s:6.2} ms | LUT build {build_ms:.0} ms, {} border px | max err vs exact bilinear {err:.3} LSB",
+            "{name:12} src {sw}x{sh} RGB8: 1 thread {ms1:6.2} ms ({:6.1} Mpx/s) | 2 threads {ms2:6.2} ms ({:6.1} Mpx/s) | scalar 1 thread {ms_s:6.2} ms | LUT build {build_ms:.0} ms, {} border px | max err vs exact bilinear {err:.3} LSB | AVX2 kernels 1 thread {ms_avx2:6.2} ms",
             mpx / ms1 * 1e3,
             mpx / ms2 * 1e3,
             lut.border_pixels()

@@ -26,6 +26,13 @@
 //! kernels: RGB8 and RGBA8 (two pixels per 256-bit register) and NV12 -> RGB8 (eight pixels,
 //! hardware gathers); GRAY8, YUYV and blending are scalar.
 //!
+//! On CPUs with AVX-512 F/BW/VBMI/VNNI, GRAY8/RGB8/RGBA8 rows use the AVX-512 kernel
+//! instead (sixteen pixels per iteration: 64-bit gathers of both neighbourhood rows, byte
+//! permutes into 16-bit pairs, `vpdpwssd` passes, a 48-byte store per 16 RGB pixels). That
+//! path walks whole output rows in order and, while computing row `r`, prefetches the source
+//! neighbourhoods of row `r + 2` (every 4th pixel): the lines a rotated or curved map needs
+//! next are then in cache, which measured faster than the tiles with this kernel.
+//!
 //! # Accuracy
 //!
 //! Fractions are stored with 14 bits ([`FRAC_BITS`]); the horizontal pass keeps 7 fractional bits
@@ -35,9 +42,13 @@
 //! 255/512 LSB per axis, about 1.5 LSB in total after rounding. OpenCV's `CV_16SC2` maps use
 //! 5-bit fractions (errors up to about 4 LSB on sharp edges).
 //!
-//! The SIMD kernels (AVX2, chosen at run time) compute exactly the same integers as the portable
-//! scalar kernels; the tests check bit equality.
+//! The SIMD kernels (AVX-512 or AVX2, chosen at run time) compute exactly the same integers as
+//! the portable scalar kernels; the tests check bit equality.
 
+#[cfg(target_arch = "x86_64")]
+mod avx512;
+#[cfg(target_arch = "x86_64")]
+mod avx512_nv12;
 mod blend;
 mod kernels;
 mod lut;

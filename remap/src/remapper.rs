@@ -13,6 +13,9 @@ use crate::{PixelFormat, RemapError, SrcImage, check_plane};
 /// Output tile height (rows) and width (pixels) of the remap traversal.
 const TILE_ROWS: usize = 16;
 const TILE_COLS: usize = 256;
+/// Rows below the current one whose source neighbourhoods the AVX-512 packed path prefetches.
+#[cfg(target_arch = "x86_64")]
+const PREFETCH_ROWS: usize = 2;
 
 /// Largest supported `threads` setting.
 pub const MAX_THREADS: usize = 64;
@@ -28,8 +31,8 @@ pub struct RemapOptions {
     pub border: [u8; 4],
     /// Matrix of YUYV / NV12 sources.
     pub yuv: YuvMatrix,
-    /// Use the AVX2 kernels when the CPU has them (runtime detection). `false` forces the
-    /// portable scalar kernels (which produce identical bytes).
+    /// Use the SIMD kernels the CPU has (runtime detection: AVX-512 for packed rows, AVX2).
+    /// `false` forces the portable scalar kernels (which produce identical bytes).
     pub simd: bool,
 }
 
@@ -52,7 +55,35 @@ pub struct Remapper {
     pub(crate) opts: RemapOptions,
     pub(crate) pool: Option<Pool>,
     pub(crate) coeffs: Coeffs,
-    pub(crate) simd: bool,
+    pub(crate) simd: Simd,
+}
+
+/// The kernel family a remap call uses (all produce identical bytes).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
+pub(crate) enum Simd {
+    /// Portable scalar kernels.
+    Scalar,
+    /// AVX2 kernels (packed RGB8/RGBA8, NV12); GRAY8 and YUYV scalar.
+    Avx2,
+    /// AVX-512 (F, BW, VBMI, VNNI) for packed rows (GRAY8, RGB8, RGBA8), AVX2 for NV12.
+    Avx512,
+}
+
+impl Simd {
+    /// The best kernels of this CPU, or scalar when `simd` is false.
+    fn detect(simd: bool) -> Simd {
+        #[cfg(target_arch = "x86_64")]
+        if simd && crate::simd::available() {
+            return if crate::avx512::available() {
+                Simd::Avx512
+            } else {
+                Simd::Avx2
+            };
+        }
+        let _ = simd;
+        Simd::Scalar
+    }
 }
 
 impl Remapper {
@@ -73,7 +104,7 @@ impl Remapper {
             opts,
             pool,
             coeffs: opts.yuv.coeffs(),
-            simd: opts.simd && simd_available(),
+            simd: Simd::detect(opts.simd),
         })
     }
 
@@ -84,7 +115,26 @@ impl Remapper {
 
     /// Whether the SIMD kernels are in use (requested and supported by the CPU).
     pub fn simd_active(&self) -> bool {
-        self.simd
+        self.simd != Simd::Scalar
+    }
+
+    /// The kernels in use: `"avx512"` (AVX-512 packed rows, AVX2 NV12), `"avx2"` or `"scalar"`.
+    pub fn simd_kernels(&self) -> &'static str {
+        match self.simd {
+            Simd::Scalar => "scalar",
+            Simd::Avx2 => "avx2",
+            Simd::Avx512 => "avx512",
+        }
+    }
+
+    /// Allows (`true`, the default when SIMD is on and the CPU has AVX-512 F/BW/VBMI) or
+    /// forbids the AVX-512 packed-row kernels; forbidden, packed rows use AVX2. For comparing
+    /// kernels: every choice produces identical bytes. No effect with `simd: false`.
+    pub fn set_avx512(&mut self, allow: bool) {
+        self.simd = match (Simd::detect(self.opts.simd), allow) {
+            (Simd::Avx512, false) => Simd::Avx2,
+            (s, _) => s,
+        };
     }
 
     /// Changes the border colour.
@@ -122,6 +172,26 @@ impl Remapper {
         let coeffs = self.coeffs;
         let simd = self.simd;
         let band = |rows: Range<usize>, band: &mut [u8]| {
+            #[cfg(target_arch = "x86_64")]
+            if let (Simd::Avx512, Src::Packed { data, stride, .. }) = (simd, k) {
+                // AVX-512 packed rows: whole rows in order; while row r is computed, the
+                // source neighbourhoods of row r + PREFETCH_ROWS are prefetched (its new source
+                // lines: a rotated or curved map walks diagonally through the source, which
+                // the hardware prefetcher cannot follow). Faster than tiles with this kernel.
+                for r in rows.clone() {
+                    let i = r - rows.start;
+                    let entries = &lut.entries[r * ow..(r + 1) * ow];
+                    let ahead = r + PREFETCH_ROWS;
+                    let ahead = if ahead < rows.end {
+                        &lut.entries[ahead * ow..(ahead + 1) * ow]
+                    } else {
+                        &[]
+                    };
+                    let o = &mut band[i * out_stride..i * out_stride + ow * obpp];
+                    avx512_packed_row(obpp, entries, ahead, data, stride, o, &border);
+                }
+                return;
+            }
             // Tiles of TILE_ROWS x TILE_COLS keep the source footprint small (rotated maps
             // walk diagonally through the source). Output rows stay contiguous per segment.
             for t0 in rows.clone().step_by(TILE_ROWS) {
@@ -229,21 +299,29 @@ impl Remapper {
     }
 }
 
-/// Whether the CPU supports the SIMD kernels.
-fn simd_available() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    {
-        crate::simd::available()
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        false
+/// The AVX-512 packed row of `channels` (1, 3 or 4) bytes per pixel, prefetching `ahead`.
+#[cfg(target_arch = "x86_64")]
+#[inline]
+fn avx512_packed_row(
+    channels: usize,
+    entries: &[crate::lut::Entry],
+    ahead: &[crate::lut::Entry],
+    src: &[u8],
+    stride: usize,
+    out: &mut [u8],
+    border: &[u8; 4],
+) {
+    use crate::avx512::row_packed_avx512;
+    match channels {
+        1 => row_packed_avx512::<1>(entries, ahead, src, stride, out, border),
+        3 => row_packed_avx512::<3>(entries, ahead, src, stride, out, border),
+        _ => row_packed_avx512::<4>(entries, ahead, src, stride, out, border),
     }
 }
 
 #[inline]
 fn packed_row<const C: usize>(
-    simd: bool,
+    simd: Simd,
     entries: &[crate::lut::Entry],
     src: &[u8],
     stride: usize,
@@ -251,9 +329,18 @@ fn packed_row<const C: usize>(
     border: &[u8; 4],
 ) {
     #[cfg(target_arch = "x86_64")]
-    if simd {
-        crate::simd::row_packed_avx2::<C>(entries, src, stride, out, border);
-        return;
+    match simd {
+        Simd::Avx512 => {
+            // Segments (seam runs) prefetch their own row further on.
+            let ahead = entries.get(kernels::PREFETCH_AHEAD..).unwrap_or(&[]);
+            crate::avx512::row_packed_avx512::<C>(entries, ahead, src, stride, out, border);
+            return;
+        }
+        Simd::Avx2 if C != 1 => {
+            crate::simd::row_packed_avx2::<C>(entries, src, stride, out, border);
+            return;
+        }
+        _ => {}
     }
     let _ = simd;
     kernels::row_packed::<C>(entries, src, stride, out, border);
@@ -264,7 +351,7 @@ fn packed_row<const C: usize>(
 #[inline]
 pub(crate) fn row_dispatch(
     k: &Src<'_>,
-    simd: bool,
+    simd: Simd,
     coeffs: &Coeffs,
     entries: &[crate::lut::Entry],
     o: &mut [u8],
@@ -276,7 +363,7 @@ pub(crate) fn row_dispatch(
             stride,
             channels,
         } => match channels {
-            1 => kernels::row_packed::<1>(entries, data, stride, o, border),
+            1 => packed_row::<1>(simd, entries, data, stride, o, border),
             3 => packed_row::<3>(simd, entries, data, stride, o, border),
             _ => packed_row::<4>(simd, entries, data, stride, o, border),
         },
@@ -288,7 +375,7 @@ pub(crate) fn row_dispatch(
             uvs,
             cw,
             ch,
-        } if simd => {
+        } if simd != Simd::Scalar => {
             let s = crate::simd::Nv12 {
                 y,
                 ys,

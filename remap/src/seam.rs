@@ -6,8 +6,9 @@
 use std::ops::Range;
 use std::sync::{Mutex, PoisonError};
 
+use crate::kernels::Src;
 use crate::lut::{BORDER, Entry, encode};
-use crate::remapper::{row_dispatch, run_bands, validate_src};
+use crate::remapper::{Simd, row_dispatch, run_bands, validate_src};
 use crate::{RemapError, Remapper, SrcImage, WEIGHT_ONE, check_plane};
 
 /// What a run of output pixels is made of.
@@ -23,7 +24,7 @@ const SNAP: u16 = WEIGHT_ONE / 1024;
 const CHUNK: usize = 128;
 
 /// Fractional bits of the quantised gains.
-const GAIN_BITS: u32 = 12;
+pub(crate) const GAIN_BITS: u32 = 12;
 
 /// Every this many blended pixels, one goes into the statistics.
 pub const STATS_EVERY: usize = 4;
@@ -309,6 +310,48 @@ impl Remapper {
         let border = self.opts.border;
         let coeffs = self.coeffs;
         let simd = self.simd;
+        // Both sources NV12 and AVX-512 kernels in use: the fused kernels (gains and blend in
+        // the sampling registers, no second pass over the row).
+        #[cfg(target_arch = "x86_64")]
+        let fused = match (k0, k1) {
+            (
+                Src::Nv12 {
+                    y,
+                    ys,
+                    uv,
+                    uvs,
+                    cw,
+                    ch,
+                },
+                Src::Nv12 {
+                    y: y1,
+                    ys: ys1,
+                    uv: uv1,
+                    uvs: uvs1,
+                    cw: cw1,
+                    ch: ch1,
+                },
+            ) if simd == Simd::Avx512 && crate::avx512_nv12::available() => {
+                let a = crate::simd::Nv12 {
+                    y,
+                    ys,
+                    uv,
+                    uvs,
+                    cw,
+                    ch,
+                };
+                let b = crate::simd::Nv12 {
+                    y: y1,
+                    ys: ys1,
+                    uv: uv1,
+                    uvs: uvs1,
+                    cw: cw1,
+                    ch: ch1,
+                };
+                (crate::avx512_nv12::fits(&a) && crate::avx512_nv12::fits(&b)).then_some([a, b])
+            }
+            _ => None,
+        };
         let total = Mutex::new(SeamStats::default());
         let band = |rows: Range<usize>, band: &mut [u8]| {
             let mut stats = SeamStats::default();
@@ -320,6 +363,36 @@ impl Remapper {
                 for run in runs {
                     let (s, n) = (run.start as usize, run.len as usize);
                     let o = &mut row[s * ch..];
+                    #[cfg(target_arch = "x86_64")]
+                    if let Some(nv) = &fused {
+                        let o = &mut o[..n * 3];
+                        match run.kind {
+                            KIND_SRC0 | KIND_SRC1 => {
+                                let l = usize::from(run.kind == KIND_SRC1);
+                                let g = (!unit[l]).then_some(&gq[l]);
+                                let e = &entries[s..s + n];
+                                crate::avx512_nv12::row_single(e, &nv[l], &coeffs, g, o, &border);
+                                continue;
+                            }
+                            KIND_BLEND => {
+                                let off = run.offset as usize;
+                                crate::avx512_nv12::row_blend(
+                                    &entries[s..s + n],
+                                    &table.second[off..off + n],
+                                    &table.weight0[off..off + n],
+                                    off,
+                                    [&nv[0], &nv[1]],
+                                    &coeffs,
+                                    &gq,
+                                    o,
+                                    &border,
+                                    &mut stats,
+                                );
+                                continue;
+                            }
+                            _ => {}
+                        }
+                    }
                     match run.kind {
                         KIND_SRC0 | KIND_SRC1 => {
                             let l = usize::from(run.kind == KIND_SRC1);
@@ -484,6 +557,93 @@ mod tests {
                 }
                 assert_eq!(stats.count, want_stats.count);
                 assert_eq!(stats.sums, want_stats.sums);
+            }
+        }
+    }
+
+    /// Maps for NV12 tests: a smooth warp with rows reaching the bottom and right edges of the
+    /// source (the kernels' fallback at the end of the luma plane), a blend band of
+    /// irregular width (runs of every length, including tails of 1 to 15 pixels).
+    fn nv12_maps(ow: usize, oh: usize, sw: usize, sh: usize) -> [Vec<[f32; 2]>; 2] {
+        let m = |lens: usize| -> Vec<[f32; 2]> {
+            (0..ow * oh)
+                .map(|i| {
+                    let (u, v) = (i % ow, i / ow);
+                    let lo = 0.35 + 0.1 * ((v * 7 % 13) as f64 / 13.0);
+                    let t = u as f64 / ow as f64;
+                    let seen = if lens == 0 { t < lo + 0.2 } else { t >= lo };
+                    if !seen || (u + v) % 97 == 5 {
+                        return [f32::NAN; 2];
+                    }
+                    let x = t * (sw as f64 - 0.4) + 0.3 * (v as f64 * 0.37).sin() - 0.5;
+                    let y = v as f64 / (oh - 1) as f64 * (sh as f64 - 0.3) - 0.5
+                        + 0.2 * (u as f64 * 0.11 + lens as f64).cos();
+                    [x as f32, y as f32]
+                })
+                .collect()
+        };
+        [m(0), m(1)]
+    }
+
+    #[test]
+    fn nv12_kernels_agree_bit_for_bit() {
+        let (ow, oh, sw, sh) = (333, 48, 96, 64);
+        let [m0, m1] = nv12_maps(ow, oh, sw, sh);
+        let w0 = |i: usize| ((i % ow) as f32 / ow as f32 * -3.0 + 1.8).clamp(0.0, 1.0);
+        let t = SeamTable::from_maps([&m0, &m1], w0, ow, oh, sw, sh).unwrap();
+        assert!(t.blended_pixels() > 1000);
+        let mut seed = 0x2545_f491_u32;
+        let mut next = move || {
+            seed ^= seed << 13;
+            seed ^= seed >> 17;
+            seed ^= seed << 5;
+            seed
+        };
+        // Tight planes (no padding past the last row): the last luma row is the fallback.
+        let frame = |next: &mut dyn FnMut() -> u32| -> Vec<u8> {
+            (0..sw * sh * 3 / 2).map(|_| (next() % 256) as u8).collect()
+        };
+        let (f0, f1) = (frame(&mut next), frame(&mut next));
+        let s0 = SrcImage::nv12_contiguous(&f0, sw, sh, sw).unwrap();
+        let s1 = SrcImage::nv12_contiguous(&f1, sw, sh, sw).unwrap();
+        let gains_set = [
+            [[1.0, 1.0, 1.0, 1.0], [1.0, 1.0, 1.0, 1.0]],
+            [[1.1, 0.9, 1.3, 1.0], [0.8, 1.25, 15.99, 1.0]],
+            [[1.0, 1.0, 1.0, 1.0], [0.5, 2.0, 1.0, 1.0]],
+        ];
+        for gains in gains_set {
+            for threads in [1, 3] {
+                let mut results = Vec::new();
+                for kernels in 0..3 {
+                    let mut r = Remapper::new(RemapOptions {
+                        threads,
+                        simd: kernels != 0,
+                        border: [9, 200, 31, 255],
+                        ..RemapOptions::default()
+                    })
+                    .unwrap();
+                    if kernels == 1 {
+                        r.set_avx512(false);
+                    }
+                    let mut out = vec![7u8; ow * oh * 3 + 5];
+                    let stats = r
+                        .remap_seam(&t, [&s0, &s1], &gains, &mut out, ow * 3)
+                        .unwrap();
+                    assert_eq!(&out[ow * oh * 3..], &[7; 5], "wrote past the output");
+                    assert!(stats.count > 0);
+                    results.push((r.simd_kernels(), out, stats));
+                }
+                #[cfg(target_arch = "x86_64")]
+                if crate::avx512_nv12::available() {
+                    assert_eq!(results[2].0, "avx512");
+                }
+                let (k, out, stats) = &results[0];
+                for (k2, out2, stats2) in &results[1..] {
+                    for (i, (a, b)) in out.iter().zip(out2).enumerate() {
+                        assert_eq!(a, b, "{k} vs {k2}: byte {i} (px {}, {gains:?})", i / 3);
+                    }
+                    assert_eq!(stats, stats2, "{k} vs {k2} statistics");
+                }
             }
         }
     }

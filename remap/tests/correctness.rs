@@ -40,11 +40,20 @@ fn packed_case(
     let src = SrcImage::packed(format, &img, sw, sh, src_stride).unwrap();
     let out_stride = ow * c + 3;
     let mut reference: Option<Vec<u8>> = None;
-    for (threads, simd) in [(1, false), (1, true), (2, false), (3, true), (7, true)] {
+    // (threads, simd, AVX-512 allowed): scalar, AVX-512 (where the CPU has it), AVX2.
+    for (threads, simd, avx512) in [
+        (1, false, true),
+        (1, true, true),
+        (1, true, false),
+        (2, false, true),
+        (3, true, true),
+        (3, true, false),
+        (7, true, true),
+    ] {
         let mut out = vec![0xA5u8; out_stride * oh];
-        remapper(threads, simd, BORDER)
-            .remap(&lut, &src, &mut out, out_stride)
-            .unwrap();
+        let mut r = remapper(threads, simd, BORDER);
+        r.set_avx512(avx512);
+        r.remap(&lut, &src, &mut out, out_stride).unwrap();
         for r in 0..oh {
             assert!(
                 out[r * out_stride + ow * c..(r + 1) * out_stride]
@@ -56,8 +65,10 @@ fn packed_case(
         match &reference {
             None => reference = Some(out),
             Some(r) => assert_eq!(
-                r, &out,
-                "threads={threads} simd={simd} differs from scalar single-thread"
+                r,
+                &out,
+                "threads={threads} simd={simd} avx512={avx512} ({}) differs from scalar single-thread",
+                remapper(threads, simd, BORDER).simd_kernels()
             ),
         }
     }
@@ -116,7 +127,11 @@ fn smooth_maps_with_many_pixels_simd_equals_scalar() {
     // A rotation/scale map over a big image exercises the SIMD main loop on long rows.
     let (sw, sh, ow, oh) = (640, 480, 800, 600);
     let mut rng = Rng::new(9);
-    for (format, c) in [(PixelFormat::Rgb8, 3), (PixelFormat::Rgba8, 4)] {
+    for (format, c) in [
+        (PixelFormat::Gray8, 1),
+        (PixelFormat::Rgb8, 3),
+        (PixelFormat::Rgba8, 4),
+    ] {
         let img = random_bytes(&mut rng, sw * sh * c);
         let map: Vec<[f32; 2]> = (0..ow * oh)
             .map(|i| {
@@ -138,6 +153,12 @@ fn smooth_maps_with_many_pixels_simd_equals_scalar() {
         remapper(2, true, BORDER)
             .remap(&lut, &src, &mut b, ow * c)
             .unwrap();
+        // The AVX2 packed kernels (AVX-512 forbidden) give the same bytes too.
+        let mut avx2 = remapper(1, true, BORDER);
+        avx2.set_avx512(false);
+        let mut d = vec![2u8; ow * oh * c];
+        avx2.remap(&lut, &src, &mut d, ow * c).unwrap();
+        assert!(a == d, "{format:?}: AVX2 kernels differ from scalar");
         assert_eq!(a, b);
     }
 }
