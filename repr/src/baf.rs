@@ -12,6 +12,12 @@
 
 use crate::{Event, ReprError, Sensor};
 
+/// Events between a neighbourhood's prefetch and its use.
+const PREFETCH: usize = 16;
+
+/// Maps larger than this are prefetched (smaller ones stay in L2, where the hints only cost).
+const PREFETCH_ABOVE_BYTES: usize = 1 << 20;
+
 /// Border cells: never within any duration of any event.
 const BORDER: i64 = i64::MIN / 4;
 
@@ -80,36 +86,95 @@ impl BackgroundActivityFilter {
     /// Decides `e` and records it. True: keep.
     #[inline]
     pub fn keep(&mut self, e: &Event) -> bool {
-        let (x, y) = (u32::from(e.x), u32::from(e.y));
-        if x >= self.sensor.width || y >= self.sensor.height {
-            return false;
+        match self.cell(e) {
+            Some(c) => self.keep_at(c, e.t),
+            None => false,
         }
+    }
+
+    /// The map cell of `e`, `None` outside the sensor.
+    #[inline(always)]
+    fn cell(&self, e: &Event) -> Option<usize> {
+        let (x, y) = (u32::from(e.x), u32::from(e.y));
+        (x < self.sensor.width && y < self.sensor.height)
+            .then(|| (y as usize + 1) * self.stride + x as usize + 1)
+    }
+
+    /// Decides an event at time `t` of map cell `c` (inside the border: `c` comes from
+    /// [`Self::cell`]) and records it.
+    #[inline(always)]
+    fn keep_at(&mut self, c: usize, t: i64) -> bool {
         let s = self.stride;
-        let c = (y as usize + 1) * s + x as usize + 1;
-        let m = &self.map;
-        let up = &m[c - s - 1..=c - s + 1];
-        let down = &m[c + s - 1..=c + s + 1];
-        let newest = up[0]
-            .max(up[1])
-            .max(up[2])
-            .max(m[c - 1])
-            .max(m[c + 1])
-            .max(down[0])
-            .max(down[1])
-            .max(down[2]);
-        self.map[c] = e.t;
-        e.t - newest < self.duration_us
+        debug_assert!(c > s && c + s + 1 < self.map.len());
+        let m = self.map.as_mut_ptr();
+        // SAFETY: `c` is the cell of a pixel inside the sensor, so its row has a border row
+        // above and below and its column a border column left and right: `c - s - 1` and
+        // `c + s + 1` lie inside the (H + 2) x (W + 2) map, and so do the 8 cells between.
+        #[allow(unsafe_code)]
+        unsafe {
+            let at = |i: usize| *m.add(i);
+            let newest = at(c - s - 1)
+                .max(at(c - s))
+                .max(at(c - s + 1))
+                .max(at(c - 1))
+                .max(at(c + 1))
+                .max(at(c + s - 1))
+                .max(at(c + s))
+                .max(at(c + s + 1));
+            *m.add(c) = t;
+            t - newest < self.duration_us
+        }
     }
 
     /// Decides every event of `events`, writing the verdicts to `keep` (same length) and
     /// returning how many are kept. The first pass of a count-then-copy into a loaned sample.
     pub fn decide(&mut self, events: &[Event], keep: &mut [bool]) -> usize {
         let mut n = 0;
-        for (e, k) in events.iter().zip(keep.iter_mut()) {
-            *k = self.keep(e);
-            n += usize::from(*k);
+        if self.map.len() * std::mem::size_of::<i64>() > PREFETCH_ABOVE_BYTES {
+            for (i, (e, k)) in events.iter().zip(keep.iter_mut()).enumerate() {
+                // A large sensor's map is beyond the caches: ask for the three rows of the
+                // event PREFETCH places ahead now.
+                if let Some(a) = events.get(i + PREFETCH) {
+                    self.prefetch(a);
+                }
+                *k = match self.cell(e) {
+                    Some(c) => self.keep_at(c, e.t),
+                    None => false,
+                };
+                n += usize::from(*k);
+            }
+        } else {
+            for (e, k) in events.iter().zip(keep.iter_mut()) {
+                *k = match self.cell(e) {
+                    Some(c) => self.keep_at(c, e.t),
+                    None => false,
+                };
+                n += usize::from(*k);
+            }
         }
         n
+    }
+
+    /// Hints the cache to load the neighbourhood of `e`'s cell.
+    #[inline(always)]
+    fn prefetch(&self, e: &Event) {
+        #[cfg(target_arch = "x86_64")]
+        {
+            use std::arch::x86_64::{_MM_HINT_T0, _mm_prefetch};
+            let c = (usize::from(e.y) + 1) * self.stride + usize::from(e.x);
+            let p = self.map.as_ptr().wrapping_add(c);
+            for row in [p.wrapping_sub(self.stride), p, p.wrapping_add(self.stride)] {
+                // SAFETY: SSE is part of every x86-64 target; a prefetch never faults and
+                // reads nothing, whatever the address (it is never dereferenced).
+                #[allow(unsafe_code)]
+                unsafe {
+                    _mm_prefetch::<_MM_HINT_T0>(row.cast::<i8>());
+                    _mm_prefetch::<_MM_HINT_T0>(row.wrapping_add(2).cast::<i8>());
+                }
+            }
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        let _ = e;
     }
 
     /// Appends the kept events of `events` to `out` (offline use).
@@ -148,6 +213,41 @@ mod tests {
             "neighbour exactly 100 us ago is too old"
         );
         assert!(!f.keep(&Event::new(1200, 4, 1, 0)), "not a neighbour");
+    }
+
+    #[test]
+    fn decide_agrees_with_keep_on_small_and_prefetched_maps() {
+        // A map in L2 (no prefetch) and one above PREFETCH_ABOVE_BYTES (prefetching loop),
+        // random events inside and outside, against `keep` event by event.
+        for (w, h) in [(40u32, 30u32), (500, 400)] {
+            assert_eq!(
+                (w as usize + 2) * (h as usize + 2) * 8 > PREFETCH_ABOVE_BYTES,
+                w > 100,
+                "the test covers both loops"
+            );
+            let mut rnd = crate::test_rng(0x2545_f491_4f6c_dd1d);
+            let mut t = 0i64;
+            let ev: Vec<Event> = (0..20_000)
+                .map(|k| {
+                    t += rnd(3) as i64;
+                    // Runs of neighbours (as an edge) mixed with random pixels.
+                    let (x, y) = if k % 4 == 0 {
+                        (rnd(w as u64 + 3), rnd(h as u64 + 2))
+                    } else {
+                        (rnd(8) + 10, rnd(8) + 10)
+                    };
+                    Event::new(t, x as u16, y as u16, rnd(2) as u8)
+                })
+                .collect();
+            let mut a = filt(w, h, 20);
+            let mut b = filt(w, h, 20);
+            let mut keep = vec![false; ev.len()];
+            let n = a.decide(&ev, &mut keep);
+            let want: Vec<bool> = ev.iter().map(|e| b.keep(e)).collect();
+            assert_eq!(keep, want);
+            assert_eq!(n, want.iter().filter(|&&k| k).count());
+            assert!(n > 100 && n < ev.len() - 100, "{n}");
+        }
     }
 
     #[test]

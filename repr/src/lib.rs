@@ -118,3 +118,15 @@ pub(crate) fn check_len(need: usize, got: usize) -> Result<(), ReprError> {
         Err(ReprError::OutputSize { need, got })
     }
 }
+
+/// A xorshift64 generator for the tests: `rnd(n)` is a pseudo-random number below `n`
+/// (`n > 0`), the same sequence for the same `seed` (non-zero).
+#[cfg(test)]
+pub(crate) fn test_rng(mut s: u64) -> impl FnMut(u64) -> u64 {
+    move |n: u64| {
+        s ^= s << 13;
+        s ^= s >> 7;
+        s ^= s << 17;
+        s % n
+    }
+}

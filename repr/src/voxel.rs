@@ -34,8 +34,138 @@ impl VoxelNorm {
     }
 }
 
-/// Events between a cell's prefetch and its update.
-const PREFETCH: usize = 24;
+/// Events per batch of [`VoxelGrid::add_to`]: computed and prefetched one batch before
+/// they are added (a multiple of 16, the SIMD step).
+const BATCH: usize = 32;
+
+/// Where a pixel's bins are: cell `i * pixel + bin * bin_stride` of pixel `i`'s bin `bin`.
+#[derive(Debug, Clone, Copy)]
+struct Layout {
+    pixel: usize,
+    bin_stride: usize,
+}
+
+/// The additions of up to [`BATCH`] events: event `k` adds `w0[k]` at cell `c0[k]` and
+/// `w1[k]` at `c1[k]`; a negative cell: no addition (outside the sensor or the grid, or the
+/// event's right bin does not exist).
+struct Batch {
+    c0: [i64; BATCH],
+    c1: [i64; BATCH],
+    w0: [f32; BATCH],
+    w1: [f32; BATCH],
+}
+
+impl Batch {
+    const EMPTY: Batch = Batch {
+        c0: [-1; BATCH],
+        c1: [-1; BATCH],
+        w0: [0.0; BATCH],
+        w1: [0.0; BATCH],
+    };
+}
+
+/// The per-window constants of the time-to-bin mapping.
+#[derive(Debug, Clone, Copy)]
+struct Binning {
+    t_first: i64,
+    scale: f64,
+    bins: usize,
+    sensor: Sensor,
+    layout: Layout,
+}
+
+impl Binning {
+    /// Fills `out[..part.len()]` (`part`: at most [`BATCH`] events) with their additions: 16
+    /// events per step with AVX-512 when `simd` (which [`x86::available`] allowed), the rest
+    /// one at a time (the same bits either way).
+    #[inline(always)]
+    fn prepare_batch(&self, part: &[Event], out: &mut Batch, simd: bool) {
+        #[cfg(target_arch = "x86_64")]
+        let done = if simd {
+            let (steps, _) = part.as_chunks::<16>();
+            // SAFETY: the caller's `available` checked the CPU features and that cells fit
+            // `i32`.
+            #[allow(unsafe_code)]
+            unsafe {
+                x86::prepare(self, steps, out);
+            }
+            steps.len() * 16
+        } else {
+            0
+        };
+        #[cfg(not(target_arch = "x86_64"))]
+        let done = {
+            let _ = simd;
+            0
+        };
+        self.prepare(&part[done..], out, done);
+    }
+
+    /// Fills `out[..events.len()]` with the additions of `events`, one event at a time.
+    #[inline(always)]
+    fn prepare(&self, events: &[Event], out: &mut Batch, from: usize) {
+        for (k, e) in events.iter().enumerate() {
+            let k = k + from;
+            let ts = (e.t - self.t_first) as f64 * self.scale;
+            let bin = ts as usize;
+            let frac = ts - bin as f64;
+            let p = f64::from(i32::from(e.p != 0) * 2 - 1);
+            match self.sensor.index(e) {
+                Some(i) if bin < self.bins => {
+                    let cell = i * self.layout.pixel + bin * self.layout.bin_stride;
+                    out.c0[k] = cell as i64;
+                    out.c1[k] = if bin + 1 < self.bins {
+                        (cell + self.layout.bin_stride) as i64
+                    } else {
+                        -1
+                    };
+                    out.w0[k] = (p * (1.0 - frac)) as f32;
+                    out.w1[k] = (p * frac) as f32;
+                }
+                _ => {
+                    out.c0[k] = -1;
+                    out.c1[k] = -1;
+                }
+            }
+        }
+    }
+}
+
+/// Hints the cache to load the first `n` cells of `batch` (never dereferenced).
+#[inline(always)]
+fn prefetch(grid: &[f32], batch: &Batch, n: usize) {
+    #[cfg(target_arch = "x86_64")]
+    for (&c0, &c1) in batch.c0[..n].iter().zip(&batch.c1[..n]) {
+        use std::arch::x86_64::{_MM_HINT_T0, _mm_prefetch};
+        let p0 = grid.as_ptr().wrapping_add(c0.max(0) as usize);
+        let p1 = grid.as_ptr().wrapping_add(c1.max(0) as usize);
+        // SAFETY: SSE is part of every x86-64 target; a prefetch never faults and reads
+        // nothing, whatever the address.
+        #[allow(unsafe_code)]
+        unsafe {
+            _mm_prefetch::<_MM_HINT_T0>(p0.cast::<i8>());
+            _mm_prefetch::<_MM_HINT_T0>(p1.cast::<i8>());
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = (grid, batch, n);
+}
+
+/// Adds the first `n` events of `batch` to `grid`, in order.
+#[inline(always)]
+fn apply(grid: &mut [f32], batch: &Batch, n: usize) {
+    for k in 0..n {
+        let c0 = batch.c0[k];
+        if c0 < 0 {
+            continue;
+        }
+        grid[c0 as usize] += batch.w0[k];
+        let c1 = batch.c1[k];
+        if c1 >= 0 {
+            grid[c1 as usize] += batch.w1[k];
+        }
+    }
+}
 
 /// Builds voxel grids of `bins` temporal bins.
 ///
@@ -96,12 +226,30 @@ impl VoxelGrid {
         check_len(self.len(), out.len())?;
         out.fill(0.0);
         if let (Some(first), Some(last)) = (events.first(), events.last()) {
-            let plane = self.sensor.pixels();
-            self.add_to(out, events, first.t, last.t, |i, bin| {
-                (bin * plane + i, plane)
-            });
+            let layout = Layout {
+                pixel: 1,
+                bin_stride: self.sensor.pixels(),
+            };
+            self.add_to(out, events, first.t, last.t, layout, true);
         }
         Ok(())
+    }
+
+    /// The window's time-to-bin mapping into `layout`.
+    fn binning(&self, t_first: i64, t_last: i64, layout: Layout) -> Binning {
+        let span = t_last - t_first;
+        let span = if span == 0 { 1.0 } else { span as f64 };
+        let scale = match self.norm {
+            VoxelNorm::E2vid => f64::from(self.bins - 1),
+            VoxelNorm::Tonic => f64::from(self.bins),
+        } / span;
+        Binning {
+            t_first,
+            scale,
+            bins: self.bins as usize,
+            sensor: self.sensor,
+            layout,
+        }
     }
 
     /// Starts a window (for windows too large to hold in memory: a first pass finds the
@@ -118,62 +266,49 @@ impl VoxelGrid {
     pub fn add(&mut self, events: &[Event], t_first: i64, t_last: i64) {
         let bins = self.bins as usize;
         let mut grid = std::mem::take(&mut self.scratch);
-        self.add_to(&mut grid, events, t_first, t_last, |i, bin| {
-            (i * bins + bin, 1)
-        });
+        let layout = Layout {
+            pixel: bins,
+            bin_stride: 1,
+        };
+        self.add_to(&mut grid, events, t_first, t_last, layout, true);
         self.scratch = grid;
     }
 
-    /// Adds `events` into `grid`, where `at(pixel, bin)` gives the cell of a pixel's bin and
-    /// the distance to its next bin.
-    #[inline(always)]
+    /// Adds `events` into `grid` laid out as `layout`.
+    ///
+    /// Software-pipelined in batches of [`BATCH`] events: the cells and weights of a batch
+    /// are computed first (reading nothing but the events; 16 events per step with AVX-512
+    /// where the CPU has it, the same operations) and their cells prefetched, then the
+    /// previous batch is added, so the additions of one batch overlap the cache misses of the
+    /// next. The additions are the same, in the same order, as one event at a time.
     fn add_to(
         &self,
         grid: &mut [f32],
         events: &[Event],
         t_first: i64,
         t_last: i64,
-        at: impl Fn(usize, usize) -> (usize, usize),
+        layout: Layout,
+        simd: bool,
     ) {
-        let span = t_last - t_first;
-        let span = if span == 0 { 1.0 } else { span as f64 };
-        let scale = match self.norm {
-            VoxelNorm::E2vid => f64::from(self.bins - 1),
-            VoxelNorm::Tonic => f64::from(self.bins),
-        } / span;
-        let bins = self.bins as usize;
-        let w = self.sensor.width as usize;
-        for (n, e) in events.iter().enumerate() {
-            // The grid of a large sensor is beyond the caches: ask for the cells of the event
-            // PREFETCH places ahead now (a hint only: the address is never dereferenced).
-            #[cfg(target_arch = "x86_64")]
-            if let Some(a) = events.get(n + PREFETCH) {
-                use std::arch::x86_64::{_MM_HINT_T0, _mm_prefetch};
-                let bin = ((a.t - t_first) as f64 * scale) as usize;
-                let (cell, next) = at(usize::from(a.y) * w + usize::from(a.x), bin);
-                let cell = grid.as_ptr().wrapping_add(cell);
-                // SAFETY: SSE is part of every x86-64 target; a prefetch never faults and
-                // reads nothing, whatever the address.
-                #[allow(unsafe_code)]
-                unsafe {
-                    _mm_prefetch::<_MM_HINT_T0>(cell.cast::<i8>());
-                    _mm_prefetch::<_MM_HINT_T0>(cell.wrapping_add(next).cast::<i8>());
-                }
-            }
-            let Some(i) = self.sensor.index(e) else {
-                continue;
+        let binning = self.binning(t_first, t_last, layout);
+        #[cfg(target_arch = "x86_64")]
+        let simd = simd && x86::available(grid.len());
+        let mut batches = [Batch::EMPTY, Batch::EMPTY];
+        let mut pending = 0;
+        for (k, part) in events.chunks(BATCH).enumerate() {
+            let [even, odd] = &mut batches;
+            let (fill, ready) = if k % 2 == 0 {
+                (even, &*odd)
+            } else {
+                (odd, &*even)
             };
-            let ts = (e.t - t_first) as f64 * scale;
-            let bin = ts as usize;
-            let frac = ts - bin as f64;
-            let p = f64::from(i32::from(e.p != 0) * 2 - 1);
-            let (cell, next) = at(i, bin);
-            if bin + 1 < bins {
-                grid[cell] += (p * (1.0 - frac)) as f32;
-                grid[cell + next] += (p * frac) as f32;
-            } else if bin < bins {
-                grid[cell] += (p * (1.0 - frac)) as f32;
-            }
+            binning.prepare_batch(part, fill, simd);
+            prefetch(grid, fill, part.len());
+            apply(grid, ready, pending);
+            pending = part.len();
+        }
+        if let Some(k) = events.len().div_ceil(BATCH).checked_sub(1) {
+            apply(grid, &batches[k % 2], pending);
         }
     }
 
@@ -192,6 +327,127 @@ impl VoxelGrid {
             }
         }
         Ok(())
+    }
+}
+
+/// The AVX-512 (F + DQ) batch preparation: 16 events per step, the same `f64` operations as
+/// [`Binning::prepare`] lane by lane (so the same bits).
+#[cfg(target_arch = "x86_64")]
+mod x86 {
+    use std::arch::x86_64::{
+        __m512i, _CMP_LT_OQ, _MM_FROUND_NO_EXC, _MM_FROUND_TO_ZERO, _mm256_storeu_ps,
+        _mm512_add_epi32, _mm512_and_si512, _mm512_castsi256_si512, _mm512_castsi512_si256,
+        _mm512_cmp_pd_mask, _mm512_cmplt_epu32_mask, _mm512_cvtepi32_epi64, _mm512_cvtepi64_pd,
+        _mm512_cvtpd_ps, _mm512_cvttpd_epi32, _mm512_extracti64x4_epi64, _mm512_inserti64x4,
+        _mm512_loadu_si512, _mm512_mask_blend_pd, _mm512_mask_mov_epi32, _mm512_max_pd,
+        _mm512_mul_pd, _mm512_mullo_epi32, _mm512_permutex2var_epi32, _mm512_permutex2var_epi64,
+        _mm512_roundscale_pd, _mm512_set1_epi32, _mm512_set1_epi64, _mm512_set1_pd,
+        _mm512_setr_epi32, _mm512_setr_epi64, _mm512_setzero_pd, _mm512_shuffle_i64x2,
+        _mm512_srli_epi32, _mm512_storeu_si512, _mm512_sub_epi64, _mm512_sub_pd,
+        _mm512_test_epi32_mask,
+    };
+
+    use super::{Batch, Binning};
+    use crate::Event;
+
+    /// Whether [`prepare`] can run: the CPU has AVX-512F and DQ and the grid's cells fit
+    /// `i32`.
+    #[inline]
+    pub(super) fn available(cells: usize) -> bool {
+        cells <= i32::MAX as usize
+            && crate::simd_on()
+            && std::is_x86_feature_detected!("avx512f")
+            && std::is_x86_feature_detected!("avx512dq")
+    }
+
+    /// Fills the first `16 * steps.len()` (at most [`super::BATCH`]) events of `out`.
+    #[target_feature(enable = "avx512f,avx512dq")]
+    pub(super) fn prepare(b: &Binning, steps: &[[Event; 16]], out: &mut Batch) {
+        // Qword 0 of each event is t; dwords 2 and 3 are x | y << 16 and p | padding.
+        let pick_t = _mm512_setr_epi64(0, 2, 4, 6, 8, 10, 12, 14);
+        let pick_xy_p =
+            _mm512_setr_epi32(2, 6, 10, 14, 18, 22, 26, 30, 3, 7, 11, 15, 19, 23, 27, 31);
+        let t_first = _mm512_set1_epi64(b.t_first);
+        let scale = _mm512_set1_pd(b.scale);
+        let bins = _mm512_set1_pd(b.bins as f64);
+        let last_bin = _mm512_set1_pd(b.bins as f64 - 1.0);
+        let (one, minus_one) = (_mm512_set1_pd(1.0), _mm512_set1_pd(-1.0));
+        let zero = _mm512_setzero_pd();
+        let w = _mm512_set1_epi32(b.sensor.width as i32);
+        let h = _mm512_set1_epi32(b.sensor.height as i32);
+        let low16 = _mm512_set1_epi32(0xFFFF);
+        let byte = _mm512_set1_epi32(0xFF);
+        let pixel = _mm512_set1_epi32(b.layout.pixel as i32);
+        let bin_stride = _mm512_set1_epi32(b.layout.bin_stride as i32);
+        let none = _mm512_set1_epi32(-1);
+        for (s, step) in steps.iter().enumerate().take(super::BATCH / 16) {
+            let src = step.as_ptr().cast::<__m512i>();
+            // SAFETY: `step` is 16 events, 256 readable bytes; `loadu` needs no alignment.
+            #[allow(unsafe_code)]
+            let [z0, z1, z2, z3] = unsafe {
+                [
+                    _mm512_loadu_si512(src),
+                    _mm512_loadu_si512(src.add(1)),
+                    _mm512_loadu_si512(src.add(2)),
+                    _mm512_loadu_si512(src.add(3)),
+                ]
+            };
+            let a = _mm512_permutex2var_epi32(z0, pick_xy_p, z1);
+            let c = _mm512_permutex2var_epi32(z2, pick_xy_p, z3);
+            let xy = _mm512_shuffle_i64x2::<0x44>(a, c);
+            let pol = _mm512_shuffle_i64x2::<0xEE>(a, c);
+            let on = _mm512_test_epi32_mask(pol, byte);
+            let mut bin = [_mm512_castsi512_si256(none); 2];
+            let (mut valid, mut has_next) = (0u16, 0u16);
+            for (half, (za, zb)) in [(z0, z1), (z2, z3)].into_iter().enumerate() {
+                let t = _mm512_permutex2var_epi64(za, pick_t, zb);
+                let ts = _mm512_mul_pd(_mm512_cvtepi64_pd(_mm512_sub_epi64(t, t_first)), scale);
+                // `ts as usize` as f64: truncated, negative to +0 (max returns its second
+                // operand for two zeros, so -0 becomes +0 too).
+                let bin_f = _mm512_max_pd(
+                    _mm512_roundscale_pd::<{ _MM_FROUND_TO_ZERO | _MM_FROUND_NO_EXC }>(ts),
+                    zero,
+                );
+                let frac = _mm512_sub_pd(ts, bin_f);
+                let p = _mm512_mask_blend_pd((on >> (8 * half)) as u8, minus_one, one);
+                let w0 = _mm512_cvtpd_ps(_mm512_mul_pd(p, _mm512_sub_pd(one, frac)));
+                let w1 = _mm512_cvtpd_ps(_mm512_mul_pd(p, frac));
+                let k = 16 * s + 8 * half;
+                // SAFETY: `k + 8 <= BATCH` (at most BATCH / 16 steps): 8 writable floats.
+                #[allow(unsafe_code)]
+                unsafe {
+                    _mm256_storeu_ps(out.w0.as_mut_ptr().add(k), w0);
+                    _mm256_storeu_ps(out.w1.as_mut_ptr().add(k), w1);
+                }
+                valid |= u16::from(_mm512_cmp_pd_mask::<_CMP_LT_OQ>(bin_f, bins)) << (8 * half);
+                has_next |=
+                    u16::from(_mm512_cmp_pd_mask::<_CMP_LT_OQ>(bin_f, last_bin)) << (8 * half);
+                bin[half] = _mm512_cvttpd_epi32(bin_f);
+            }
+            let bin = _mm512_inserti64x4::<1>(_mm512_castsi256_si512(bin[0]), bin[1]);
+            let x = _mm512_and_si512(xy, low16);
+            let y = _mm512_srli_epi32::<16>(xy);
+            let inside = _mm512_cmplt_epu32_mask(x, w) & _mm512_cmplt_epu32_mask(y, h);
+            let i = _mm512_add_epi32(_mm512_mullo_epi32(y, w), x);
+            let cell = _mm512_add_epi32(
+                _mm512_mullo_epi32(i, pixel),
+                _mm512_mullo_epi32(bin, bin_stride),
+            );
+            let ok = inside & valid;
+            let c0 = _mm512_mask_mov_epi32(none, ok, cell);
+            let c1 = _mm512_mask_mov_epi32(none, ok & has_next, _mm512_add_epi32(cell, bin_stride));
+            for (dst, v) in [(&mut out.c0, c0), (&mut out.c1, c1)] {
+                let lo = _mm512_cvtepi32_epi64(_mm512_castsi512_si256(v));
+                let hi = _mm512_cvtepi32_epi64(_mm512_extracti64x4_epi64::<1>(v));
+                // SAFETY: `16 * s + 16 <= BATCH`: 16 writable i64.
+                #[allow(unsafe_code)]
+                unsafe {
+                    let d = dst.as_mut_ptr().add(16 * s).cast::<__m512i>();
+                    _mm512_storeu_si512(d, lo);
+                    _mm512_storeu_si512(d.add(1), hi);
+                }
+            }
+        }
     }
 }
 
@@ -218,13 +474,7 @@ mod tests {
         // Random events (outside ones included) over two bin counts: `render` (straight into
         // the output) and begin / add in parts / finish (scratch, transposed) agree bit for bit.
         let sensor = Sensor::new(17, 9).expect("sensor");
-        let mut s = 0x2545_f491_4f6c_dd1du64;
-        let mut rnd = move |n: u64| {
-            s ^= s << 13;
-            s ^= s >> 7;
-            s ^= s << 17;
-            s % n
-        };
+        let mut rnd = crate::test_rng(0x2545_f491_4f6c_dd1d);
         let mut t = 1000i64;
         let ev: Vec<Event> = (0..3000)
             .map(|_| {
@@ -251,6 +501,88 @@ mod tests {
                 "{bins}"
             );
             assert!(a.iter().any(|&v| v != 0.0));
+        }
+    }
+
+    #[test]
+    fn simd_and_scalar_batches_agree() {
+        // Events inside and outside the sensor, before the window, inside it and after it,
+        // both polarities and odd polarity bytes, in windows fed straight and in parts: the
+        // run-time-selected kernel (where the CPU has it) and the scalar code give the same
+        // bits, and both match a one-event-at-a-time model.
+        let sensor = Sensor::new(37, 23).expect("sensor");
+        let mut rnd = crate::test_rng(0x9e37_79b9_7f4a_7c15);
+        let mut t = -500i64;
+        let ev: Vec<Event> = (0..5003)
+            .map(|_| {
+                t += rnd(7) as i64;
+                let mut e = Event::new(t, rnd(40) as u16, rnd(25) as u16, rnd(2) as u8);
+                if rnd(9) == 0 {
+                    e.p = rnd(256) as u8;
+                }
+                e
+            })
+            .collect();
+        let (lo, hi) = (ev[700].t, ev[4000].t);
+        for (bins, norm) in [
+            (5, VoxelNorm::E2vid),
+            (3, VoxelNorm::Tonic),
+            (1, VoxelNorm::E2vid),
+            (9, VoxelNorm::Tonic),
+        ] {
+            let g = VoxelGrid::new(sensor, bins, norm).expect("grid");
+            let plane = sensor.pixels();
+            for (layout, t0, t1) in [
+                (
+                    Layout {
+                        pixel: 1,
+                        bin_stride: plane,
+                    },
+                    ev[0].t,
+                    t,
+                ),
+                (
+                    Layout {
+                        pixel: bins as usize,
+                        bin_stride: 1,
+                    },
+                    lo,
+                    hi,
+                ),
+            ] {
+                let mut a = vec![0f32; g.len()];
+                let mut b = vec![0f32; g.len()];
+                let mut model = vec![0f32; g.len()];
+                for part in ev.chunks(1000) {
+                    g.add_to(&mut a, part, t0, t1, layout, true);
+                    g.add_to(&mut b, part, t0, t1, layout, false);
+                }
+                let span = if t1 == t0 { 1.0 } else { (t1 - t0) as f64 };
+                let scale = match norm {
+                    VoxelNorm::E2vid => f64::from(bins - 1),
+                    VoxelNorm::Tonic => f64::from(bins),
+                } / span;
+                for e in &ev {
+                    let Some(i) = sensor.index(e) else { continue };
+                    let ts = (e.t - t0) as f64 * scale;
+                    let bin = ts as usize;
+                    let frac = ts - bin as f64;
+                    let p = if e.p != 0 { 1.0 } else { -1.0 };
+                    if bin < bins as usize {
+                        model[i * layout.pixel + bin * layout.bin_stride] +=
+                            (p * (1.0 - frac)) as f32;
+                        if bin + 1 < bins as usize {
+                            model[i * layout.pixel + (bin + 1) * layout.bin_stride] +=
+                                (p * frac) as f32;
+                        }
+                    }
+                }
+                let same =
+                    |x: &[f32], y: &[f32]| x.iter().zip(y).all(|(u, v)| u.to_bits() == v.to_bits());
+                assert!(same(&a, &b), "simd vs scalar, {bins} bins");
+                assert!(same(&b, &model), "scalar vs model, {bins} bins");
+                assert!(a.iter().any(|&v| v != 0.0));
+            }
         }
     }
 
