@@ -12,14 +12,70 @@ use panoptes_repr::{
     TimeSurface, VoxelGrid, VoxelNorm,
 };
 
-fn best_of(runs: usize, mut f: impl FnMut()) -> f64 {
-    (0..runs)
-        .map(|_| {
-            let t = Instant::now();
-            f();
-            t.elapsed().as_secs_f64()
-        })
-        .fold(f64::MAX, f64::min)
+/// Seconds of CPU time this thread has used (`CLOCK_THREAD_CPUTIME_ID`), for comparisons on a
+/// loaded machine (REPR_SPEED_CLOCK=cpu); `None` off Linux.
+fn thread_cpu_s() -> Option<f64> {
+    #[cfg(target_os = "linux")]
+    {
+        #[repr(C)]
+        struct Timespec {
+            tv_sec: i64,
+            tv_nsec: i64,
+        }
+        #[allow(unsafe_code)]
+        unsafe extern "C" {
+            fn clock_gettime(clock: i32, ts: *mut Timespec) -> i32;
+        }
+        const CLOCK_THREAD_CPUTIME_ID: i32 = 3;
+        let mut ts = Timespec {
+            tv_sec: 0,
+            tv_nsec: 0,
+        };
+        // SAFETY: `ts` is a valid, writable timespec (two 64-bit fields on 64-bit Linux).
+        #[allow(unsafe_code)]
+        let rc = unsafe { clock_gettime(CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+        (rc == 0).then_some(ts.tv_sec as f64 + ts.tv_nsec as f64 * 1e-9)
+    }
+    #[cfg(not(target_os = "linux"))]
+    None
+}
+
+/// One pass of `f`: wall seconds, or this thread's CPU seconds with REPR_SPEED_CLOCK=cpu.
+fn timed(cpu_clock: bool, f: &mut dyn FnMut()) -> f64 {
+    let c0 = if cpu_clock { thread_cpu_s() } else { None };
+    let t = Instant::now();
+    f();
+    let wall = t.elapsed().as_secs_f64();
+    match (c0, if cpu_clock { thread_cpu_s() } else { None }) {
+        (Some(a), Some(b)) => b - a,
+        _ => wall,
+    }
+}
+
+/// A measurement: its name, whether it runs with the SIMD kernels off, whether its speed is
+/// per event (else it reports cells), one pass, and the best pass so far.
+struct Measure<'a> {
+    name: &'static str,
+    scalar: bool,
+    per_event: bool,
+    pass: Box<dyn FnMut() + 'a>,
+    best_s: f64,
+}
+
+fn add<'a>(
+    all: &mut Vec<Measure<'a>>,
+    name: &'static str,
+    scalar: bool,
+    per_event: bool,
+    pass: Box<dyn FnMut() + 'a>,
+) {
+    all.push(Measure {
+        name,
+        scalar,
+        per_event,
+        pass,
+        best_s: f64::MAX,
+    });
 }
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
@@ -43,98 +99,146 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let sensor = Sensor::new(g.width, g.height)?;
     let n = events.len() as f64;
     let file = path.rsplit('/').next().unwrap_or(&path).to_owned();
+    // REPR_SPEED_ONLY=baf,voxel: only the measurements whose names start with one of these.
+    let only = std::env::var("REPR_SPEED_ONLY").unwrap_or_default();
+    let want = |name: &str| only.is_empty() || only.split(',').any(|w| name.starts_with(w));
     let report = |name: &str, secs: f64| {
         println!(
             "{{\"impl\":\"panoptes\",\"file\":\"{file}\",\"what\":\"{name}\",\"events\":{n},\"seconds\":{secs:.6},\"mev_s\":{:.1}}}",
             n / secs / 1e6
         );
     };
-    let runs = 10;
+    // Bursts per measurement and passes per burst (the best pass counts); REPR_SPEED_RUNS and
+    // REPR_SPEED_BURST override.
+    let env_or = |name: &str, default: usize| -> usize {
+        std::env::var(name)
+            .ok()
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(default)
+    };
+    let (runs, burst) = (env_or("REPR_SPEED_RUNS", 20), env_or("REPR_SPEED_BURST", 3));
 
-    let hist = Histogram::new(sensor);
-    let mut counts = vec![0u16; hist.len()];
-    report(
-        "histogram",
-        best_of(runs, || {
+    let cpu_clock = std::env::var("REPR_SPEED_CLOCK").is_ok_and(|v| v == "cpu");
+    let t_first = events.first().map_or(0, |e| e.t);
+    let t_last = events.last().map_or(0, |e| e.t);
+    let ev = &events[..];
+    let mut all: Vec<Measure> = Vec::new();
+    if want("histogram") {
+        let hist = Histogram::new(sensor);
+        let mut counts = vec![0u16; hist.len()];
+        let pass = move || {
             counts.fill(0);
-            hist.add(&events, &mut counts).expect("histogram");
-        }),
-    );
-    let mut voxel = VoxelGrid::new(sensor, 5, VoxelNorm::E2vid)?;
-    let mut grid = vec![0f32; voxel.len()];
-    // `render` (straight into the output) and the same window fed in parts (scratch grid,
-    // transposed at the end, as windows too large for memory are), in alternating passes.
-    let (t0, t1) = (
-        events.first().map_or(0, |e| e.t),
-        events.last().map_or(0, |e| e.t),
-    );
-    let (mut direct, mut parts) = (f64::MAX, f64::MAX);
-    for _ in 0..runs {
-        direct = direct.min(best_of(1, || {
-            voxel.render(&events, &mut grid).expect("voxel")
-        }));
-        parts = parts.min(best_of(1, || {
-            voxel.begin();
-            voxel.add(&events, t0, t1);
-            voxel.finish(&mut grid).expect("voxel");
-        }));
+            hist.add(ev, &mut counts).expect("histogram");
+        };
+        add(&mut all, "histogram", false, true, Box::new(pass));
     }
-    report("voxel_5_bins", direct);
-    report("voxel_5_bins_in_parts", parts);
-    let mut ts = TimeSurface::new(sensor);
-    report("timesurface_update", best_of(runs, || ts.update(&events)));
-    // The same with the SIMD kernels off (where the CPU has them): the scalar code.
-    panoptes_repr::set_simd(false);
-    report(
-        "timesurface_update_scalar",
-        best_of(runs, || ts.update(&events)),
-    );
-    panoptes_repr::set_simd(true);
-    let mut surface = vec![0f32; ts.len()];
-    let t_end = events.last().map_or(0, |e| e.t);
-    let render = best_of(runs, || {
-        ts.render(t_end, 50_000.0, &mut surface).expect("render");
-    });
-    println!(
-        "{{\"impl\":\"panoptes\",\"file\":\"{file}\",\"what\":\"timesurface_render\",\"cells\":{},\"seconds\":{render:.6}}}",
-        surface.len()
-    );
-    let mut acc = Accumulator::new(sensor, AccumulatorParams::default())?;
-    report(
-        "accumulator",
-        best_of(runs, || {
+    if want("voxel") {
+        // `render` (straight into the output) and the same window fed in parts (scratch grid,
+        // transposed at the end, as windows too large for memory are).
+        let mut voxel = VoxelGrid::new(sensor, 5, VoxelNorm::E2vid)?;
+        let mut grid = vec![0f32; voxel.len()];
+        let pass = move || voxel.render(ev, &mut grid).expect("voxel");
+        add(&mut all, "voxel_5_bins", false, true, Box::new(pass));
+        let mut voxel = VoxelGrid::new(sensor, 5, VoxelNorm::E2vid)?;
+        let mut grid = vec![0f32; voxel.len()];
+        let pass = move || {
+            voxel.begin();
+            voxel.add(ev, t_first, t_last);
+            voxel.finish(&mut grid).expect("voxel");
+        };
+        add(
+            &mut all,
+            "voxel_5_bins_in_parts",
+            false,
+            true,
+            Box::new(pass),
+        );
+    }
+    if want("timesurface") {
+        // `_scalar`: the same with the SIMD kernels off (where the CPU has them).
+        for (name, scalar) in [
+            ("timesurface_update", false),
+            ("timesurface_update_scalar", true),
+        ] {
+            let mut ts = TimeSurface::new(sensor);
+            add(
+                &mut all,
+                name,
+                scalar,
+                true,
+                Box::new(move || ts.update(ev)),
+            );
+        }
+        let mut ts = TimeSurface::new(sensor);
+        ts.update(ev);
+        let mut surface = vec![0f32; ts.len()];
+        let pass = move || {
+            ts.render(t_last, 50_000.0, &mut surface).expect("render");
+        };
+        add(&mut all, "timesurface_render", false, false, Box::new(pass));
+    }
+    if want("accumulator") {
+        for (name, scalar) in [("accumulator", false), ("accumulator_scalar", true)] {
+            let mut acc = Accumulator::new(sensor, AccumulatorParams::default())?;
+            let pass = move || {
+                acc.reset();
+                acc.accumulate(ev);
+            };
+            add(&mut all, name, scalar, true, Box::new(pass));
+        }
+        // With the surface written out after the accumulation, as dv-processing's
+        // `generateFrame` (which scales it to 8 bits) for a like-for-like with one frame per
+        // call.
+        let mut acc = Accumulator::new(sensor, AccumulatorParams::default())?;
+        let mut frame = vec![0f32; acc.len()];
+        let pass = move || {
             acc.reset();
-            acc.accumulate(&events);
-        }),
-    );
-    panoptes_repr::set_simd(false);
-    report(
-        "accumulator_scalar",
-        best_of(runs, || {
-            acc.reset();
-            acc.accumulate(&events);
-        }),
-    );
-    panoptes_repr::set_simd(true);
-    // With the surface written out after the accumulation, as dv-processing's
-    // `generateFrame` (which scales it to 8 bits) for a like-for-like with one frame per call.
-    let mut frame = vec![0f32; acc.len()];
-    report(
-        "accumulator_with_frame",
-        best_of(runs, || {
-            acc.reset();
-            acc.accumulate(&events);
+            acc.accumulate(ev);
             acc.render(&mut frame).expect("render");
-        }),
-    );
-    let mut baf = BackgroundActivityFilter::new(sensor, 2000)?;
-    let mut keep = vec![false; events.len()];
-    report(
-        "baf",
-        best_of(runs, || {
+        };
+        add(
+            &mut all,
+            "accumulator_with_frame",
+            false,
+            true,
+            Box::new(pass),
+        );
+    }
+    if want("baf") {
+        let mut baf = BackgroundActivityFilter::new(sensor, 2000)?;
+        let mut keep = vec![false; ev.len()];
+        let pass = move || {
             baf.reset();
-            std::hint::black_box(baf.decide(&events, &mut keep));
-        }),
-    );
+            std::hint::black_box(baf.decide(ev, &mut keep));
+        };
+        add(&mut all, "baf", false, true, Box::new(pass));
+    }
+    // Round-robin over short bursts: burst k of every measurement (BURST passes in a row,
+    // so that its state is warm in the caches as in steady use), then burst k + 1, so that
+    // each measurement's passes are spread over the whole run and a stretch of interference
+    // from other work on the machine cannot spoil all of them (tests/peers/bench_repr.py
+    // measures the peers the same way). The best pass counts.
+    for _ in 0..runs {
+        for m in &mut all {
+            if m.scalar {
+                panoptes_repr::set_simd(false);
+            }
+            for _ in 0..burst {
+                m.best_s = m.best_s.min(timed(cpu_clock, &mut *m.pass));
+            }
+            panoptes_repr::set_simd(true);
+        }
+    }
+    for m in &all {
+        if m.per_event {
+            report(m.name, m.best_s);
+        } else {
+            let (name, secs) = (m.name, m.best_s);
+            println!(
+                "{{\"impl\":\"panoptes\",\"file\":\"{file}\",\"what\":\"{name}\",\"cells\":{},\"seconds\":{secs:.6}}}",
+                2 * sensor.pixels()
+            );
+        }
+    }
     Ok(())
 }

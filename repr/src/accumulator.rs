@@ -90,6 +90,10 @@ struct Cell {
 /// Relative times stay within (-RANGE, RANGE]; the base moves when a time passes RANGE.
 const RANGE: i64 = 1 << 30;
 
+/// States larger than this are prefetched by the SIMD kernel (smaller ones stay in L2).
+#[cfg(target_arch = "x86_64")]
+const PREFETCH_ABOVE_BYTES: usize = 1 << 20;
+
 /// The accumulator state.
 #[derive(Debug, Clone)]
 pub struct Accumulator {
@@ -122,13 +126,13 @@ impl Accumulator {
         Ok(Accumulator {
             sensor,
             params,
-            cells: vec![
+            cells: crate::state_vec(
                 Cell {
                     v: params.neutral,
                     t: 0,
-                };
-                sensor.pixels()
-            ],
+                },
+                sensor.pixels(),
+            ),
             base_us: 0,
             highest_t: 0,
         })
@@ -228,7 +232,13 @@ impl Accumulator {
         let events = if simd && p.decay == Decay::Exponential && x86::available(self.cells.len()) {
             // SAFETY: `available` checked the CPU features and that indices fit i32.
             #[allow(unsafe_code)]
-            let done = unsafe { x86::accumulate(&mut self.cells, self.sensor, &p, base, events) };
+            let done = unsafe {
+                if self.cells.len() * size_of::<Cell>() > PREFETCH_ABOVE_BYTES {
+                    x86::accumulate::<true>(&mut self.cells, self.sensor, &p, base, events)
+                } else {
+                    x86::accumulate::<false>(&mut self.cells, self.sensor, &p, base, events)
+                }
+            };
             &events[done..]
         } else {
             events
@@ -292,15 +302,16 @@ fn one(cells: &mut [Cell], sensor: Sensor, p: &AccumulatorParams, base: i64, e: 
 #[cfg(target_arch = "x86_64")]
 mod x86 {
     use std::arch::x86_64::{
-        __m512, __m512i, _CMP_GT_OQ, _CMP_LT_OQ, _mm512_add_epi32, _mm512_add_ps, _mm512_and_si512,
-        _mm512_castps_si512, _mm512_castsi512_ps, _mm512_castsi512_si256, _mm512_cmp_ps_mask,
-        _mm512_cmplt_epu32_mask, _mm512_conflict_epi32, _mm512_cvtepi32_ps, _mm512_div_ps,
-        _mm512_extracti64x4_epi64, _mm512_loadu_si512, _mm512_mask_i32gather_epi64,
-        _mm512_mask_i32scatter_epi64, _mm512_mask_mov_epi32, _mm512_mask_mov_ps, _mm512_max_epi32,
-        _mm512_max_ps, _mm512_min_ps, _mm512_mul_ps, _mm512_mullo_epi32, _mm512_permutex2var_epi32,
-        _mm512_set1_epi32, _mm512_set1_ps, _mm512_setr_epi32, _mm512_setzero_ps,
-        _mm512_setzero_si512, _mm512_shuffle_i64x2, _mm512_slli_epi32, _mm512_srli_epi32,
-        _mm512_sub_epi32, _mm512_sub_ps, _mm512_test_epi32_mask, _mm512_xor_si512,
+        __m512, __m512i, _CMP_GT_OQ, _CMP_LT_OQ, _mm512_add_epi32, _mm512_add_ps,
+        _mm512_alignr_epi32, _mm512_and_si512, _mm512_castps_si512, _mm512_castsi512_ps,
+        _mm512_castsi512_si256, _mm512_cmp_ps_mask, _mm512_cmpeq_epi32_mask,
+        _mm512_cmplt_epu32_mask, _mm512_cvtepi32_ps, _mm512_div_ps, _mm512_extracti64x4_epi64,
+        _mm512_loadu_si512, _mm512_mask_i32gather_epi64, _mm512_mask_i32scatter_epi64,
+        _mm512_mask_mov_epi32, _mm512_mask_mov_ps, _mm512_max_epi32, _mm512_max_ps, _mm512_min_ps,
+        _mm512_mul_ps, _mm512_mullo_epi32, _mm512_permutex2var_epi32, _mm512_set1_epi32,
+        _mm512_set1_ps, _mm512_setr_epi32, _mm512_setzero_ps, _mm512_setzero_si512,
+        _mm512_shuffle_i64x2, _mm512_slli_epi32, _mm512_srli_epi32, _mm512_sub_epi32,
+        _mm512_sub_ps, _mm512_test_epi32_mask, _mm512_xor_si512,
     };
 
     use std::arch::x86_64::{
@@ -311,16 +322,33 @@ mod x86 {
 
     /// Steps of 16 events between a prefetch and the gather it serves.
     const PREFETCH: usize = 4;
+    /// Steps of 16 events between an event prefetch and its load (small states).
+    const EVENTS_AHEAD: usize = 16;
     use crate::fastexp as fx;
     use crate::{Event, Sensor};
 
-    /// Whether [`accumulate`] can run: the CPU has AVX-512F and CD and cell indices fit `i32`.
+    /// Whether [`accumulate`] can run: the CPU has AVX-512F and cell indices fit `i32`.
     #[inline]
     pub(super) fn available(cells: usize) -> bool {
-        cells <= i32::MAX as usize
-            && crate::simd_on()
-            && std::is_x86_feature_detected!("avx512f")
-            && std::is_x86_feature_detected!("avx512cd")
+        cells <= i32::MAX as usize && crate::simd_on() && std::is_x86_feature_detected!("avx512f")
+    }
+
+    /// Whether two of the 16 lanes of `idx` are equal: each lane against the lanes 1 to 8 on
+    /// (cyclically), which covers every pair (a lane 9 to 15 on is 1 to 7 back), with 16
+    /// single-uop rotations and comparisons, cheaper here than `vpconflictd`.
+    #[target_feature(enable = "avx512f")]
+    #[inline]
+    fn has_duplicate(idx: __m512i) -> bool {
+        let eq = |r: __m512i| _mm512_cmpeq_epi32_mask(idx, r);
+        let m = eq(_mm512_alignr_epi32::<1>(idx, idx))
+            | eq(_mm512_alignr_epi32::<2>(idx, idx))
+            | eq(_mm512_alignr_epi32::<3>(idx, idx))
+            | eq(_mm512_alignr_epi32::<4>(idx, idx))
+            | eq(_mm512_alignr_epi32::<5>(idx, idx))
+            | eq(_mm512_alignr_epi32::<6>(idx, idx))
+            | eq(_mm512_alignr_epi32::<7>(idx, idx))
+            | eq(_mm512_alignr_epi32::<8>(idx, idx));
+        m != 0
     }
 
     /// [`crate::fastexp::exp`] of 16 lanes, operation for operation.
@@ -364,8 +392,11 @@ mod x86 {
 
     /// Accumulates the events of whole 16-event steps (exponential decay; every time relative
     /// to `base` fits `i32`, as the caller has rebased); returns how many events it consumed.
-    #[target_feature(enable = "avx512f,avx512cd")]
-    pub(super) fn accumulate(
+    ///
+    /// `PREFETCH_CELLS`: prefetch the cells of later steps (for a state beyond L2; for a
+    /// smaller one the hints only cost).
+    #[target_feature(enable = "avx512f")]
+    pub(super) fn accumulate<const PREFETCH_CELLS: bool>(
         cells: &mut [Cell],
         sensor: Sensor,
         p: &AccumulatorParams,
@@ -403,7 +434,9 @@ mod x86 {
         for (n, chunk) in chunks.iter().enumerate() {
             // Prefetch the cells of the step PREFETCH steps ahead (the state of a large
             // sensor is beyond the caches, and the gathers below wait for their misses).
-            if let Some(next) = chunks.get(n + PREFETCH) {
+            if let Some(next) = chunks.get(n + PREFETCH)
+                && PREFETCH_CELLS
+            {
                 let src = next.as_ptr().cast::<__m512i>();
                 // SAFETY: `next` is 16 events, 256 readable bytes; `loadu` needs no alignment.
                 #[allow(unsafe_code)]
@@ -436,6 +469,15 @@ mod x86 {
                 }
             }
             let src = chunk.as_ptr().cast::<__m512i>();
+            if !PREFETCH_CELLS {
+                // (With the cells prefetched, the events ahead are read above.) The event
+                // stream is read faster than the hardware prefetcher fetches it: ask for the
+                // events EVENTS_AHEAD steps on (a hint; the address is never read).
+                let ahead = src.wrapping_add(4 * EVENTS_AHEAD).cast::<i8>();
+                for line in 0..4 {
+                    _mm_prefetch::<_MM_HINT_T0>(ahead.wrapping_add(64 * line));
+                }
+            }
             // SAFETY: `chunk` is 16 events, 256 readable bytes; `loadu` needs no alignment.
             #[allow(unsafe_code)]
             let [z0, z1, z2, z3] = unsafe {
@@ -458,8 +500,7 @@ mod x86 {
             let inside = _mm512_cmplt_epu32_mask(x, wv) & _mm512_cmplt_epu32_mask(y, hv);
             let idx = _mm512_add_epi32(_mm512_mullo_epi32(y, wv), x);
             let idx = _mm512_mask_mov_epi32(outside, inside, idx);
-            let dup = _mm512_conflict_epi32(idx);
-            if _mm512_test_epi32_mask(dup, dup) != 0 {
+            if has_duplicate(idx) {
                 for e in chunk {
                     one(cells, sensor, p, base_us, e);
                 }

@@ -50,7 +50,7 @@ impl BackgroundActivityFilter {
         let mut f = BackgroundActivityFilter {
             sensor,
             duration_us,
-            map: vec![BORDER; stride * (sensor.height as usize + 2)],
+            map: crate::state_vec(BORDER, stride * (sensor.height as usize + 2)),
             stride,
         };
         f.reset();

@@ -111,6 +111,32 @@ impl Sensor {
     }
 }
 
+/// A vector of `n` copies of `value` whose memory the kernel is asked to back with
+/// transparent huge pages (Linux `madvise(MADV_HUGEPAGE)` before the first touch, for
+/// states of several MiB: the filters and surfaces read and write them at random, and
+/// 2 MiB pages keep those accesses clear of TLB misses). Elsewhere, or when the advice is
+/// refused, an ordinary vector.
+pub(crate) fn state_vec<T: Copy>(value: T, n: usize) -> Vec<T> {
+    let mut v = Vec::with_capacity(n);
+    #[cfg(target_os = "linux")]
+    {
+        const HUGE: usize = 2 << 20;
+        let bytes = n * std::mem::size_of::<T>();
+        let start = v.as_ptr() as usize;
+        let (first, end) = (start.next_multiple_of(HUGE), start + bytes);
+        if bytes >= 2 * HUGE && first + HUGE <= end {
+            let len = (end - first) / HUGE * HUGE;
+            // SAFETY: `first..first + len` lies inside the vector's own allocation of `bytes`
+            // bytes (start <= first, first + len <= end); MADV_HUGEPAGE is advice about how
+            // to back it and changes neither its contents nor its validity.
+            #[allow(unsafe_code)]
+            let _ = unsafe { libc::madvise(first as *mut libc::c_void, len, libc::MADV_HUGEPAGE) };
+        }
+    }
+    v.resize(n, value);
+    v
+}
+
 pub(crate) fn check_len(need: usize, got: usize) -> Result<(), ReprError> {
     if need == got {
         Ok(())

@@ -167,7 +167,12 @@ mod x86 {
         _mm512_srli_epi32, _mm512_sub_epi32, _mm512_test_epi32_mask,
     };
 
+    use std::arch::x86_64::{_MM_HINT_T0, _mm_prefetch};
+
     use crate::Event;
+
+    /// Steps of 16 events between an event prefetch and its load.
+    const EVENTS_AHEAD: usize = 16;
 
     /// Whether [`update`] can run: the CPU has AVX-512F and `cells` indices fit in `i32`.
     #[inline]
@@ -194,6 +199,12 @@ mod x86 {
         let ptr = last.as_mut_ptr();
         for chunk in chunks {
             let src = chunk.as_ptr().cast::<__m512i>();
+            // The event stream is read faster than the hardware prefetcher fetches it: ask
+            // for the events EVENTS_AHEAD steps on (a hint; the address is never read).
+            let ahead = src.wrapping_add(4 * EVENTS_AHEAD).cast::<i8>();
+            for line in 0..4 {
+                _mm_prefetch::<_MM_HINT_T0>(ahead.wrapping_add(64 * line));
+            }
             // SAFETY: `chunk` is 16 events, 256 readable bytes; `loadu` needs no alignment.
             #[allow(unsafe_code)]
             let [z0, z1, z2, z3] = unsafe {

@@ -1,9 +1,13 @@
 """Peers' speed on the same events as `repr_speed`: dv-processing 2.0 TimeSurface,
 Accumulator and BackgroundActivityNoiseFilter (C++ through its Python binding, whole event
-store in one call), tonic 1.7 ToFrame and ToVoxelGrid (numpy). Best of N runs, one JSON line
-each.
+store in one call), tonic 1.7 ToFrame and ToVoxelGrid (numpy). One JSON line each.
 
-Usage: bench_repr.py EVENTS.npy|EVENTS.csv WIDTH HEIGHT [EVENTS.aedat4] [RUNS]
+Usage: bench_repr.py EVENTS.npy|EVENTS.csv WIDTH HEIGHT [EVENTS.aedat4] [BURSTS [BURST]]
+
+dv-processing is measured as `repr_speed` measures ours: round-robin over the measurements,
+BURSTS (default 20) bursts of BURST (default 3) passes in a row each, the best pass counts.
+tonic (tens of milliseconds to seconds per pass, where interference does not matter) takes the
+best of 5 passes.
 
 Without an AEDAT4 file the dv-processing event store is filled from the npy/csv events (setup,
 not timed).
@@ -15,6 +19,19 @@ import sys
 import time
 
 import numpy as np
+
+
+def round_robin(bursts, burst, measures):
+    """Best seconds of each of `measures` ((name, f) pairs): burst k of every one, then burst
+    k + 1."""
+    out = {name: float("inf") for name, _ in measures}
+    for _ in range(bursts):
+        for name, f in measures:
+            for _ in range(burst):
+                t = time.perf_counter()
+                f()
+                out[name] = min(out[name], time.perf_counter() - t)
+    return out
 
 
 def best(runs, f):
@@ -29,7 +46,9 @@ def best(runs, f):
 def main():
     path, width, height = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
     aedat = sys.argv[4] if len(sys.argv) > 4 and sys.argv[4].endswith(".aedat4") else None
-    runs = int(sys.argv[-1]) if sys.argv[-1].isdigit() and len(sys.argv) > 4 else 5
+    counts = [int(a) for a in sys.argv[4:] if a.isdigit()]
+    bursts = counts[0] if counts else 20
+    burst = counts[1] if len(counts) > 1 else 3
     import dv_processing as dv
 
     if path.endswith(".csv"):
@@ -61,20 +80,14 @@ def main():
         s = dv.TimeSurface(res)
         s.accept(store)
 
-    report("dv-processing", "timesurface_update", best(runs, ts))
-
     def acc():
         a = dv.Accumulator(res)
         a.accept(store)
-
-    report("dv-processing", "accumulator", best(runs, acc))
 
     def acc_frame():
         a = dv.Accumulator(res)
         a.accept(store)
         a.generateFrame()
-
-    report("dv-processing", "accumulator_with_frame", best(runs, acc_frame))
 
     def baf():
         f = dv.noise.BackgroundActivityNoiseFilter(
@@ -82,7 +95,10 @@ def main():
         f.accept(store)
         f.generateEvents()
 
-    report("dv-processing", "baf", best(runs, baf))
+    measures = [("timesurface_update", ts), ("accumulator", acc),
+                ("accumulator_with_frame", acc_frame), ("baf", baf)]
+    for what, secs in round_robin(bursts, burst, measures).items():
+        report("dv-processing", what, secs)
 
     from tonic.functional import to_frame_numpy, to_voxel_grid_numpy
 
@@ -91,9 +107,9 @@ def main():
         tev[k] = ev[k]
     sensor = (width, height, 2)
     report("tonic", "histogram",
-           best(max(1, runs // 2), lambda: to_frame_numpy(tev, sensor, n_time_bins=1)), len(ev))
+           best(5, lambda: to_frame_numpy(tev, sensor, n_time_bins=1)), len(ev))
     report("tonic", "voxel_5_bins",
-           best(max(1, runs // 2), lambda: to_voxel_grid_numpy(tev.copy(), sensor, 5)), len(ev))
+           best(5, lambda: to_voxel_grid_numpy(tev.copy(), sensor, 5)), len(ev))
 
 
 if __name__ == "__main__":
