@@ -306,12 +306,12 @@ mod x86 {
         _mm512_alignr_epi32, _mm512_and_si512, _mm512_castps_si512, _mm512_castsi512_ps,
         _mm512_castsi512_si256, _mm512_cmp_ps_mask, _mm512_cmpeq_epi32_mask,
         _mm512_cmplt_epu32_mask, _mm512_cvtepi32_ps, _mm512_div_ps, _mm512_extracti64x4_epi64,
-        _mm512_loadu_si512, _mm512_mask_i32gather_epi64, _mm512_mask_i32scatter_epi64,
-        _mm512_mask_mov_epi32, _mm512_mask_mov_ps, _mm512_max_epi32, _mm512_max_ps, _mm512_min_ps,
-        _mm512_mul_ps, _mm512_mullo_epi32, _mm512_permutex2var_epi32, _mm512_set1_epi32,
-        _mm512_set1_ps, _mm512_setr_epi32, _mm512_setzero_ps, _mm512_setzero_si512,
-        _mm512_shuffle_i64x2, _mm512_slli_epi32, _mm512_srli_epi32, _mm512_sub_epi32,
-        _mm512_sub_ps, _mm512_test_epi32_mask, _mm512_xor_si512,
+        _mm512_mask_i32gather_epi64, _mm512_mask_i32scatter_epi64, _mm512_mask_mov_epi32,
+        _mm512_mask_mov_ps, _mm512_max_epi32, _mm512_max_ps, _mm512_min_ps, _mm512_mul_ps,
+        _mm512_mullo_epi32, _mm512_permutex2var_epi32, _mm512_set1_epi32, _mm512_set1_ps,
+        _mm512_setr_epi32, _mm512_setzero_ps, _mm512_setzero_si512, _mm512_shuffle_i64x2,
+        _mm512_slli_epi32, _mm512_srli_epi32, _mm512_sub_epi32, _mm512_sub_ps,
+        _mm512_test_epi32_mask, _mm512_xor_si512,
     };
 
     use std::arch::x86_64::{
@@ -437,17 +437,7 @@ mod x86 {
             if let Some(next) = chunks.get(n + PREFETCH)
                 && PREFETCH_CELLS
             {
-                let src = next.as_ptr().cast::<__m512i>();
-                // SAFETY: `next` is 16 events, 256 readable bytes; `loadu` needs no alignment.
-                #[allow(unsafe_code)]
-                let [z0, z1, z2, z3] = unsafe {
-                    [
-                        _mm512_loadu_si512(src),
-                        _mm512_loadu_si512(src.add(1)),
-                        _mm512_loadu_si512(src.add(2)),
-                        _mm512_loadu_si512(src.add(3)),
-                    ]
-                };
+                let [z0, z1, z2, z3] = crate::load_events16(next);
                 let xy = _mm512_shuffle_i64x2::<0xEE>(
                     _mm512_permutex2var_epi32(z0, pick_t_xy, z1),
                     _mm512_permutex2var_epi32(z2, pick_t_xy, z3),
@@ -478,16 +468,7 @@ mod x86 {
                     _mm_prefetch::<_MM_HINT_T0>(ahead.wrapping_add(64 * line));
                 }
             }
-            // SAFETY: `chunk` is 16 events, 256 readable bytes; `loadu` needs no alignment.
-            #[allow(unsafe_code)]
-            let [z0, z1, z2, z3] = unsafe {
-                [
-                    _mm512_loadu_si512(src),
-                    _mm512_loadu_si512(src.add(1)),
-                    _mm512_loadu_si512(src.add(2)),
-                    _mm512_loadu_si512(src.add(3)),
-                ]
-            };
+            let [z0, z1, z2, z3] = crate::load_events16(chunk);
             let a = _mm512_permutex2var_epi32(z0, pick_t_xy, z1);
             let b = _mm512_permutex2var_epi32(z2, pick_t_xy, z3);
             let pa = _mm512_permutex2var_epi32(z0, pick_p, z1);

@@ -137,6 +137,27 @@ pub(crate) fn state_vec<T: Copy>(value: T, n: usize) -> Vec<T> {
     v
 }
 
+/// The 16 events of `chunk` (256 bytes) in four AVX-512 registers, for the kernels that
+/// decode them lane-wise.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[inline]
+pub(crate) fn load_events16(chunk: &[Event; 16]) -> [std::arch::x86_64::__m512i; 4] {
+    use std::arch::x86_64::{__m512i, _mm512_loadu_si512};
+    let src = chunk.as_ptr().cast::<__m512i>();
+    // SAFETY: `chunk` is 16 events of 16 bytes, 256 readable bytes (four 64-byte loads);
+    // `loadu` needs no alignment.
+    #[allow(unsafe_code)]
+    unsafe {
+        [
+            _mm512_loadu_si512(src),
+            _mm512_loadu_si512(src.add(1)),
+            _mm512_loadu_si512(src.add(2)),
+            _mm512_loadu_si512(src.add(3)),
+        ]
+    }
+}
+
 pub(crate) fn check_len(need: usize, got: usize) -> Result<(), ReprError> {
     if need == got {
         Ok(())

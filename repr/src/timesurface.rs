@@ -161,7 +161,7 @@ impl TimeSurface {
 #[cfg(target_arch = "x86_64")]
 mod x86 {
     use std::arch::x86_64::{
-        __m512i, _mm512_add_epi32, _mm512_and_si512, _mm512_cmplt_epu32_mask, _mm512_loadu_si512,
+        __m512i, _mm512_add_epi32, _mm512_and_si512, _mm512_cmplt_epu32_mask,
         _mm512_mask_add_epi32, _mm512_mask_i32scatter_epi32, _mm512_mullo_epi32,
         _mm512_permutex2var_epi32, _mm512_set1_epi32, _mm512_setr_epi32, _mm512_shuffle_i64x2,
         _mm512_srli_epi32, _mm512_sub_epi32, _mm512_test_epi32_mask,
@@ -205,16 +205,7 @@ mod x86 {
             for line in 0..4 {
                 _mm_prefetch::<_MM_HINT_T0>(ahead.wrapping_add(64 * line));
             }
-            // SAFETY: `chunk` is 16 events, 256 readable bytes; `loadu` needs no alignment.
-            #[allow(unsafe_code)]
-            let [z0, z1, z2, z3] = unsafe {
-                [
-                    _mm512_loadu_si512(src),
-                    _mm512_loadu_si512(src.add(1)),
-                    _mm512_loadu_si512(src.add(2)),
-                    _mm512_loadu_si512(src.add(3)),
-                ]
-            };
+            let [z0, z1, z2, z3] = crate::load_events16(chunk);
             let a = _mm512_permutex2var_epi32(z0, pick_t_xy, z1);
             let b = _mm512_permutex2var_epi32(z2, pick_t_xy, z3);
             let pa = _mm512_permutex2var_epi32(z0, pick_p, z1);

@@ -339,8 +339,8 @@ mod x86 {
         _mm512_add_epi32, _mm512_and_si512, _mm512_castsi256_si512, _mm512_castsi512_si256,
         _mm512_cmp_pd_mask, _mm512_cmplt_epu32_mask, _mm512_cvtepi32_epi64, _mm512_cvtepi64_pd,
         _mm512_cvtpd_ps, _mm512_cvttpd_epi32, _mm512_extracti64x4_epi64, _mm512_inserti64x4,
-        _mm512_loadu_si512, _mm512_mask_blend_pd, _mm512_mask_mov_epi32, _mm512_max_pd,
-        _mm512_mul_pd, _mm512_mullo_epi32, _mm512_permutex2var_epi32, _mm512_permutex2var_epi64,
+        _mm512_mask_blend_pd, _mm512_mask_mov_epi32, _mm512_max_pd, _mm512_mul_pd,
+        _mm512_mullo_epi32, _mm512_permutex2var_epi32, _mm512_permutex2var_epi64,
         _mm512_roundscale_pd, _mm512_set1_epi32, _mm512_set1_epi64, _mm512_set1_pd,
         _mm512_setr_epi32, _mm512_setr_epi64, _mm512_setzero_pd, _mm512_shuffle_i64x2,
         _mm512_srli_epi32, _mm512_storeu_si512, _mm512_sub_epi64, _mm512_sub_pd,
@@ -381,17 +381,7 @@ mod x86 {
         let bin_stride = _mm512_set1_epi32(b.layout.bin_stride as i32);
         let none = _mm512_set1_epi32(-1);
         for (s, step) in steps.iter().enumerate().take(super::BATCH / 16) {
-            let src = step.as_ptr().cast::<__m512i>();
-            // SAFETY: `step` is 16 events, 256 readable bytes; `loadu` needs no alignment.
-            #[allow(unsafe_code)]
-            let [z0, z1, z2, z3] = unsafe {
-                [
-                    _mm512_loadu_si512(src),
-                    _mm512_loadu_si512(src.add(1)),
-                    _mm512_loadu_si512(src.add(2)),
-                    _mm512_loadu_si512(src.add(3)),
-                ]
-            };
+            let [z0, z1, z2, z3] = crate::load_events16(step);
             let a = _mm512_permutex2var_epi32(z0, pick_xy_p, z1);
             let c = _mm512_permutex2var_epi32(z2, pick_xy_p, z3);
             let xy = _mm512_shuffle_i64x2::<0x44>(a, c);
