@@ -458,15 +458,9 @@ mod x86 {
                     _mm_prefetch::<_MM_HINT_T0>(at);
                 }
             }
-            let src = chunk.as_ptr().cast::<__m512i>();
             if !PREFETCH_CELLS {
-                // (With the cells prefetched, the events ahead are read above.) The event
-                // stream is read faster than the hardware prefetcher fetches it: ask for the
-                // events EVENTS_AHEAD steps on (a hint; the address is never read).
-                let ahead = src.wrapping_add(4 * EVENTS_AHEAD).cast::<i8>();
-                for line in 0..4 {
-                    _mm_prefetch::<_MM_HINT_T0>(ahead.wrapping_add(64 * line));
-                }
+                // (With the cells prefetched, the events ahead are read above.)
+                crate::prefetch_events16(chunk, EVENTS_AHEAD);
             }
             let [z0, z1, z2, z3] = crate::load_events16(chunk);
             let a = _mm512_permutex2var_epi32(z0, pick_t_xy, z1);

@@ -137,6 +137,24 @@ pub(crate) fn state_vec<T: Copy>(value: T, n: usize) -> Vec<T> {
     v
 }
 
+/// Asks the cache for the 16 events `steps` steps of 16 after `chunk` (four cache lines): the
+/// kernels read the event stream faster than the hardware prefetcher fetches it. A hint: the
+/// address is never read, so it may lie past the events.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+pub(crate) fn prefetch_events16(chunk: &[Event; 16], steps: usize) {
+    use std::arch::x86_64::{_MM_HINT_T0, _mm_prefetch};
+    let ahead = chunk.as_ptr().wrapping_add(16 * steps).cast::<i8>();
+    for line in 0..4 {
+        // SAFETY: SSE is part of every x86-64 target; a prefetch never faults and reads
+        // nothing, whatever the address.
+        #[allow(unsafe_code)]
+        unsafe {
+            _mm_prefetch::<_MM_HINT_T0>(ahead.wrapping_add(64 * line));
+        }
+    }
+}
+
 /// The 16 events of `chunk` (256 bytes) in four AVX-512 registers, for the kernels that
 /// decode them lane-wise.
 #[cfg(target_arch = "x86_64")]

@@ -161,13 +161,11 @@ impl TimeSurface {
 #[cfg(target_arch = "x86_64")]
 mod x86 {
     use std::arch::x86_64::{
-        __m512i, _mm512_add_epi32, _mm512_and_si512, _mm512_cmplt_epu32_mask,
-        _mm512_mask_add_epi32, _mm512_mask_i32scatter_epi32, _mm512_mullo_epi32,
-        _mm512_permutex2var_epi32, _mm512_set1_epi32, _mm512_setr_epi32, _mm512_shuffle_i64x2,
-        _mm512_srli_epi32, _mm512_sub_epi32, _mm512_test_epi32_mask,
+        _mm512_add_epi32, _mm512_and_si512, _mm512_cmplt_epu32_mask, _mm512_mask_add_epi32,
+        _mm512_mask_i32scatter_epi32, _mm512_mullo_epi32, _mm512_permutex2var_epi32,
+        _mm512_set1_epi32, _mm512_setr_epi32, _mm512_shuffle_i64x2, _mm512_srli_epi32,
+        _mm512_sub_epi32, _mm512_test_epi32_mask,
     };
-
-    use std::arch::x86_64::{_MM_HINT_T0, _mm_prefetch};
 
     use crate::Event;
 
@@ -198,13 +196,7 @@ mod x86 {
         let planev = _mm512_set1_epi32(plane);
         let ptr = last.as_mut_ptr();
         for chunk in chunks {
-            let src = chunk.as_ptr().cast::<__m512i>();
-            // The event stream is read faster than the hardware prefetcher fetches it: ask
-            // for the events EVENTS_AHEAD steps on (a hint; the address is never read).
-            let ahead = src.wrapping_add(4 * EVENTS_AHEAD).cast::<i8>();
-            for line in 0..4 {
-                _mm_prefetch::<_MM_HINT_T0>(ahead.wrapping_add(64 * line));
-            }
+            crate::prefetch_events16(chunk, EVENTS_AHEAD);
             let [z0, z1, z2, z3] = crate::load_events16(chunk);
             let a = _mm512_permutex2var_epi32(z0, pick_t_xy, z1);
             let b = _mm512_permutex2var_epi32(z2, pick_t_xy, z3);
