@@ -210,24 +210,10 @@ impl Davis346Source {
         self.reconnects
     }
 
-    /// Starts the hotplug watch of a USB camera; without USB (or hotplug and device listing)
-    /// says so once and leaves reopening to polls.
+    /// Starts the hotplug watch of a USB camera ([`super::watch_usb`]).
     fn watch(&mut self) {
         let serial = (!self.params.serial.is_empty()).then_some(self.params.serial.as_str());
-        match panoptes_usb::DeviceWatcher::new(&device_filter(serial)) {
-            Ok(w) => {
-                tracing::info!(mode = ?w.mode(), "davis346: watching USB for the camera");
-                self.watcher = Some(w);
-            }
-            // Without USB the open says so (and the runtime retries with back-off).
-            Err(e @ panoptes_usb::OpenError::NoUsb(_)) => {
-                tracing::debug!(error = %e, "davis346: no USB hotplug watch");
-            }
-            Err(e) => tracing::warn!(
-                error = %e,
-                "davis346: no USB hotplug watch; an unplugged camera is looked for by polling"
-            ),
-        }
+        self.watcher = super::watch_usb("davis346", &device_filter(serial));
     }
 
     /// Reopens an unplugged camera without a node restart (see [`super::reopen_watched`]: on a

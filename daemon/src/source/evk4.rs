@@ -360,23 +360,9 @@ impl Evk4Source {
         self.start()
     }
 
-    /// Starts the hotplug watch of a USB camera; without USB (or hotplug and device listing)
-    /// says so once and leaves reopening to polls.
+    /// Starts the hotplug watch of a USB camera ([`super::watch_usb`]).
     fn watch(&mut self) {
-        match panoptes_usb::DeviceWatcher::new(&evk4::device_filter()) {
-            Ok(w) => {
-                tracing::info!(mode = ?w.mode(), "evk4: watching USB for the camera");
-                self.watcher = Some(w);
-            }
-            // Without USB the open says so (and the runtime retries with back-off).
-            Err(e @ panoptes_usb::OpenError::NoUsb(_)) => {
-                tracing::debug!(error = %e, "evk4: no USB hotplug watch");
-            }
-            Err(e) => tracing::warn!(
-                error = %e,
-                "evk4: no USB hotplug watch; an unplugged camera is looked for by polling"
-            ),
-        }
+        self.watcher = super::watch_usb("evk4", &evk4::device_filter());
     }
 
     /// Lends `raw` samples to a freshly started stream: up to the raw publisher's

@@ -349,6 +349,32 @@ pub fn reopen(
     Err(last)
 }
 
+/// The hotplug watch of a USB camera matching `filter` (`camera` names it in the logs); `None`
+/// without USB (the open says so, and the runtime retries with back-off) or without hotplug
+/// and device listing (an unplugged camera is then looked for by [`reopen`]'s polls).
+pub fn watch_usb(
+    camera: &str,
+    filter: &panoptes_usb::DeviceFilter,
+) -> Option<panoptes_usb::DeviceWatcher> {
+    match panoptes_usb::DeviceWatcher::new(filter) {
+        Ok(w) => {
+            tracing::info!(mode = ?w.mode(), "{camera}: watching USB for the camera");
+            Some(w)
+        }
+        Err(e @ panoptes_usb::OpenError::NoUsb(_)) => {
+            tracing::debug!(error = %e, "{camera}: no USB hotplug watch");
+            None
+        }
+        Err(e) => {
+            tracing::warn!(
+                error = %e,
+                "{camera}: no USB hotplug watch; an unplugged camera is looked for by polling"
+            );
+            None
+        }
+    }
+}
+
 /// Longest wait for a hotplug arrival between two attempts of [`reopen_watched`] (a safety
 /// net should an event be missed).
 pub const REOPEN_WATCH_WAIT: Duration = Duration::from_secs(1);
