@@ -29,7 +29,10 @@ fn replay_delivers_everything(name: &str, speed: f64) {
 
 #[test]
 fn replay_of_an_evt3_recording_delivers_every_event() {
-    replay_delivers_everything("moving_edges_evt3.raw", 8.0);
+    // 8 s of recording in 2 s: the 1024 samples of the events buffer (1 ms packets) cover
+    // 256 ms of a subscriber not scheduled on the 2-core CI machine (at 8x it was 128 ms,
+    // and the probe once missed 581 packets while the other tests ran).
+    replay_delivers_everything("moving_edges_evt3.raw", 4.0);
 }
 
 #[test]
