@@ -83,6 +83,9 @@ struct NodeShared {
     activity: Mutex<Option<panoptes_client::ActivityStatus>>,
     /// Times this plugin stalled and was replaced.
     stalls: AtomicU64,
+    /// Input samples this plugin's subscriber missed (gaps in the input's sequence numbers:
+    /// it fell a whole input buffer behind).
+    input_lost: AtomicU64,
     /// `panoptes set` changes waiting for the node's thread.
     control: Mutex<Vec<crate::control::SetCommand>>,
     /// Whether `control` holds something (checked without the lock on every step).
@@ -433,6 +436,7 @@ impl Pipeline {
             stop,
             activity: Mutex::new(None),
             stalls: AtomicU64::new(0),
+            input_lost: AtomicU64::new(0),
             control: Mutex::new(Vec::new()),
             control_pending: AtomicBool::new(false),
             overrides: Arc::clone(self.overrides.entry(name.to_owned()).or_default()),
@@ -614,6 +618,10 @@ impl Pipeline {
                             old.shared.stalls.load(Ordering::Relaxed) + 1,
                             Ordering::Relaxed,
                         );
+                        new.shared.input_lost.store(
+                            old.shared.input_lost.load(Ordering::Relaxed),
+                            Ordering::Relaxed,
+                        );
                         self.nodes.insert(i, new);
                     }
                     replaced.push(pc.name.clone());
@@ -734,6 +742,23 @@ impl TransientLog {
         self.last = Some(Instant::now());
         self.folded = 0;
     }
+
+    /// A plugin's subscriber missed `lost` input samples (counted in its `input_lost`).
+    fn note_input(&mut self, node: &str, input: &str, lost: u64) {
+        self.folded += lost;
+        if self.last.is_some_and(|t| t.elapsed() < TRANSIENT_LOG_EVERY) {
+            return;
+        }
+        warn!(
+            node,
+            input,
+            lost = self.folded,
+            "the plugin fell behind its input and missed samples (counted in its input_lost; \
+             a larger qos buffer on the input gives it more slack)"
+        );
+        self.last = Some(Instant::now());
+        self.folded = 0;
+    }
 }
 
 const HEALTHY_RESET: Duration = Duration::from_secs(10);
@@ -823,6 +848,7 @@ fn run_plugin(
     let _ = started.send(Ok(()));
     info!(plugin = %config.name, kind = config.kind.kind_name(), input = %input_service, "plugin started");
     let mut transient = TransientLog::default();
+    let mut input_log = TransientLog::default();
     supervise(
         shared,
         "plugin",
@@ -832,9 +858,16 @@ fn run_plugin(
             shared.reapply_overrides(&mut |k, v| plugin.set(k, v));
             while !shared.ctx.stopping() {
                 shared.apply_controls(&mut |k, v| plugin.set(k, v));
-                let result = input.process(source::IDLE_TICK, MAX_DRAIN, |inp| {
+                let result = input.process(source::IDLE_TICK, MAX_DRAIN, |inp, lost| {
                     // One beat per input: the stall check measures single calls.
                     shared.ctx.beat();
+                    if lost > 0 {
+                        // The plugin fell a whole input buffer behind: count it, log it, and
+                        // let the plugin mark what it publishes from the incomplete input.
+                        shared.input_lost.fetch_add(lost, Ordering::Relaxed);
+                        input_log.note_input(&config.name, &input_service, lost);
+                        plugin.input_lost(lost);
+                    }
                     match plugin.process(inp, &mut outputs) {
                         // A lost output sample or one odd input: counted, logged, carry on.
                         Err(plugin::PluginError::Publish(e)) => transient.note(&config.name, &e),
@@ -895,22 +928,26 @@ impl InputPort {
         })
     }
 
-    /// Waits up to `timeout` for input, then hands up to `max` available samples to `f`.
+    /// Waits up to `timeout` for input, then hands up to `max` available samples to `f`, each
+    /// with the number of samples the subscriber missed right before it.
     fn process(
         &mut self,
         timeout: Duration,
         max: usize,
-        mut f: impl FnMut(Input<'_>),
+        mut f: impl FnMut(Input<'_>, u64),
     ) -> Result<(), InputError> {
         match self {
             InputPort::Frames(sub) => {
                 let mut next = sub.recv_timeout(timeout)?;
                 for _ in 0..max {
                     let Some(frame) = next else { break };
-                    f(Input::Frame {
-                        header: frame.header(),
-                        data: frame.data(),
-                    });
+                    f(
+                        Input::Frame {
+                            header: frame.header(),
+                            data: frame.data(),
+                        },
+                        frame.lost_before(),
+                    );
                     drop(frame);
                     next = sub.try_recv()?;
                 }
@@ -919,10 +956,13 @@ impl InputPort {
                 let mut next = sub.recv_timeout(timeout)?;
                 for _ in 0..max {
                     let Some(packet) = next else { break };
-                    f(Input::Events {
-                        header: packet.header(),
-                        events: packet.events(),
-                    });
+                    f(
+                        Input::Events {
+                            header: packet.header(),
+                            events: packet.events(),
+                        },
+                        packet.lost_before(),
+                    );
                     drop(packet);
                     next = sub.try_recv()?;
                 }
@@ -1000,6 +1040,7 @@ impl StatusReporter {
                 error,
                 restarts: n.restarts.load(Ordering::Relaxed),
                 stalls: n.stalls.load(Ordering::Relaxed),
+                input_lost: n.input_lost.load(Ordering::Relaxed),
                 input: n.input.clone(),
                 streams,
                 activity: n.activity.lock().ok().and_then(|a| *a),

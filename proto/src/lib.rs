@@ -219,6 +219,10 @@ pub mod flags {
     pub const TEST_PATTERN: u32 = 1 << 0;
     /// The first sample after the source lost data (a ring overflow, a dropped transfer).
     pub const FIRST_AFTER_OVERFLOW: u32 = 1 << 1;
+    /// A plugin's output computed from incomplete input: the plugin fell behind its input
+    /// stream and missed samples that belong to this output (an event representation's window
+    /// lacks their events). The plugin's `input_lost` in `panoptes status` counts them.
+    pub const INPUT_LOST: u32 = 1 << 2;
 }
 
 /// The user header of a `frames` service; the payload is `[u8]` of `payload_len` bytes.

@@ -456,8 +456,13 @@ fn node_status(d: &Daemon, node: &str) -> serde_json::Value {
 
 #[test]
 fn a_panicking_or_stalling_plugin_is_restarted_and_the_rest_keeps_running() {
+    // (A 160 ms input queue for the healthy stream's probe: a 2-core machine running other
+    // tests may not schedule it for longer than the default 20 ms.)
     let d = Daemon::start(&config(
         r#"
+[source.qos.frames]
+buffer = 16
+
 [[plugin]]
 name = "panicky"
 kind = "fault-inject"
@@ -551,4 +556,42 @@ factor = 2
     let log = d.log();
     assert!(log.contains("panicking on input frame 50"), "{log}");
     assert!(log.contains("stalled: inside one call"), "{log}");
+}
+
+#[test]
+fn a_plugin_that_falls_behind_counts_the_input_it_missed() {
+    // A 600 ms pause (under the 1 s stall timeout) at 100 frames/s: the plugin's input queue
+    // overflows and it misses frames, which the daemon counts, logs and shows.
+    let d = Daemon::start(&config(
+        r#"
+[[plugin]]
+name = "laggy"
+kind = "fault-inject"
+input = "pano"
+stall_after = 20
+stall_ms = 600
+"#,
+    ));
+    let deadline = std::time::Instant::now() + Duration::from_secs(20);
+    let st = loop {
+        let st = node_status(&d, "laggy");
+        if st["input_lost"].as_u64() > Some(0) || std::time::Instant::now() > deadline {
+            break st;
+        }
+        std::thread::sleep(Duration::from_millis(200));
+    };
+    let lost = st["input_lost"].as_u64().expect("input_lost");
+    // 60 frames arrive during the pause; the input queue holds a few of them.
+    assert!((20..=70).contains(&lost), "{st}");
+    assert_eq!(st["stalls"], 0, "{st}");
+    assert_eq!(st["state"], "running", "{st}");
+    let log = d.log();
+    assert!(log.contains("fell behind its input"), "{log}");
+    let text = String::from_utf8_lossy(&d.cli(&["status", "--timeout-s", "5"]).stdout).into_owned();
+    assert!(
+        text.contains(&format!(
+            "laggy            fell behind its input pano: {lost} input"
+        )),
+        "{text}"
+    );
 }

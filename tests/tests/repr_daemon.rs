@@ -76,7 +76,22 @@ fn plugins_on_a_replayed_recording() {
     let d = Daemon::start(&toml);
 
     // Histogram: one frame per closed window, counts equal the file's, window in the header.
+    // A plugin that falls a whole input buffer behind (a 2-core machine running other tests)
+    // misses packets: it must say so, in the frame's flags and in its status.
     let hist = frames(&d, "panoptes/hist/frames", expected.len());
+    let status = || {
+        json_lines(&String::from_utf8_lossy(
+            &d.cli(&["status", "--json"]).stdout,
+        ))
+    };
+    let input_lost = |name: &str| {
+        status()
+            .iter()
+            .find(|n| n["name"] == name)
+            .and_then(|n| n["input_lost"].as_u64())
+            .expect("input_lost in the status")
+    };
+    let mut flagged = 0;
     for (f, (start, n)) in hist.iter().zip(&expected) {
         assert_eq!(f["t_us"], *start, "{f}");
         assert_eq!(f["t_end_us"], start + PERIOD_US, "{f}");
@@ -86,7 +101,31 @@ fn plugins_on_a_replayed_recording() {
             "{f}"
         );
         assert_eq!(f["payload_len"], 2 * 2 * 346 * 260, "{f}");
-        assert_eq!(f["sum"].as_f64(), Some(*n as f64), "window {start}: {f}");
+        let sum = f["sum"].as_f64().expect("sum");
+        if f["flags"].as_u64().expect("flags") & u64::from(panoptes_proto::flags::INPUT_LOST) != 0 {
+            flagged += 1;
+            assert!(sum < *n as f64, "a flagged window lacks events: {f}");
+        } else {
+            assert_eq!(
+                sum,
+                *n as f64,
+                "window {start}: {f}\nstatus: {:?}\nlog:\n{}",
+                status(),
+                d.log()
+            );
+        }
+    }
+    if flagged > 0 {
+        let lost = input_lost("hist");
+        eprintln!(
+            "the histogram plugin fell behind: {lost} input packets lost, {flagged} windows flagged"
+        );
+        assert!(lost > 0, "flagged windows without input_lost in the status");
+        assert!(
+            flagged * 4 <= expected.len(),
+            "{flagged} of {} windows lost input",
+            expected.len()
+        );
     }
 
     // Voxel grids per 5000 events: each bin of polarity-signed weights sums to +-5000 in
@@ -154,7 +193,12 @@ fn plugins_on_a_replayed_recording() {
         }
         std::thread::sleep(Duration::from_millis(200));
     };
-    assert_eq!(published, kept, "events the daemon's filter published");
+    // Exactly what the offline filter keeps, unless the plugin reports that it missed input.
+    if input_lost("clean") == 0 {
+        assert_eq!(published, kept, "events the daemon's filter published");
+    } else {
+        assert!(published < kept, "{published} of {kept}");
+    }
 }
 
 #[test]

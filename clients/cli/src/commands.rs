@@ -221,6 +221,15 @@ fn status(node: &Node, json: bool, timeout: Duration, out: &mut impl Write) -> a
         if n.streams.is_empty() {
             writeln!(out, "{role:<7} {:<16} {:<14} {state:<10}", n.name, n.kind)?;
         }
+        if n.input_lost > 0 {
+            writeln!(
+                out,
+                "{role:<7} {:<16} fell behind its input {}: {} input sample(s) lost",
+                n.name,
+                n.input.as_deref().unwrap_or("its input"),
+                n.input_lost
+            )?;
+        }
         // Restarts, with how many of them were stalls.
         let restarts = if n.stalls > 0 {
             format!("{} ({} stalled)", n.restarts, n.stalls)

@@ -21,6 +21,8 @@ pub struct Baf {
     max_events: u64,
     keep: Vec<bool>,
     last_t: i64,
+    /// The subscriber missed input before the next packet (flag its output).
+    input_lost: bool,
 }
 
 impl Baf {
@@ -37,6 +39,7 @@ impl Baf {
             max_events: input.max_len,
             keep: vec![false; input.max_len as usize],
             last_t: i64::MIN,
+            input_lost: false,
         })
     }
 }
@@ -70,6 +73,10 @@ impl Plugin for Baf {
             height: self.sensor.height,
             pixel_format: 0,
         }]
+    }
+
+    fn input_lost(&mut self, _samples: u64) {
+        self.input_lost = true;
     }
 
     fn process(&mut self, input: Input<'_>, out: &mut Outputs) -> Result<(), PluginError> {
@@ -113,7 +120,11 @@ impl Plugin for Baf {
         h.t_last_us = last.unwrap_or(header.t_last_us);
         h.width = self.sensor.width;
         h.height = self.sensor.height;
-        h.flags = header.flags & flags::FIRST_AFTER_OVERFLOW;
+        h.flags = header.flags & (flags::FIRST_AFTER_OVERFLOW | flags::INPUT_LOST);
+        if core::mem::take(&mut self.input_lost) {
+            // Packets this plugin missed: downstream consumers learn their output is incomplete.
+            h.flags |= flags::INPUT_LOST;
+        }
         loan.send()?;
         Ok(())
     }

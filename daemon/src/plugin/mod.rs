@@ -61,6 +61,11 @@ pub trait Plugin: Send {
     /// Processes one input sample, publishing zero or more outputs. Must not allocate.
     fn process(&mut self, input: Input<'_>, out: &mut Outputs) -> Result<(), PluginError>;
 
+    /// The plugin's subscriber missed `samples` input samples right before the next `process`
+    /// call (it fell a whole input buffer behind). The runtime counts and logs them; a plugin
+    /// marks what it publishes from the incomplete input ([`panoptes_proto::flags::INPUT_LOST`]).
+    fn input_lost(&mut self, _samples: u64) {}
+
     /// New activity statistics for the status report, if this plugin makes them.
     fn take_activity(&mut self) -> Option<panoptes_client::ActivityStatus> {
         None

@@ -16,7 +16,7 @@ use panoptes_config::{
     AccumulatorConfig, ActivityConfig, DecayConfig, HistogramConfig, Schedule, TimeSurfaceConfig,
     VoxelConfig, VoxelNormConfig,
 };
-use panoptes_proto::{Event, Stream, pixel_format};
+use panoptes_proto::{Event, EventPacketHeader, Stream, flags, pixel_format};
 use panoptes_repr::accumulator::Decay;
 use panoptes_repr::{
     Accumulator, AccumulatorParams, Activity, Histogram, Sensor, TimeSurface, VoxelGrid, VoxelNorm,
@@ -111,6 +111,11 @@ pub struct Windowed<R> {
     end_us: Option<i64>,
     last_t: i64,
     in_window: u64,
+    /// Input was lost before the packet being processed: every window published while it is
+    /// processed is flagged [`flags::INPUT_LOST`], and so is the window it leaves open.
+    lost_in_packet: bool,
+    /// The open window lacks lost input (flag it when it closes).
+    lost_in_window: bool,
 }
 
 impl<R: Repr> Windowed<R> {
@@ -124,6 +129,8 @@ impl<R: Repr> Windowed<R> {
             end_us: None,
             last_t: i64::MIN,
             in_window: 0,
+            lost_in_packet: false,
+            lost_in_window: false,
         }
     }
 
@@ -158,7 +165,11 @@ impl<R: Repr> Windowed<R> {
             h.planes = planes;
             h.pixel_format = format;
             h.exposure_us = u32::try_from(window.end_us - window.start_us).unwrap_or(u32::MAX);
+            if self.lost_in_packet || self.lost_in_window {
+                h.flags |= flags::INPUT_LOST;
+            }
         }
+        self.lost_in_window = false;
         let rendered = self.repr.render(window, loan.payload_mut());
         // On a render error the loan is dropped unsent.
         rendered?;
@@ -237,27 +248,14 @@ impl<R: Repr> Windowed<R> {
         }
         Ok(())
     }
-}
 
-impl<R: Repr> Plugin for Windowed<R> {
-    fn outputs(&self) -> Vec<StreamSpec> {
-        let (planes, format, bytes) = self.repr.format();
-        vec![StreamSpec {
-            stream: Stream::Frames,
-            max_len: u64::from(planes)
-                * u64::from(self.width)
-                * u64::from(self.height)
-                * u64::from(bytes),
-            width: self.width,
-            height: self.height,
-            pixel_format: format,
-        }]
-    }
-
-    fn process(&mut self, input: Input<'_>, out: &mut Outputs) -> Result<(), PluginError> {
-        let Input::Events { header, events } = input else {
-            return Ok(());
-        };
+    /// One input packet: its events, then the end of sensor time it reports.
+    fn process_packet(
+        &mut self,
+        header: &EventPacketHeader,
+        events: &[Event],
+        out: &mut Outputs,
+    ) -> Result<(), PluginError> {
         self.feed(events, out)?;
         match self.schedule {
             Schedule::Period(_) => {
@@ -282,6 +280,43 @@ impl<R: Repr> Plugin for Windowed<R> {
             Schedule::Events(_) => {}
         }
         Ok(())
+    }
+}
+
+impl<R: Repr> Plugin for Windowed<R> {
+    fn outputs(&self) -> Vec<StreamSpec> {
+        let (planes, format, bytes) = self.repr.format();
+        vec![StreamSpec {
+            stream: Stream::Frames,
+            max_len: u64::from(planes)
+                * u64::from(self.width)
+                * u64::from(self.height)
+                * u64::from(bytes),
+            width: self.width,
+            height: self.height,
+            pixel_format: format,
+        }]
+    }
+
+    fn process(&mut self, input: Input<'_>, out: &mut Outputs) -> Result<(), PluginError> {
+        let Input::Events { header, events } = input else {
+            return Ok(());
+        };
+        if header.dropped_before > 0 || header.flags & flags::INPUT_LOST != 0 {
+            // The source lost events before this packet, or an upstream plugin missed input.
+            self.input_lost(1);
+        }
+        let result = self.process_packet(header, events, out);
+        if core::mem::take(&mut self.lost_in_packet) && self.start_us.is_some() {
+            // The lost samples may have held events of the window this packet leaves open.
+            self.lost_in_window = true;
+        }
+        result
+    }
+
+    fn input_lost(&mut self, _samples: u64) {
+        self.lost_in_packet = true;
+        self.lost_in_window |= self.start_us.is_some();
     }
 
     fn take_activity(&mut self) -> Option<panoptes_client::ActivityStatus> {
@@ -598,4 +633,120 @@ pub fn activity(c: &ActivityConfig, input: &StreamSpec) -> Result<Box<dyn Plugin
         Schedule::Period(c.period_us),
         sensor,
     )))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use iceoryx2::prelude::SignalHandlingMode;
+    use panoptes_client::{SubscribeOptions, ipc};
+
+    fn packet(seq: u64, t: &[i64]) -> (EventPacketHeader, Vec<Event>) {
+        let events: Vec<Event> = t
+            .iter()
+            .map(|&t| Event {
+                t,
+                x: 1,
+                y: 2,
+                p: 1,
+                ..Event::default()
+            })
+            .collect();
+        let header = EventPacketHeader {
+            seq,
+            count: events.len() as u64,
+            t_first_us: t[0],
+            t_last_us: t[t.len() - 1],
+            width: 8,
+            height: 4,
+            ..EventPacketHeader::default()
+        };
+        (header, events)
+    }
+
+    /// Windows of 1000 us; each step is (what was lost before it: 0 nothing, 1 input samples
+    /// at the plugin's subscriber, 2 events at the source, event times). Returns each
+    /// published window's (t_us, sum of counts, INPUT_LOST flag).
+    fn run(steps: &[(u8, &[i64])]) -> Vec<(i64, u64, bool)> {
+        let domain = format!("reprlost{}", std::process::id());
+        let iox = ipc::iceoryx_config_for(Some(&domain)).expect("domain config");
+        let node =
+            ipc::node_with_signals("repr-lost", &iox, SignalHandlingMode::Disabled).expect("node");
+        let input = StreamSpec {
+            stream: Stream::Events,
+            max_len: 64,
+            width: 8,
+            height: 4,
+            pixel_format: 0,
+        };
+        let c = HistogramConfig {
+            period_us: 1000,
+            ..HistogramConfig::default()
+        };
+        let mut plugin = histogram(&c, &input).expect("plugin");
+        let name = format!("hist{}", steps.len());
+        let mut out = Outputs::create(
+            &node,
+            &name,
+            &plugin.outputs(),
+            &panoptes_config::QosTable::default(),
+        )
+        .expect("outputs");
+        let service = panoptes_proto::service_name(&name, Stream::Frames);
+        let mut sub =
+            panoptes_client::subscribe_frames(&node, &service, &SubscribeOptions::default())
+                .expect("subscriber");
+        out.frames().update_connections();
+        let mut got = Vec::new();
+        for (seq, (lost, t)) in steps.iter().enumerate() {
+            if *lost == 1 {
+                plugin.input_lost(1);
+            }
+            let (mut header, events) = packet(seq as u64, t);
+            if *lost == 2 {
+                header.dropped_before = 7;
+            }
+            plugin
+                .process(
+                    Input::Events {
+                        header: &header,
+                        events: &events,
+                    },
+                    &mut out,
+                )
+                .expect("process");
+            while let Some(f) = sub.try_recv().expect("recv") {
+                let sum = f.data().iter().map(|&b| u64::from(b)).sum();
+                got.push((
+                    f.header().t_us,
+                    sum,
+                    f.header().flags & flags::INPUT_LOST != 0,
+                ));
+            }
+        }
+        got
+    }
+
+    #[test]
+    fn windows_missing_lost_input_are_flagged_and_only_those() {
+        // Loss inside window 0: window 0 is flagged, window 1 is not.
+        let got = run(&[(0, &[10, 20]), (1, &[500]), (0, &[1200]), (0, &[2100])]);
+        assert_eq!(got, vec![(0, 3, true), (1000, 1, false)]);
+        // Loss right before a packet that opens the next window: the lost samples may have
+        // held events of either, so both are flagged; window 2 is not.
+        let got = run(&[(0, &[10]), (1, &[1100]), (0, &[2200]), (0, &[3300])]);
+        assert_eq!(got, vec![(0, 1, true), (1000, 1, true), (2000, 1, false)]);
+        // The source's own losses count the same way.
+        let got = run(&[
+            (0, &[10]),
+            (0, &[1100]),
+            (2, &[1500]),
+            (0, &[2200]),
+            (0, &[3300]),
+        ]);
+        assert_eq!(got, vec![(0, 1, false), (1000, 2, true), (2000, 1, false)]);
+        // No loss: nothing flagged.
+        let got = run(&[(0, &[10]), (0, &[1100]), (0, &[2200])]);
+        assert_eq!(got, vec![(0, 1, false), (1000, 1, false)]);
+    }
 }

@@ -235,7 +235,8 @@ fn main() -> anyhow::Result<()> {
                             "seq": h.seq, "t_us": h.t_us, "t_end_us": h.t_end_us,
                             "planes": h.planes, "pixel_format": h.pixel_format,
                             "width": h.width, "height": h.height,
-                            "payload_len": h.payload_len,
+                            "payload_len": h.payload_len, "flags": h.flags,
+                            "dropped_before": h.dropped_before,
                             "sum": stats.map(|s| s.0), "min": stats.map(|s| s.1),
                             "max": stats.map(|s| s.2), "nonzero": stats.map(|s| s.3),
                         })

@@ -274,6 +274,8 @@ class Flags:
 
     TEST_PATTERN = 1 << 0
     FIRST_AFTER_OVERFLOW = 1 << 1
+    #: A plugin's output computed from incomplete input (the plugin fell behind its input).
+    INPUT_LOST = 1 << 2
 
 
 def field_type_name(ty) -> str:
