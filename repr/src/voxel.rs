@@ -131,35 +131,20 @@ impl Binning {
     }
 }
 
-/// Hints the cache to load the first `n` cells of `batch` (never dereferenced), one hint per
-/// run of cells on the same cache line: consecutive events mostly share lines (rows of events
-/// along an edge), and surplus hints stall on the core's fill buffers.
+/// Hints the cache to load the first `n` cells of `batch` (never dereferenced).
 #[inline(always)]
 fn prefetch(grid: &[f32], batch: &Batch, n: usize) {
     #[cfg(target_arch = "x86_64")]
-    {
+    for (&c0, &c1) in batch.c0[..n].iter().zip(&batch.c1[..n]) {
         use std::arch::x86_64::{_MM_HINT_T0, _mm_prefetch};
-        let hint = |c: i64| {
-            let p = grid.as_ptr().wrapping_add(c.max(0) as usize);
-            // SAFETY: SSE is part of every x86-64 target; a prefetch never faults and reads
-            // nothing, whatever the address.
-            #[allow(unsafe_code)]
-            unsafe {
-                _mm_prefetch::<_MM_HINT_T0>(p.cast::<i8>());
-            }
-        };
-        // 16 f32 cells per 64-byte line (the grid's lines, whatever its alignment, are
-        // covered well enough: a hint is only a hint).
-        let (mut last0, mut last1) = (i64::MIN, i64::MIN);
-        for (&c0, &c1) in batch.c0[..n].iter().zip(&batch.c1[..n]) {
-            if c0 >> 4 != last0 {
-                last0 = c0 >> 4;
-                hint(c0);
-            }
-            if c1 >> 4 != last1 {
-                last1 = c1 >> 4;
-                hint(c1);
-            }
+        let p0 = grid.as_ptr().wrapping_add(c0.max(0) as usize);
+        let p1 = grid.as_ptr().wrapping_add(c1.max(0) as usize);
+        // SAFETY: SSE is part of every x86-64 target; a prefetch never faults and reads
+        // nothing, whatever the address.
+        #[allow(unsafe_code)]
+        unsafe {
+            _mm_prefetch::<_MM_HINT_T0>(p0.cast::<i8>());
+            _mm_prefetch::<_MM_HINT_T0>(p1.cast::<i8>());
         }
     }
     #[cfg(not(target_arch = "x86_64"))]
@@ -365,10 +350,6 @@ mod x86 {
     use super::{Batch, Binning};
     use crate::Event;
 
-    /// Steps of 16 events between an event prefetch and its load: the event stream of a
-    /// large window comes from memory, and its loads stall this loop without the hint.
-    const EVENTS_AHEAD: usize = 16;
-
     /// Whether [`prepare`] can run: the CPU has AVX-512F and DQ and the grid's cells fit
     /// `i32`.
     #[inline]
@@ -400,7 +381,6 @@ mod x86 {
         let bin_stride = _mm512_set1_epi32(b.layout.bin_stride as i32);
         let none = _mm512_set1_epi32(-1);
         for (s, step) in steps.iter().enumerate().take(super::BATCH / 16) {
-            crate::prefetch_events16(step, EVENTS_AHEAD);
             let [z0, z1, z2, z3] = crate::load_events16(step);
             let a = _mm512_permutex2var_epi32(z0, pick_xy_p, z1);
             let c = _mm512_permutex2var_epi32(z2, pick_xy_p, z3);
