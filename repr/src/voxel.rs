@@ -72,7 +72,14 @@ struct Binning {
     bins: usize,
     sensor: Sensor,
     layout: Layout,
+    /// Prefetch the event stream ahead of the batch preparation: for grids beyond L2, where
+    /// the additions' cache misses leave the event loads waiting too (on a grid that fits
+    /// L2 the hints cost more than they save: 1280x720 +5 %, 320x240 -50 % when always on).
+    prefetch_events: bool,
 }
+
+/// Grids larger than this get the event-stream prefetch of [`Binning::prefetch_events`].
+const PREFETCH_EVENTS_ABOVE_BYTES: usize = 4 << 20;
 
 impl Binning {
     /// Fills `out[..part.len()]` (`part`: at most [`BATCH`] events) with their additions: 16
@@ -249,6 +256,7 @@ impl VoxelGrid {
             bins: self.bins as usize,
             sensor: self.sensor,
             layout,
+            prefetch_events: false,
         }
     }
 
@@ -290,7 +298,8 @@ impl VoxelGrid {
         layout: Layout,
         simd: bool,
     ) {
-        let binning = self.binning(t_first, t_last, layout);
+        let mut binning = self.binning(t_first, t_last, layout);
+        binning.prefetch_events = size_of_val(grid) > PREFETCH_EVENTS_ABOVE_BYTES;
         #[cfg(target_arch = "x86_64")]
         let simd = simd && x86::available(grid.len());
         let mut batches = [Batch::EMPTY, Batch::EMPTY];
@@ -350,6 +359,9 @@ mod x86 {
     use super::{Batch, Binning};
     use crate::Event;
 
+    /// Steps of 16 events between an event prefetch and its load.
+    const EVENTS_AHEAD: usize = 16;
+
     /// Whether [`prepare`] can run: the CPU has AVX-512F and DQ and the grid's cells fit
     /// `i32`.
     #[inline]
@@ -381,6 +393,9 @@ mod x86 {
         let bin_stride = _mm512_set1_epi32(b.layout.bin_stride as i32);
         let none = _mm512_set1_epi32(-1);
         for (s, step) in steps.iter().enumerate().take(super::BATCH / 16) {
+            if b.prefetch_events {
+                crate::prefetch_events16(step, EVENTS_AHEAD);
+            }
             let [z0, z1, z2, z3] = crate::load_events16(step);
             let a = _mm512_permutex2var_epi32(z0, pick_xy_p, z1);
             let c = _mm512_permutex2var_epi32(z2, pick_xy_p, z3);
