@@ -15,6 +15,26 @@ use crate::{Event, ReprError, Sensor};
 /// Events between a neighbourhood's prefetch and its use.
 const PREFETCH: usize = 16;
 
+/// Events between an event's prefetch and its use (on prefetched maps).
+const EVENTS_AHEAD: usize = 256;
+
+/// Hints the cache to load the line at `p` (never dereferenced).
+#[inline(always)]
+fn prefetch_line<T>(p: *const T) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::x86_64::{_MM_HINT_T0, _mm_prefetch};
+        // SAFETY: SSE is part of every x86-64 target; a prefetch never faults and reads
+        // nothing, whatever the address.
+        #[allow(unsafe_code)]
+        unsafe {
+            _mm_prefetch::<_MM_HINT_T0>(p.cast::<i8>());
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = p;
+}
+
 /// Maps larger than this are prefetched (smaller ones stay in L2, where the hints only cost).
 const PREFETCH_ABOVE_BYTES: usize = 1 << 20;
 
@@ -136,6 +156,10 @@ impl BackgroundActivityFilter {
                 // event PREFETCH places ahead now.
                 if let Some(a) = events.get(i + PREFETCH) {
                     self.prefetch(a);
+                }
+                if i % 4 == 0 {
+                    // The event stream itself, further ahead.
+                    prefetch_line(events.as_ptr().wrapping_add(i + EVENTS_AHEAD));
                 }
                 *k = match self.cell(e) {
                     Some(c) => self.keep_at(c, e.t),
