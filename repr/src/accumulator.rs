@@ -458,10 +458,9 @@ mod x86 {
                     _mm_prefetch::<_MM_HINT_T0>(at);
                 }
             }
-            if !PREFETCH_CELLS {
-                // (With the cells prefetched, the events ahead are read above.)
-                crate::prefetch_events16(chunk, EVENTS_AHEAD);
-            }
+            // (With the cells prefetched, the events PREFETCH steps ahead are read above: the
+            // hint goes further, so that those reads do not wait either.)
+            crate::prefetch_events16(chunk, EVENTS_AHEAD);
             let [z0, z1, z2, z3] = crate::load_events16(chunk);
             let a = _mm512_permutex2var_epi32(z0, pick_t_xy, z1);
             let b = _mm512_permutex2var_epi32(z2, pick_t_xy, z3);
