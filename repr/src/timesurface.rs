@@ -161,16 +161,18 @@ impl TimeSurface {
 #[cfg(target_arch = "x86_64")]
 mod x86 {
     use std::arch::x86_64::{
-        _mm512_add_epi32, _mm512_and_si512, _mm512_cmplt_epu32_mask, _mm512_mask_add_epi32,
-        _mm512_mask_i32scatter_epi32, _mm512_mullo_epi32, _mm512_permutex2var_epi32,
-        _mm512_set1_epi32, _mm512_setr_epi32, _mm512_shuffle_i64x2, _mm512_srli_epi32,
-        _mm512_sub_epi32, _mm512_test_epi32_mask,
+        _MM_HINT_T1, _mm_prefetch, _mm512_add_epi32, _mm512_and_si512, _mm512_cmplt_epu32_mask,
+        _mm512_mask_add_epi32, _mm512_mask_i32scatter_epi32, _mm512_mullo_epi32,
+        _mm512_permutex2var_epi32, _mm512_set1_epi32, _mm512_setr_epi32, _mm512_shuffle_i64x2,
+        _mm512_srli_epi32, _mm512_sub_epi32, _mm512_test_epi32_mask,
     };
 
     use crate::Event;
 
-    /// Steps of 16 events between an event prefetch and its load.
-    const EVENTS_AHEAD: usize = 16;
+    /// Steps of 16 events between an event prefetch into L1 and its load.
+    const EVENTS_AHEAD: usize = 8;
+    /// Steps of 16 events between an event prefetch into L2 and its load.
+    const EVENTS_AHEAD_L2: usize = 16;
 
     /// Whether [`update`] can run: the CPU has AVX-512F and `cells` indices fit in `i32`.
     #[inline]
@@ -196,7 +198,17 @@ mod x86 {
         let planev = _mm512_set1_epi32(plane);
         let ptr = last.as_mut_ptr();
         for chunk in chunks {
+            // The event stream: into L1 for the steps just ahead, into L2 further ahead (more
+            // lines in flight than the L1 fill buffers allow).
             crate::prefetch_events16(chunk, EVENTS_AHEAD);
+            let far = chunk
+                .as_ptr()
+                .wrapping_add(16 * EVENTS_AHEAD_L2)
+                .cast::<i8>();
+            for line in 0..4 {
+                // A prefetch is a hint: it never faults, whatever the address.
+                _mm_prefetch::<_MM_HINT_T1>(far.wrapping_add(64 * line));
+            }
             let [z0, z1, z2, z3] = crate::load_events16(chunk);
             let a = _mm512_permutex2var_epi32(z0, pick_t_xy, z1);
             let b = _mm512_permutex2var_epi32(z2, pick_t_xy, z3);
