@@ -8,6 +8,7 @@
 //! processed and released. Nothing is allocated per sample.
 
 use std::collections::HashMap;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::mpsc;
 
 use panoptes_client::FrameRef;
@@ -126,6 +127,7 @@ fn run_multi_plugin(
                     plugin.as_mut(),
                     &mut outputs,
                     &mut |e| transient.note(&config.name, e),
+                    &shared.input_lost,
                 ) {
                     return Exit::Failed(e.to_string());
                 }
@@ -145,10 +147,19 @@ fn pair_and_process(
     plugin: &mut dyn MultiPlugin,
     outputs: &mut source::Outputs,
     note: &mut dyn FnMut(&dyn core::fmt::Display),
+    input_lost: &AtomicU64,
 ) -> Result<(), InputError> {
+    // Frames an input's queue overwrote before they were taken (counted in `input_lost`;
+    // the set takes each input's latest frame anyway).
+    let count = |f: &FrameRef| {
+        if f.lost_before() > 0 {
+            input_lost.fetch_add(f.lost_before(), Ordering::Relaxed);
+        }
+    };
     if let Some(i) = held.iter().position(Option::is_none)
         && let Some(f) = subs[i].recv_timeout(source::IDLE_TICK)?
     {
+        count(&f);
         held[i] = Some(f);
     }
     // Inputs without a sample take their latest.
@@ -156,7 +167,10 @@ fn pair_and_process(
         if h.is_none() {
             for _ in 0..MAX_DRAIN {
                 match s.try_recv()? {
-                    Some(f) => *h = Some(f),
+                    Some(f) => {
+                        count(&f);
+                        *h = Some(f);
+                    }
                     None => break,
                 }
             }
