@@ -197,18 +197,8 @@ mod x86 {
         let byte = _mm512_set1_epi32(0xFF);
         let planev = _mm512_set1_epi32(plane);
         let ptr = last.as_mut_ptr();
-        for chunk in chunks {
-            // The event stream: into L1 for the steps just ahead, into L2 further ahead (more
-            // lines in flight than the L1 fill buffers allow).
-            crate::prefetch_events16(chunk, EVENTS_AHEAD);
-            let far = chunk
-                .as_ptr()
-                .wrapping_add(16 * EVENTS_AHEAD_L2)
-                .cast::<i8>();
-            for line in 0..4 {
-                // A prefetch is a hint: it never faults, whatever the address.
-                _mm_prefetch::<_MM_HINT_T1>(far.wrapping_add(64 * line));
-            }
+        // One step: the cells, times and in-sensor mask of 16 events.
+        let decode = |chunk: &[Event; 16]| {
             let [z0, z1, z2, z3] = crate::load_events16(chunk);
             let a = _mm512_permutex2var_epi32(z0, pick_t_xy, z1);
             let b = _mm512_permutex2var_epi32(z2, pick_t_xy, z3);
@@ -223,13 +213,37 @@ mod x86 {
             let idx = _mm512_add_epi32(_mm512_mullo_epi32(y, wv), x);
             let idx = _mm512_mask_add_epi32(idx, _mm512_test_epi32_mask(p, byte), idx, planev);
             // (t - base) as i32 is the difference of the low 32 bits, wrapping.
-            let rel = _mm512_sub_epi32(t, base);
+            (idx, _mm512_sub_epi32(t, base), inside)
+        };
+        let Some(first) = chunks.first() else {
+            return;
+        };
+        let mut pending = decode(first);
+        for (n, chunk) in chunks.iter().enumerate() {
+            // The event stream: into L1 for the steps just ahead, into L2 further ahead (more
+            // lines in flight than the L1 fill buffers allow).
+            crate::prefetch_events16(chunk, EVENTS_AHEAD);
+            let far = chunk
+                .as_ptr()
+                .wrapping_add(16 * EVENTS_AHEAD_L2)
+                .cast::<i8>();
+            for line in 0..4 {
+                // A prefetch is a hint: it never faults, whatever the address.
+                _mm_prefetch::<_MM_HINT_T1>(far.wrapping_add(64 * line));
+            }
+            // The next step's events are read before this step's scatter.
+            let next = chunks.get(n + 1).map(&decode);
+            let (idx, rel, inside) = pending;
             // SAFETY: only lanes inside the sensor are written, whose index
             // p * plane + y * w + x is below 2 * w * h = `last.len()` (and fits i32, checked
             // by `available`); `last` is exclusively borrowed.
             #[allow(unsafe_code)]
             unsafe {
                 _mm512_mask_i32scatter_epi32::<4>(ptr, inside, idx, rel);
+            }
+            match next {
+                Some(v) => pending = v,
+                None => break,
             }
         }
     }
