@@ -431,9 +431,79 @@ mod x86 {
         let all_on = if p.ignore_polarity { u16::MAX } else { 0 };
         let ptr = cells.as_mut_ptr().cast::<i64>();
         let mut ahead = [0i32; 16];
+        // One step's times (relative to the base), polarities, in-sensor mask and cells
+        // (distinct negative indices outside the sensor).
+        let decode = |chunk: &[Event; 16]| {
+            let [z0, z1, z2, z3] = crate::load_events16(chunk);
+            let a = _mm512_permutex2var_epi32(z0, pick_t_xy, z1);
+            let b = _mm512_permutex2var_epi32(z2, pick_t_xy, z3);
+            let pa = _mm512_permutex2var_epi32(z0, pick_p, z1);
+            let pb = _mm512_permutex2var_epi32(z2, pick_p, z3);
+            let t = _mm512_sub_epi32(_mm512_shuffle_i64x2::<0x44>(a, b), base);
+            let xy = _mm512_shuffle_i64x2::<0xEE>(a, b);
+            let pol = _mm512_shuffle_i64x2::<0x44>(pa, pb);
+            let x = _mm512_and_si512(xy, low16);
+            let y = _mm512_srli_epi32::<16>(xy);
+            let inside = _mm512_cmplt_epu32_mask(x, wv) & _mm512_cmplt_epu32_mask(y, hv);
+            let idx = _mm512_add_epi32(_mm512_mullo_epi32(y, wv), x);
+            (t, pol, inside, _mm512_mask_mov_epi32(outside, inside, idx))
+        };
+        let Some(first) = chunks.first() else {
+            return 0;
+        };
+        let mut current = decode(first);
         for (n, chunk) in chunks.iter().enumerate() {
+            let (t, pol, inside, idx) = current;
+            let (i0, i1) = (
+                _mm512_castsi512_si256(idx),
+                _mm512_extracti64x4_epi64::<1>(idx),
+            );
+            let (k0, k1) = (inside as u8, (inside >> 8) as u8);
+            // Two events of the step on one pixel: this step goes one event at a time.
+            let duplicate = has_duplicate(idx);
+            let mut updated = None;
+            if duplicate {
+                for e in chunk {
+                    one(cells, sensor, p, base_us, e);
+                }
+            } else {
+                let zero = _mm512_setzero_si512();
+                // SAFETY: only lanes inside the sensor are read, whose index y * w + x is
+                // below w * h = `cells.len()`; a `Cell` is 8 bytes (`repr(C)`: v, then t).
+                #[allow(unsafe_code)]
+                let (g0, g1) = unsafe {
+                    (
+                        _mm512_mask_i32gather_epi64::<8>(zero, k0, i0, ptr.cast_const()),
+                        _mm512_mask_i32gather_epi64::<8>(zero, k1, i1, ptr.cast_const()),
+                    )
+                };
+                let v = _mm512_castsi512_ps(_mm512_permutex2var_epi32(g0, even, g1));
+                let t_cell = _mm512_permutex2var_epi32(g0, odd, g1);
+                let dt = _mm512_max_epi32(_mm512_sub_epi32(t, t_cell), zero);
+                let arg = _mm512_div_ps(
+                    _mm512_castsi512_ps(_mm512_xor_si512(
+                        _mm512_castps_si512(_mm512_cvtepi32_ps(dt)),
+                        sign,
+                    )),
+                    tau,
+                );
+                let f = exp16(arg);
+                let v = _mm512_add_ps(_mm512_mul_ps(_mm512_sub_ps(v, neutral), f), neutral);
+                let on = _mm512_test_epi32_mask(pol, byte) | all_on;
+                let v = _mm512_add_ps(v, _mm512_mask_mov_ps(minus, on, plus));
+                let v = _mm512_mask_mov_ps(v, _mm512_cmp_ps_mask::<_CMP_LT_OQ>(v, min), min);
+                let v = _mm512_mask_mov_ps(v, _mm512_cmp_ps_mask::<_CMP_GT_OQ>(v, max), max);
+                let v = _mm512_castps_si512(v);
+                updated = Some((
+                    _mm512_permutex2var_epi32(v, lo_pairs, t),
+                    _mm512_permutex2var_epi32(v, hi_pairs, t),
+                ));
+            }
+            // Everything the next steps read from the events comes before this step's
+            // scatters (a scatter holds back the loads after it; the next step's gathers must
+            // wait for it anyway, its cells may be this step's).
             // Prefetch the cells of the step PREFETCH steps ahead (the state of a large
-            // sensor is beyond the caches, and the gathers below wait for their misses).
+            // sensor is beyond the caches, and the gathers wait for their misses).
             if let Some(next) = chunks.get(n + PREFETCH)
                 && PREFETCH_CELLS
             {
@@ -461,65 +531,19 @@ mod x86 {
             // (With the cells prefetched, the events PREFETCH steps ahead are read above: the
             // hint goes further, so that those reads do not wait either.)
             crate::prefetch_events16(chunk, EVENTS_AHEAD);
-            let [z0, z1, z2, z3] = crate::load_events16(chunk);
-            let a = _mm512_permutex2var_epi32(z0, pick_t_xy, z1);
-            let b = _mm512_permutex2var_epi32(z2, pick_t_xy, z3);
-            let pa = _mm512_permutex2var_epi32(z0, pick_p, z1);
-            let pb = _mm512_permutex2var_epi32(z2, pick_p, z3);
-            let t = _mm512_sub_epi32(_mm512_shuffle_i64x2::<0x44>(a, b), base);
-            let xy = _mm512_shuffle_i64x2::<0xEE>(a, b);
-            let pol = _mm512_shuffle_i64x2::<0x44>(pa, pb);
-            let x = _mm512_and_si512(xy, low16);
-            let y = _mm512_srli_epi32::<16>(xy);
-            let inside = _mm512_cmplt_epu32_mask(x, wv) & _mm512_cmplt_epu32_mask(y, hv);
-            let idx = _mm512_add_epi32(_mm512_mullo_epi32(y, wv), x);
-            let idx = _mm512_mask_mov_epi32(outside, inside, idx);
-            if has_duplicate(idx) {
-                for e in chunk {
-                    one(cells, sensor, p, base_us, e);
+            let next = chunks.get(n + 1).map(&decode);
+            if let Some((q0, q1)) = updated {
+                // SAFETY: as for the gathers; no two written lanes share a cell (no
+                // conflict), and `cells` is exclusively borrowed.
+                #[allow(unsafe_code)]
+                unsafe {
+                    _mm512_mask_i32scatter_epi64::<8>(ptr, k0, i0, q0);
+                    _mm512_mask_i32scatter_epi64::<8>(ptr, k1, i1, q1);
                 }
-                continue;
             }
-            let (i0, i1) = (
-                _mm512_castsi512_si256(idx),
-                _mm512_extracti64x4_epi64::<1>(idx),
-            );
-            let (k0, k1) = (inside as u8, (inside >> 8) as u8);
-            let zero = _mm512_setzero_si512();
-            // SAFETY: only lanes inside the sensor are read, whose index y * w + x is below
-            // w * h = `cells.len()`; a `Cell` is 8 bytes (`repr(C)`: v, then t).
-            #[allow(unsafe_code)]
-            let (g0, g1) = unsafe {
-                (
-                    _mm512_mask_i32gather_epi64::<8>(zero, k0, i0, ptr.cast_const()),
-                    _mm512_mask_i32gather_epi64::<8>(zero, k1, i1, ptr.cast_const()),
-                )
-            };
-            let v = _mm512_castsi512_ps(_mm512_permutex2var_epi32(g0, even, g1));
-            let t_cell = _mm512_permutex2var_epi32(g0, odd, g1);
-            let dt = _mm512_max_epi32(_mm512_sub_epi32(t, t_cell), zero);
-            let arg = _mm512_div_ps(
-                _mm512_castsi512_ps(_mm512_xor_si512(
-                    _mm512_castps_si512(_mm512_cvtepi32_ps(dt)),
-                    sign,
-                )),
-                tau,
-            );
-            let f = exp16(arg);
-            let v = _mm512_add_ps(_mm512_mul_ps(_mm512_sub_ps(v, neutral), f), neutral);
-            let on = _mm512_test_epi32_mask(pol, byte) | all_on;
-            let v = _mm512_add_ps(v, _mm512_mask_mov_ps(minus, on, plus));
-            let v = _mm512_mask_mov_ps(v, _mm512_cmp_ps_mask::<_CMP_LT_OQ>(v, min), min);
-            let v = _mm512_mask_mov_ps(v, _mm512_cmp_ps_mask::<_CMP_GT_OQ>(v, max), max);
-            let v = _mm512_castps_si512(v);
-            let q0 = _mm512_permutex2var_epi32(v, lo_pairs, t);
-            let q1 = _mm512_permutex2var_epi32(v, hi_pairs, t);
-            // SAFETY: as for the gathers; no two written lanes share a cell (no conflict), and
-            // `cells` is exclusively borrowed.
-            #[allow(unsafe_code)]
-            unsafe {
-                _mm512_mask_i32scatter_epi64::<8>(ptr, k0, i0, q0);
-                _mm512_mask_i32scatter_epi64::<8>(ptr, k1, i1, q1);
+            match next {
+                Some(v) => current = v,
+                None => break,
             }
         }
         chunks.len() * 16
