@@ -309,9 +309,9 @@ mod x86 {
         _mm512_mask_i32gather_epi64, _mm512_mask_i32scatter_epi64, _mm512_mask_mov_epi32,
         _mm512_mask_mov_ps, _mm512_max_epi32, _mm512_max_ps, _mm512_min_ps, _mm512_mul_ps,
         _mm512_mullo_epi32, _mm512_permutex2var_epi32, _mm512_set1_epi32, _mm512_set1_ps,
-        _mm512_setr_epi32, _mm512_setzero_ps, _mm512_setzero_si512, _mm512_shuffle_i64x2,
-        _mm512_slli_epi32, _mm512_srli_epi32, _mm512_sub_epi32, _mm512_sub_ps,
-        _mm512_test_epi32_mask, _mm512_xor_si512,
+        _mm512_setr_epi32, _mm512_setzero_ps, _mm512_setzero_si512, _mm512_slli_epi32,
+        _mm512_srli_epi32, _mm512_sub_epi32, _mm512_sub_ps, _mm512_test_epi32_mask,
+        _mm512_xor_si512,
     };
 
     use std::arch::x86_64::{
@@ -405,10 +405,6 @@ mod x86 {
     ) -> usize {
         let (chunks, _) = events.as_chunks::<16>();
         let (w, h) = (sensor.width, sensor.height);
-        // Dwords of an event: t low, t high, x | y << 16, p | padding.
-        let pick_t_xy =
-            _mm512_setr_epi32(0, 4, 8, 12, 16, 20, 24, 28, 2, 6, 10, 14, 18, 22, 26, 30);
-        let pick_p = _mm512_setr_epi32(3, 7, 11, 15, 19, 23, 27, 31, 3, 7, 11, 15, 19, 23, 27, 31);
         let even = _mm512_setr_epi32(0, 2, 4, 6, 8, 10, 12, 14, 16, 18, 20, 22, 24, 26, 28, 30);
         let odd = _mm512_setr_epi32(1, 3, 5, 7, 9, 11, 13, 15, 17, 19, 21, 23, 25, 27, 29, 31);
         let lo_pairs = _mm512_setr_epi32(0, 16, 1, 17, 2, 18, 3, 19, 4, 20, 5, 21, 6, 22, 7, 23);
@@ -434,14 +430,8 @@ mod x86 {
         // One step's times (relative to the base), polarities, in-sensor mask and cells
         // (distinct negative indices outside the sensor).
         let decode = |chunk: &[Event; 16]| {
-            let [z0, z1, z2, z3] = crate::load_events16(chunk);
-            let a = _mm512_permutex2var_epi32(z0, pick_t_xy, z1);
-            let b = _mm512_permutex2var_epi32(z2, pick_t_xy, z3);
-            let pa = _mm512_permutex2var_epi32(z0, pick_p, z1);
-            let pb = _mm512_permutex2var_epi32(z2, pick_p, z3);
-            let t = _mm512_sub_epi32(_mm512_shuffle_i64x2::<0x44>(a, b), base);
-            let xy = _mm512_shuffle_i64x2::<0xEE>(a, b);
-            let pol = _mm512_shuffle_i64x2::<0x44>(pa, pb);
+            let [t, xy, pol] = crate::fields16(crate::load_events16(chunk));
+            let t = _mm512_sub_epi32(t, base);
             let x = _mm512_and_si512(xy, low16);
             let y = _mm512_srli_epi32::<16>(xy);
             let inside = _mm512_cmplt_epu32_mask(x, wv) & _mm512_cmplt_epu32_mask(y, hv);
@@ -507,11 +497,7 @@ mod x86 {
             if let Some(next) = chunks.get(n + PREFETCH)
                 && PREFETCH_CELLS
             {
-                let [z0, z1, z2, z3] = crate::load_events16(next);
-                let xy = _mm512_shuffle_i64x2::<0xEE>(
-                    _mm512_permutex2var_epi32(z0, pick_t_xy, z1),
-                    _mm512_permutex2var_epi32(z2, pick_t_xy, z3),
-                );
+                let [_, xy, _] = crate::fields16(crate::load_events16(next));
                 let x = _mm512_and_si512(xy, low16);
                 let y = _mm512_srli_epi32::<16>(xy);
                 let inside = _mm512_cmplt_epu32_mask(x, wv) & _mm512_cmplt_epu32_mask(y, hv);

@@ -176,6 +176,28 @@ pub(crate) fn load_events16(chunk: &[Event; 16]) -> [std::arch::x86_64::__m512i;
     }
 }
 
+/// The fields of 16 events loaded by [`load_events16`], one event per lane: the low 32 bits
+/// of `t`, `x | y << 16`, and the dword whose low byte is `p` (an event's dwords are t low,
+/// t high, x | y << 16, p | padding).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[inline]
+pub(crate) fn fields16(z: [std::arch::x86_64::__m512i; 4]) -> [std::arch::x86_64::__m512i; 3] {
+    use std::arch::x86_64::{_mm512_permutex2var_epi32, _mm512_setr_epi32, _mm512_shuffle_i64x2};
+    let pick_t_xy = _mm512_setr_epi32(0, 4, 8, 12, 16, 20, 24, 28, 2, 6, 10, 14, 18, 22, 26, 30);
+    let pick_p = _mm512_setr_epi32(3, 7, 11, 15, 19, 23, 27, 31, 3, 7, 11, 15, 19, 23, 27, 31);
+    let [z0, z1, z2, z3] = z;
+    let a = _mm512_permutex2var_epi32(z0, pick_t_xy, z1);
+    let b = _mm512_permutex2var_epi32(z2, pick_t_xy, z3);
+    let pa = _mm512_permutex2var_epi32(z0, pick_p, z1);
+    let pb = _mm512_permutex2var_epi32(z2, pick_p, z3);
+    [
+        _mm512_shuffle_i64x2::<0x44>(a, b),
+        _mm512_shuffle_i64x2::<0xEE>(a, b),
+        _mm512_shuffle_i64x2::<0x44>(pa, pb),
+    ]
+}
+
 pub(crate) fn check_len(need: usize, got: usize) -> Result<(), ReprError> {
     if need == got {
         Ok(())

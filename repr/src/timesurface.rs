@@ -162,8 +162,7 @@ impl TimeSurface {
 mod x86 {
     use std::arch::x86_64::{
         _MM_HINT_T1, _mm_prefetch, _mm512_add_epi32, _mm512_and_si512, _mm512_cmplt_epu32_mask,
-        _mm512_mask_add_epi32, _mm512_mask_i32scatter_epi32, _mm512_mullo_epi32,
-        _mm512_permutex2var_epi32, _mm512_set1_epi32, _mm512_setr_epi32, _mm512_shuffle_i64x2,
+        _mm512_mask_add_epi32, _mm512_mask_i32scatter_epi32, _mm512_mullo_epi32, _mm512_set1_epi32,
         _mm512_srli_epi32, _mm512_sub_epi32, _mm512_test_epi32_mask,
     };
 
@@ -187,10 +186,6 @@ mod x86 {
     #[target_feature(enable = "avx512f")]
     pub(super) fn update(last: &mut [i32], chunks: &[[Event; 16]], base: i64, w: u32, h: u32) {
         let plane = (w as usize * h as usize) as i32;
-        // Dwords of an event: t low, t high, x | y << 16, p | padding.
-        let pick_t_xy =
-            _mm512_setr_epi32(0, 4, 8, 12, 16, 20, 24, 28, 2, 6, 10, 14, 18, 22, 26, 30);
-        let pick_p = _mm512_setr_epi32(3, 7, 11, 15, 19, 23, 27, 31, 3, 7, 11, 15, 19, 23, 27, 31);
         let base = _mm512_set1_epi32(base as i32);
         let (wv, hv) = (_mm512_set1_epi32(w as i32), _mm512_set1_epi32(h as i32));
         let low16 = _mm512_set1_epi32(0xFFFF);
@@ -199,14 +194,7 @@ mod x86 {
         let ptr = last.as_mut_ptr();
         // One step: the cells, times and in-sensor mask of 16 events.
         let decode = |chunk: &[Event; 16]| {
-            let [z0, z1, z2, z3] = crate::load_events16(chunk);
-            let a = _mm512_permutex2var_epi32(z0, pick_t_xy, z1);
-            let b = _mm512_permutex2var_epi32(z2, pick_t_xy, z3);
-            let pa = _mm512_permutex2var_epi32(z0, pick_p, z1);
-            let pb = _mm512_permutex2var_epi32(z2, pick_p, z3);
-            let t = _mm512_shuffle_i64x2::<0x44>(a, b);
-            let xy = _mm512_shuffle_i64x2::<0xEE>(a, b);
-            let p = _mm512_shuffle_i64x2::<0x44>(pa, pb);
+            let [t, xy, p] = crate::fields16(crate::load_events16(chunk));
             let x = _mm512_and_si512(xy, low16);
             let y = _mm512_srli_epi32::<16>(xy);
             let inside = _mm512_cmplt_epu32_mask(x, wv) & _mm512_cmplt_epu32_mask(y, hv);
