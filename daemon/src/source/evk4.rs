@@ -1128,9 +1128,11 @@ mod tests {
         };
         let text = format!(
             "[[source]]\nname = \"cam\"\nkind = \"evk4\"\nemulate = {path:?}\nspeed = 4.0\n\
-             loop = true\nemulate_unplug_every_ms = 40\nemulate_unplugged_ms = 10\n\n\
+             loop = true\nemulate_unplug_every_ms = 100\nemulate_unplugged_ms = 10\n\n\
              [source.qos.events]\nbuffer = 1024\n"
         );
+        // (100 ms plugged per cycle: a CI run on 2 loaded cores once spent two 40 ms windows
+        // reopening and delivered nothing in them.)
         let (config, p) = setup(&text);
         let node = node("unplug");
         let mut src = Evk4Source::new(&p, None).unwrap();
