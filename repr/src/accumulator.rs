@@ -450,12 +450,11 @@ mod x86 {
             );
             let (k0, k1) = (inside as u8, (inside >> 8) as u8);
             // Two events of the step on one pixel: this step goes one event at a time.
-            let duplicate = has_duplicate(idx);
-            let mut updated = None;
-            if duplicate {
+            let updated = if has_duplicate(idx) {
                 for e in chunk {
                     one(cells, sensor, p, base_us, e);
                 }
+                None
             } else {
                 let zero = _mm512_setzero_si512();
                 // SAFETY: only lanes inside the sensor are read, whose index y * w + x is
@@ -484,11 +483,11 @@ mod x86 {
                 let v = _mm512_mask_mov_ps(v, _mm512_cmp_ps_mask::<_CMP_LT_OQ>(v, min), min);
                 let v = _mm512_mask_mov_ps(v, _mm512_cmp_ps_mask::<_CMP_GT_OQ>(v, max), max);
                 let v = _mm512_castps_si512(v);
-                updated = Some((
+                Some((
                     _mm512_permutex2var_epi32(v, lo_pairs, t),
                     _mm512_permutex2var_epi32(v, hi_pairs, t),
-                ));
-            }
+                ))
+            };
             // Everything the next steps read from the events comes before this step's
             // scatters (a scatter holds back the loads after it; the next step's gathers must
             // wait for it anyway, its cells may be this step's).
@@ -516,7 +515,7 @@ mod x86 {
             }
             // (With the cells prefetched, the events PREFETCH steps ahead are read above: the
             // hint goes further, so that those reads do not wait either.)
-            crate::prefetch_events16(chunk, EVENTS_AHEAD);
+            crate::prefetch_events16::<_MM_HINT_T0>(chunk, EVENTS_AHEAD);
             let next = chunks.get(n + 1).map(&decode);
             if let Some((q0, q1)) = updated {
                 // SAFETY: as for the gathers; no two written lanes share a cell (no

@@ -18,23 +18,6 @@ const PREFETCH: usize = 16;
 /// Events between an event's prefetch and its use (on prefetched maps).
 const EVENTS_AHEAD: usize = 256;
 
-/// Hints the cache to load the line at `p` (never dereferenced).
-#[inline(always)]
-fn prefetch_line<T>(p: *const T) {
-    #[cfg(target_arch = "x86_64")]
-    {
-        use std::arch::x86_64::{_MM_HINT_T0, _mm_prefetch};
-        // SAFETY: SSE is part of every x86-64 target; a prefetch never faults and reads
-        // nothing, whatever the address.
-        #[allow(unsafe_code)]
-        unsafe {
-            _mm_prefetch::<_MM_HINT_T0>(p.cast::<i8>());
-        }
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    let _ = p;
-}
-
 /// Maps larger than this are prefetched (smaller ones stay in L2, where the hints only cost).
 const PREFETCH_ABOVE_BYTES: usize = 1 << 20;
 
@@ -159,7 +142,7 @@ impl BackgroundActivityFilter {
                 }
                 if i % 4 == 0 {
                     // The event stream itself, further ahead.
-                    prefetch_line(events.as_ptr().wrapping_add(i + EVENTS_AHEAD));
+                    crate::prefetch_line(events.as_ptr().wrapping_add(i + EVENTS_AHEAD));
                 }
                 *k = match self.cell(e) {
                     Some(c) => self.keep_at(c, e.t),
@@ -182,23 +165,12 @@ impl BackgroundActivityFilter {
     /// Hints the cache to load the neighbourhood of `e`'s cell.
     #[inline(always)]
     fn prefetch(&self, e: &Event) {
-        #[cfg(target_arch = "x86_64")]
-        {
-            use std::arch::x86_64::{_MM_HINT_T0, _mm_prefetch};
-            let c = (usize::from(e.y) + 1) * self.stride + usize::from(e.x);
-            let p = self.map.as_ptr().wrapping_add(c);
-            for row in [p.wrapping_sub(self.stride), p, p.wrapping_add(self.stride)] {
-                // SAFETY: SSE is part of every x86-64 target; a prefetch never faults and
-                // reads nothing, whatever the address (it is never dereferenced).
-                #[allow(unsafe_code)]
-                unsafe {
-                    _mm_prefetch::<_MM_HINT_T0>(row.cast::<i8>());
-                    _mm_prefetch::<_MM_HINT_T0>(row.wrapping_add(2).cast::<i8>());
-                }
-            }
+        let c = (usize::from(e.y) + 1) * self.stride + usize::from(e.x);
+        let p = self.map.as_ptr().wrapping_add(c);
+        for row in [p.wrapping_sub(self.stride), p, p.wrapping_add(self.stride)] {
+            crate::prefetch_line(row);
+            crate::prefetch_line(row.wrapping_add(2));
         }
-        #[cfg(not(target_arch = "x86_64"))]
-        let _ = e;
     }
 
     /// Appends the kept events of `events` to `out` (offline use).

@@ -137,20 +137,39 @@ pub(crate) fn state_vec<T: Copy>(value: T, n: usize) -> Vec<T> {
     v
 }
 
-/// Asks the cache for the 16 events `steps` steps of 16 after `chunk` (four cache lines): the
-/// kernels read the event stream faster than the hardware prefetcher fetches it. A hint: the
-/// address is never read, so it may lie past the events.
+/// Hints the cache to load the line holding `p` into L1 (never dereferenced, so any address
+/// will do); nothing off x86-64.
+#[inline(always)]
+pub(crate) fn prefetch_line<T>(p: *const T) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::x86_64::{_MM_HINT_T0, _mm_prefetch};
+        // SAFETY: SSE is part of every x86-64 target; a prefetch never faults and reads
+        // nothing, whatever the address.
+        #[allow(unsafe_code)]
+        unsafe {
+            _mm_prefetch::<_MM_HINT_T0>(p.cast::<i8>());
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = p;
+}
+
+/// Asks the cache for the 16 events `steps` steps of 16 after `chunk` (four cache lines), into
+/// the level `HINT` names (`_MM_HINT_T0`: L1, `_MM_HINT_T1`: L2): the kernels read the event
+/// stream faster than the hardware prefetcher fetches it. A hint: the address is never read,
+/// so it may lie past the events.
 #[cfg(target_arch = "x86_64")]
 #[inline(always)]
-pub(crate) fn prefetch_events16(chunk: &[Event; 16], steps: usize) {
-    use std::arch::x86_64::{_MM_HINT_T0, _mm_prefetch};
+pub(crate) fn prefetch_events16<const HINT: i32>(chunk: &[Event; 16], steps: usize) {
+    use std::arch::x86_64::_mm_prefetch;
     let ahead = chunk.as_ptr().wrapping_add(16 * steps).cast::<i8>();
     for line in 0..4 {
         // SAFETY: SSE is part of every x86-64 target; a prefetch never faults and reads
         // nothing, whatever the address.
         #[allow(unsafe_code)]
         unsafe {
-            _mm_prefetch::<_MM_HINT_T0>(ahead.wrapping_add(64 * line));
+            _mm_prefetch::<HINT>(ahead.wrapping_add(64 * line));
         }
     }
 }

@@ -161,7 +161,7 @@ impl TimeSurface {
 #[cfg(target_arch = "x86_64")]
 mod x86 {
     use std::arch::x86_64::{
-        _MM_HINT_T1, _mm_prefetch, _mm512_add_epi32, _mm512_and_si512, _mm512_cmplt_epu32_mask,
+        _MM_HINT_T0, _MM_HINT_T1, _mm512_add_epi32, _mm512_and_si512, _mm512_cmplt_epu32_mask,
         _mm512_mask_add_epi32, _mm512_mask_i32scatter_epi32, _mm512_mullo_epi32, _mm512_set1_epi32,
         _mm512_srli_epi32, _mm512_sub_epi32, _mm512_test_epi32_mask,
     };
@@ -210,15 +210,8 @@ mod x86 {
         for (n, chunk) in chunks.iter().enumerate() {
             // The event stream: into L1 for the steps just ahead, into L2 further ahead (more
             // lines in flight than the L1 fill buffers allow).
-            crate::prefetch_events16(chunk, EVENTS_AHEAD);
-            let far = chunk
-                .as_ptr()
-                .wrapping_add(16 * EVENTS_AHEAD_L2)
-                .cast::<i8>();
-            for line in 0..4 {
-                // A prefetch is a hint: it never faults, whatever the address.
-                _mm_prefetch::<_MM_HINT_T1>(far.wrapping_add(64 * line));
-            }
+            crate::prefetch_events16::<_MM_HINT_T0>(chunk, EVENTS_AHEAD);
+            crate::prefetch_events16::<_MM_HINT_T1>(chunk, EVENTS_AHEAD_L2);
             // The next step's events are read before this step's scatter.
             let next = chunks.get(n + 1).map(&decode);
             let (idx, rel, inside) = pending;

@@ -73,8 +73,8 @@ struct Binning {
     sensor: Sensor,
     layout: Layout,
     /// Prefetch the event stream ahead of the batch preparation: for grids beyond L2, where
-    /// the additions' cache misses leave the event loads waiting too (on a grid that fits
-    /// L2 the hints cost more than they save: 1280x720 +5 %, 320x240 -50 % when always on).
+    /// the additions' cache misses leave the event loads waiting too (1280x720: +25 %; on a
+    /// grid that fits L2 the hints cost more than they save: 320x240 -50 % when always on).
     prefetch_events: bool,
 }
 
@@ -141,21 +141,10 @@ impl Binning {
 /// Hints the cache to load the first `n` cells of `batch` (never dereferenced).
 #[inline(always)]
 fn prefetch(grid: &[f32], batch: &Batch, n: usize) {
-    #[cfg(target_arch = "x86_64")]
     for (&c0, &c1) in batch.c0[..n].iter().zip(&batch.c1[..n]) {
-        use std::arch::x86_64::{_MM_HINT_T0, _mm_prefetch};
-        let p0 = grid.as_ptr().wrapping_add(c0.max(0) as usize);
-        let p1 = grid.as_ptr().wrapping_add(c1.max(0) as usize);
-        // SAFETY: SSE is part of every x86-64 target; a prefetch never faults and reads
-        // nothing, whatever the address.
-        #[allow(unsafe_code)]
-        unsafe {
-            _mm_prefetch::<_MM_HINT_T0>(p0.cast::<i8>());
-            _mm_prefetch::<_MM_HINT_T0>(p1.cast::<i8>());
-        }
+        crate::prefetch_line(grid.as_ptr().wrapping_add(c0.max(0) as usize));
+        crate::prefetch_line(grid.as_ptr().wrapping_add(c1.max(0) as usize));
     }
-    #[cfg(not(target_arch = "x86_64"))]
-    let _ = (grid, batch, n);
 }
 
 /// Adds the first `n` events of `batch` to `grid`, in order.
@@ -243,7 +232,7 @@ impl VoxelGrid {
     }
 
     /// The window's time-to-bin mapping into `layout`.
-    fn binning(&self, t_first: i64, t_last: i64, layout: Layout) -> Binning {
+    fn binning(&self, t_first: i64, t_last: i64, layout: Layout, grid_bytes: usize) -> Binning {
         let span = t_last - t_first;
         let span = if span == 0 { 1.0 } else { span as f64 };
         let scale = match self.norm {
@@ -256,7 +245,7 @@ impl VoxelGrid {
             bins: self.bins as usize,
             sensor: self.sensor,
             layout,
-            prefetch_events: false,
+            prefetch_events: grid_bytes > PREFETCH_EVENTS_ABOVE_BYTES,
         }
     }
 
@@ -298,8 +287,7 @@ impl VoxelGrid {
         layout: Layout,
         simd: bool,
     ) {
-        let mut binning = self.binning(t_first, t_last, layout);
-        binning.prefetch_events = size_of_val(grid) > PREFETCH_EVENTS_ABOVE_BYTES;
+        let binning = self.binning(t_first, t_last, layout, size_of_val(grid));
         #[cfg(target_arch = "x86_64")]
         let simd = simd && x86::available(grid.len());
         let mut batches = [Batch::EMPTY, Batch::EMPTY];
@@ -356,6 +344,8 @@ mod x86 {
         _mm512_test_epi32_mask,
     };
 
+    use std::arch::x86_64::_MM_HINT_T0;
+
     use super::{Batch, Binning};
     use crate::Event;
 
@@ -394,7 +384,7 @@ mod x86 {
         let none = _mm512_set1_epi32(-1);
         for (s, step) in steps.iter().enumerate().take(super::BATCH / 16) {
             if b.prefetch_events {
-                crate::prefetch_events16(step, EVENTS_AHEAD);
+                crate::prefetch_events16::<_MM_HINT_T0>(step, EVENTS_AHEAD);
             }
             let [z0, z1, z2, z3] = crate::load_events16(step);
             let a = _mm512_permutex2var_epi32(z0, pick_xy_p, z1);
