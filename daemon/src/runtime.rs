@@ -733,20 +733,29 @@ struct TransientLog {
 }
 
 impl TransientLog {
-    fn note(&mut self, node: &str, what: &dyn core::fmt::Display) {
+    /// Whether a line may be logged now (none in the last [`TRANSIENT_LOG_EVERY`]); if so, the
+    /// next one waits that long again.
+    fn due(&mut self) -> bool {
         if self.last.is_some_and(|t| t.elapsed() < TRANSIENT_LOG_EVERY) {
+            return false;
+        }
+        self.last = Some(Instant::now());
+        true
+    }
+
+    fn note(&mut self, node: &str, what: &dyn core::fmt::Display) {
+        if !self.due() {
             self.folded += 1;
             return;
         }
         warn!(node, error = %what, folded = self.folded, "sample lost (counted in the stream's drops)");
-        self.last = Some(Instant::now());
         self.folded = 0;
     }
 
     /// A plugin's subscriber missed `lost` input samples (counted in its `input_lost`).
     fn note_input(&mut self, node: &str, input: &str, lost: u64) {
         self.folded += lost;
-        if self.last.is_some_and(|t| t.elapsed() < TRANSIENT_LOG_EVERY) {
+        if !self.due() {
             return;
         }
         warn!(
@@ -756,7 +765,6 @@ impl TransientLog {
             "the plugin fell behind its input and missed samples (counted in its input_lost; \
              a larger qos buffer on the input gives it more slack)"
         );
-        self.last = Some(Instant::now());
         self.folded = 0;
     }
 }

@@ -226,7 +226,7 @@ fn status(node: &Node, json: bool, timeout: Duration, out: &mut impl Write) -> a
                 out,
                 "{role:<7} {:<16} fell behind its input {}: {} input sample(s) lost",
                 n.name,
-                n.input.as_deref().unwrap_or("its input"),
+                n.input.as_deref().unwrap_or("-"),
                 n.input_lost
             )?;
         }

@@ -315,8 +315,8 @@ impl<R: Repr> Plugin for Windowed<R> {
     }
 
     fn input_lost(&mut self, _samples: u64) {
+        // `process` carries it over to the window the packet leaves open.
         self.lost_in_packet = true;
-        self.lost_in_window |= self.start_us.is_some();
     }
 
     fn take_activity(&mut self) -> Option<panoptes_client::ActivityStatus> {
