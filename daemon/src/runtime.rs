@@ -946,38 +946,64 @@ impl InputPort {
     ) -> Result<(), InputError> {
         match self {
             InputPort::Frames(sub) => {
-                let mut next = sub.recv_timeout(timeout)?;
-                for _ in 0..max {
-                    let Some(frame) = next else { break };
-                    f(
-                        Input::Frame {
-                            header: frame.header(),
-                            data: frame.data(),
-                        },
-                        frame.lost_before(),
-                    );
-                    drop(frame);
-                    next = sub.try_recv()?;
-                }
+                let first = sub.recv_timeout(timeout)?;
+                drain(
+                    first,
+                    max,
+                    || sub.try_recv(),
+                    |frame| {
+                        f(
+                            Input::Frame {
+                                header: frame.header(),
+                                data: frame.data(),
+                            },
+                            frame.lost_before(),
+                        );
+                    },
+                )?;
             }
             InputPort::Events(sub) => {
-                let mut next = sub.recv_timeout(timeout)?;
-                for _ in 0..max {
-                    let Some(packet) = next else { break };
-                    f(
-                        Input::Events {
-                            header: packet.header(),
-                            events: packet.events(),
-                        },
-                        packet.lost_before(),
-                    );
-                    drop(packet);
-                    next = sub.try_recv()?;
-                }
+                let first = sub.recv_timeout(timeout)?;
+                drain(
+                    first,
+                    max,
+                    || sub.try_recv(),
+                    |packet| {
+                        f(
+                            Input::Events {
+                                header: packet.header(),
+                                events: packet.events(),
+                            },
+                            packet.lost_before(),
+                        );
+                    },
+                )?;
             }
         }
         Ok(())
     }
+}
+
+/// Hands `first` and then what `next` yields to `f`, at most `max` items in all, and takes no
+/// item it does not hand on: a sample taken from the subscriber counts as received, so one
+/// taken and dropped would be lost without a gap in the sequence numbers.
+fn drain<S, E>(
+    first: Option<S>,
+    max: usize,
+    mut next: impl FnMut() -> Result<Option<S>, E>,
+    mut f: impl FnMut(S),
+) -> Result<usize, E> {
+    let mut handed = 0;
+    let mut item = first;
+    while let Some(s) = item {
+        f(s);
+        handed += 1;
+        if handed >= max {
+            break;
+        }
+        item = next()?;
+    }
+    Ok(handed)
 }
 
 /// Turns the counters into rates between two reports.
@@ -1090,4 +1116,58 @@ pub fn status_publisher(node: &Node<ipc::Service>) -> Result<StatusPublisher, St
         64 * 1024,
     )
     .map_err(|e| StartError::Status(e.to_string()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::drain;
+
+    /// A queue of numbered samples, as a subscriber's `try_recv` returns them.
+    fn queue(n: u32) -> std::collections::VecDeque<u32> {
+        (0..n).collect()
+    }
+
+    #[test]
+    fn a_full_drain_leaves_the_next_sample_in_the_queue() {
+        let mut q = queue(200);
+        let first = q.pop_front();
+        let mut got = Vec::new();
+        let handed = drain(first, 64, || Ok::<_, ()>(q.pop_front()), |s| got.push(s));
+        assert_eq!(handed, Ok(64));
+        assert_eq!(got, (0..64).collect::<Vec<_>>());
+        // Nothing was taken and dropped: the next call starts at sample 64.
+        assert_eq!(q.front(), Some(&64));
+        let first = q.pop_front();
+        got.clear();
+        drain(first, 64, || Ok::<_, ()>(q.pop_front()), |s| got.push(s)).expect("drain");
+        assert_eq!(got, (64..128).collect::<Vec<_>>());
+    }
+
+    #[test]
+    fn a_drain_stops_at_an_empty_queue_or_an_error() {
+        let mut q = queue(3);
+        let first = q.pop_front();
+        let mut got = Vec::new();
+        assert_eq!(
+            drain(first, 64, || Ok::<_, ()>(q.pop_front()), |s| got.push(s)),
+            Ok(3)
+        );
+        assert_eq!(got, [0, 1, 2]);
+        assert_eq!(drain(None, 64, || Ok::<_, ()>(Some(9)), |_: u32| {}), Ok(0));
+        let mut calls = 0;
+        let r = drain(
+            Some(0),
+            64,
+            || {
+                calls += 1;
+                if calls == 2 {
+                    Err("gone")
+                } else {
+                    Ok(Some(calls))
+                }
+            },
+            |_| {},
+        );
+        assert_eq!(r, Err("gone"));
+    }
 }
