@@ -721,15 +721,21 @@ mod tests {
         if !available() {
             return;
         }
-        let Some(dir) = std::env::var_os("PANOPTES_FIXTURES") else {
+        // `$PANOPTES_FIXTURES`, default `../shared/fixtures` from the project root.
+        let root = std::env::var_os("PANOPTES_FIXTURES").map_or_else(
+            || std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/fixtures"),
+            std::path::PathBuf::from,
+        );
+        let dir = root.join("events");
+        if !dir.is_dir() {
             assert!(
                 std::env::var("CI").as_deref() != Ok("true"),
-                "PANOPTES_FIXTURES unset under CI"
+                "fixtures not found at {} (set PANOPTES_FIXTURES)",
+                root.display()
             );
-            eprintln!("PANOPTES_FIXTURES unset: skipped");
+            println!("skipped: fixtures not found at {}", root.display());
             return;
-        };
-        let dir = std::path::Path::new(&dir).join("events");
+        }
         let mut seen = 0;
         for entry in std::fs::read_dir(&dir).expect("fixtures/events") {
             let path = entry.expect("entry").path();
