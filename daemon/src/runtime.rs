@@ -1120,7 +1120,67 @@ pub fn status_publisher(node: &Node<ipc::Service>) -> Result<StatusPublisher, St
 
 #[cfg(test)]
 mod tests {
-    use super::drain;
+    use super::{InputPort, drain};
+    use crate::plugin::Input;
+    use crate::publish::StreamSpec;
+    use crate::source::Outputs;
+    use iceoryx2::prelude::SignalHandlingMode;
+    use panoptes_client::ipc;
+    use panoptes_proto::{Event, Stream};
+    use std::time::Duration;
+
+    /// A plugin's input port behind by far more than one drain (200 queued packets, drains of
+    /// 64): every packet reaches the plugin once, in order, none reported lost.
+    #[test]
+    fn a_plugin_input_far_behind_receives_every_queued_packet() {
+        let domain = format!("drain{}", std::process::id());
+        let iox = ipc::iceoryx_config_for(Some(&domain)).expect("domain config");
+        let node =
+            ipc::node_with_signals("drain", &iox, SignalHandlingMode::Disabled).expect("node");
+        let spec = StreamSpec {
+            stream: Stream::Events,
+            max_len: 4,
+            width: 8,
+            height: 4,
+            pixel_format: 0,
+        };
+        let mut out = Outputs::create(
+            &node,
+            "drainsrc",
+            &[spec],
+            &panoptes_config::QosTable::default(),
+        )
+        .expect("outputs");
+        let service = panoptes_proto::service_name("drainsrc", Stream::Events);
+        let mut port = InputPort::open(&node, &service, Stream::Events).expect("input");
+        out.events().update_connections();
+        for i in 0..200_i64 {
+            let mut loan = out.events().loan(1).expect("loan");
+            loan.payload_mut()[0] = Event {
+                t: i,
+                x: 1,
+                y: 2,
+                p: 1,
+                ..Event::default()
+            };
+            let h = loan.header_mut();
+            (h.t_first_us, h.t_last_us) = (i, i);
+            loan.send().expect("send");
+        }
+        let mut got = Vec::new();
+        let mut lost = 0;
+        for _ in 0..10 {
+            port.process(Duration::ZERO, 64, |input, l| {
+                lost += l;
+                if let Input::Events { events, .. } = input {
+                    got.extend(events.iter().map(|e| e.t));
+                }
+            })
+            .expect("process");
+        }
+        assert_eq!(lost, 0);
+        assert_eq!(got, (0..200).collect::<Vec<_>>());
+    }
 
     /// A queue of numbered samples, as a subscriber's `try_recv` returns them.
     fn queue(n: u32) -> std::collections::VecDeque<u32> {
