@@ -254,11 +254,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             two.remap(&lut, &src, &mut out, OW * 3).expect("remap")
         });
         // The same call with the AVX2 packed kernels (identical bytes), for comparison.
-        one.set_avx512(false);
+        one.set_max_level(panoptes_simd::Level::Avx2);
         let ms_avx2 = best_ms(runs, || {
             one.remap(&lut, &src, &mut out, OW * 3).expect("remap")
         });
-        one.set_avx512(true);
+        one.set_max_level(panoptes_simd::Level::Avx512);
         one.remap(&lut, &src, &mut out, OW * 3)?;
         let err = check_rgb(map, &img, *sw, *sh, &out);
         println!(

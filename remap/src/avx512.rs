@@ -27,13 +27,12 @@ pub(crate) const LANES: usize = 16;
 const PREFETCH_STEP: usize = 4;
 
 /// Whether the running CPU has the AVX-512 subsets these kernels (and the NV12 ones of
-/// `avx512_nv12`) use.
+/// `avx512_nv12`) use: x86-64-v4 plus VBMI and VNNI (the SIMD switch's cap is applied by
+/// the caller).
 pub(crate) fn available() -> bool {
-    is_x86_feature_detected!("avx512f")
-        && is_x86_feature_detected!("avx512bw")
-        && is_x86_feature_detected!("avx512vl")
-        && is_x86_feature_detected!("avx512vbmi")
-        && is_x86_feature_detected!("avx512vnni")
+    panoptes_simd::Level::Avx512.on_cpu()
+        && panoptes_simd::x86_has("avx512vbmi")
+        && panoptes_simd::x86_has("avx512vnni")
 }
 
 /// `vpermt2b` indices of channel `c` of `C`: 32-bit lane `p` gets the bytes `8p + c` (left

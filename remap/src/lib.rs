@@ -52,6 +52,8 @@ mod avx512_nv12;
 mod blend;
 mod kernels;
 mod lut;
+#[cfg(target_arch = "aarch64")]
+mod neon;
 mod pool;
 mod remapper;
 mod seam;
@@ -64,6 +66,18 @@ pub use lut::{FRAC_BITS, Lut};
 pub use remapper::{MAX_THREADS, RemapOptions, Remapper};
 pub use seam::{STATS_EVERY, SeamStats, SeamTable};
 pub use yuv::YuvMatrix;
+
+/// The level each hot kernel of this crate runs at on a [`Remapper`] built now with default
+/// options (under the current `PANOPTES_SIMD` cap): `remap.gray8`, `remap.rgb8`,
+/// `remap.rgba8`, `remap.nv12` and `remap.seam_nv12` (the fused two-source NV12 stitch).
+#[must_use]
+pub fn simd_kernels() -> panoptes_simd::KernelLevels {
+    let simd = remapper::Simd::select(true, panoptes_simd::Level::Avx512);
+    remapper::KERNELS
+        .iter()
+        .map(|&k| (k, remapper::kernel_level(simd, k)))
+        .collect()
+}
 
 /// Errors of LUT construction and remapping.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]

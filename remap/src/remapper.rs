@@ -31,8 +31,9 @@ pub struct RemapOptions {
     pub border: [u8; 4],
     /// Matrix of YUYV / NV12 sources.
     pub yuv: YuvMatrix,
-    /// Use the SIMD kernels the CPU has (runtime detection: AVX-512 for packed rows, AVX2).
-    /// `false` forces the portable scalar kernels (which produce identical bytes).
+    /// Use the SIMD kernels the CPU has and the SIMD switch (`PANOPTES_SIMD`, see
+    /// `panoptes_simd`) allows, chosen when the remapper is created. `false` forces the
+    /// portable scalar kernels (which produce identical bytes).
     pub simd: bool,
 }
 
@@ -60,29 +61,81 @@ pub struct Remapper {
 
 /// The kernel family a remap call uses (all produce identical bytes).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-#[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
+#[allow(
+    dead_code,
+    reason = "each target architecture constructs only its own levels"
+)]
 pub(crate) enum Simd {
     /// Portable scalar kernels.
     Scalar,
-    /// AVX2 kernels (packed RGB8/RGBA8, NV12); GRAY8 and YUYV scalar.
+    /// aarch64 NEON kernels (scalar until the NEON modules hook in).
+    Neon,
+    /// AVX2 kernels (packed GRAY8/RGB8/RGBA8, NV12, the fused NV12 seam); YUYV scalar.
     Avx2,
-    /// AVX-512 (F, BW, VBMI, VNNI) for packed rows (GRAY8, RGB8, RGBA8), AVX2 for NV12.
+    /// AVX-512 (F, BW, VBMI, VNNI) for packed rows (GRAY8, RGB8, RGBA8) and the fused NV12
+    /// seam, AVX2 for plain NV12 rows.
     Avx512,
 }
 
 impl Simd {
-    /// The best kernels of this CPU, or scalar when `simd` is false.
-    fn detect(simd: bool) -> Simd {
-        #[cfg(target_arch = "x86_64")]
-        if simd && crate::simd::available() {
-            return if crate::avx512::available() {
-                Simd::Avx512
-            } else {
-                Simd::Avx2
-            };
+    /// The best kernels the SIMD switch (`panoptes_simd`) allows on this CPU, at most `max`;
+    /// scalar when `simd` is false.
+    pub(crate) fn select(simd: bool, max: panoptes_simd::Level) -> Simd {
+        use panoptes_simd::{Level, allows};
+        if !simd {
+            return Simd::Scalar;
         }
-        let _ = simd;
+        #[cfg(target_arch = "x86_64")]
+        {
+            if max >= Level::Avx512 && allows(Level::Avx512) && crate::avx512::available() {
+                return Simd::Avx512;
+            }
+            if max >= Level::Avx2 && allows(Level::Avx2) {
+                return Simd::Avx2;
+            }
+        }
+        #[cfg(target_arch = "aarch64")]
+        if max >= Level::Neon && allows(Level::Neon) {
+            return Simd::Neon;
+        }
+        let _ = (max, allows);
         Simd::Scalar
+    }
+
+    /// The best kernels the SIMD switch allows, or scalar when `simd` is false.
+    fn detect(simd: bool) -> Simd {
+        Simd::select(simd, panoptes_simd::Level::Avx512)
+    }
+
+    /// The `panoptes_simd` level of these kernels.
+    pub(crate) fn level(self) -> panoptes_simd::Level {
+        use panoptes_simd::Level;
+        match self {
+            Simd::Scalar => Level::Scalar,
+            Simd::Neon => Level::Neon,
+            Simd::Avx2 => Level::Avx2,
+            Simd::Avx512 => Level::Avx512,
+        }
+    }
+}
+
+/// The kernels of this crate, as [`crate::simd_kernels`] names them.
+pub(crate) const KERNELS: [&str; 5] = [
+    "remap.gray8",
+    "remap.rgb8",
+    "remap.rgba8",
+    "remap.nv12",
+    "remap.seam_nv12",
+];
+
+/// The level kernel `name` (one of [`KERNELS`]) runs at with the kernels `simd`.
+pub(crate) fn kernel_level(simd: Simd, name: &str) -> panoptes_simd::Level {
+    use panoptes_simd::Level;
+    match (simd, name) {
+        (Simd::Scalar | Simd::Neon, _) => Level::Scalar,
+        (Simd::Avx2, "remap.gray8") => Level::Scalar,
+        (Simd::Avx2, _) | (Simd::Avx512, "remap.nv12") => Level::Avx2,
+        (Simd::Avx512, _) => Level::Avx512,
     }
 }
 
@@ -118,23 +171,18 @@ impl Remapper {
         self.simd != Simd::Scalar
     }
 
-    /// The kernels in use: `"avx512"` (AVX-512 packed rows, AVX2 NV12), `"avx2"` or `"scalar"`.
+    /// The kernels in use: `"avx512"` (AVX-512 packed rows and fused NV12 seam, AVX2 plain
+    /// NV12), `"avx2"`, `"neon"` or `"scalar"`.
     pub fn simd_kernels(&self) -> &'static str {
-        match self.simd {
-            Simd::Scalar => "scalar",
-            Simd::Avx2 => "avx2",
-            Simd::Avx512 => "avx512",
-        }
+        self.simd.level().name()
     }
 
-    /// Allows (`true`, the default when SIMD is on and the CPU has AVX-512 F/BW/VBMI) or
-    /// forbids the AVX-512 packed-row kernels; forbidden, packed rows use AVX2. For comparing
-    /// kernels: every choice produces identical bytes. No effect with `simd: false`.
-    pub fn set_avx512(&mut self, allow: bool) {
-        self.simd = match (Simd::detect(self.opts.simd), allow) {
-            (Simd::Avx512, false) => Simd::Avx2,
-            (s, _) => s,
-        };
+    /// Caps this remapper's kernels at `max` (below the cap of the SIMD switch, which always
+    /// applies): for comparing kernels in one process, every level produces identical bytes.
+    /// `Level::Avx512` restores the best kernels the switch allows. No effect with
+    /// `simd: false`.
+    pub fn set_max_level(&mut self, max: panoptes_simd::Level) {
+        self.simd = Simd::select(self.opts.simd, max);
     }
 
     /// Changes the border colour.
@@ -341,6 +389,11 @@ fn packed_row<const C: usize>(
             return;
         }
         _ => {}
+    }
+    #[cfg(target_arch = "aarch64")]
+    if simd == Simd::Neon {
+        crate::neon::row_packed_neon::<C>(entries, src, stride, out, border);
+        return;
     }
     let _ = simd;
     kernels::row_packed::<C>(entries, src, stride, out, border);

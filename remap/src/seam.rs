@@ -623,7 +623,7 @@ mod tests {
                     })
                     .unwrap();
                     if kernels == 1 {
-                        r.set_avx512(false);
+                        r.set_max_level(panoptes_simd::Level::Avx2);
                     }
                     let mut out = vec![7u8; ow * oh * 3 + 5];
                     let stats = r

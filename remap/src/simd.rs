@@ -13,9 +13,10 @@ use crate::kernels::{PREFETCH_AHEAD, prefetch_entry, prefetch_nv12, px_nv12, px_
 use crate::lut::{BORDER, Entry, ONE};
 use crate::yuv::Coeffs;
 
-/// Whether the running CPU has AVX2.
+/// Whether the running CPU has AVX2 (x86-64-v3; the SIMD switch's cap is applied by the
+/// caller).
 pub(crate) fn available() -> bool {
-    is_x86_feature_detected!("avx2")
+    panoptes_simd::Level::Avx2.on_cpu()
 }
 
 #[inline(always)]

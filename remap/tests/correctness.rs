@@ -9,6 +9,7 @@ mod common;
 
 use common::*;
 use panoptes_remap::*;
+use panoptes_simd::Level;
 
 fn remapper(threads: usize, simd: bool, border: [u8; 4]) -> Remapper {
     Remapper::new(RemapOptions {
@@ -40,19 +41,20 @@ fn packed_case(
     let src = SrcImage::packed(format, &img, sw, sh, src_stride).unwrap();
     let out_stride = ow * c + 3;
     let mut reference: Option<Vec<u8>> = None;
-    // (threads, simd, AVX-512 allowed): scalar, AVX-512 (where the CPU has it), AVX2.
-    for (threads, simd, avx512) in [
-        (1, false, true),
-        (1, true, true),
-        (1, true, false),
-        (2, false, true),
-        (3, true, true),
-        (3, true, false),
-        (7, true, true),
+    // (threads, simd, highest level): scalar, AVX-512 (where the CPU has it), AVX2, NEON.
+    for (threads, simd, max) in [
+        (1, false, Level::Avx512),
+        (1, true, Level::Avx512),
+        (1, true, Level::Avx2),
+        (1, true, Level::Neon),
+        (2, false, Level::Avx512),
+        (3, true, Level::Avx512),
+        (3, true, Level::Avx2),
+        (7, true, Level::Avx512),
     ] {
         let mut out = vec![0xA5u8; out_stride * oh];
         let mut r = remapper(threads, simd, BORDER);
-        r.set_avx512(avx512);
+        r.set_max_level(max);
         r.remap(&lut, &src, &mut out, out_stride).unwrap();
         for r in 0..oh {
             assert!(
@@ -64,11 +66,11 @@ fn packed_case(
         }
         match &reference {
             None => reference = Some(out),
-            Some(r) => assert_eq!(
-                r,
+            Some(want) => assert_eq!(
+                want,
                 &out,
-                "threads={threads} simd={simd} avx512={avx512} ({}) differs from scalar single-thread",
-                remapper(threads, simd, BORDER).simd_kernels()
+                "threads={threads} simd={simd} max={max} ({}) differs from scalar single-thread",
+                r.simd_kernels()
             ),
         }
     }
@@ -155,7 +157,7 @@ fn smooth_maps_with_many_pixels_simd_equals_scalar() {
             .unwrap();
         // The AVX2 packed kernels (AVX-512 forbidden) give the same bytes too.
         let mut avx2 = remapper(1, true, BORDER);
-        avx2.set_avx512(false);
+        avx2.set_max_level(Level::Avx2);
         let mut d = vec![2u8; ow * oh * c];
         avx2.remap(&lut, &src, &mut d, ow * c).unwrap();
         assert!(a == d, "{format:?}: AVX2 kernels differ from scalar");
