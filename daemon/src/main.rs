@@ -64,6 +64,10 @@ fn main() -> ExitCode {
             }
         };
     }
+    if let Some(e) = panoptes_simd::env_error() {
+        eprintln!("panoptesd: {e}");
+        return ExitCode::from(EXIT_CONFIG);
+    }
     let config = match load(args.config.as_ref()) {
         Ok(c) => c,
         Err(e) => {
@@ -137,6 +141,9 @@ fn run(mut config: Config, path: Option<PathBuf>) -> anyhow::Result<()> {
         domain = panoptes_client::ipc::domain().as_deref().unwrap_or("<default>"),
         sources = config.sources.len(),
         plugins = config.plugins.len(),
+        simd = %panoptes_simd::selected(),
+        simd_requested = panoptes_simd::cap().name(),
+        cpu = %panoptes_simd::cpu_info().model,
         "panoptesd {} starting",
         env!("CARGO_PKG_VERSION")
     );

@@ -1095,8 +1095,16 @@ impl StatusReporter {
             sources,
             plugins,
             dead_nodes_cleaned: self.dead_nodes_cleaned,
+            simd: panoptes_simd::selected().name().to_owned(),
+            cpu: cpu_model().to_owned(),
         }
     }
+}
+
+/// This machine's CPU model, read once.
+fn cpu_model() -> &'static str {
+    static MODEL: std::sync::OnceLock<String> = std::sync::OnceLock::new();
+    MODEL.get_or_init(|| panoptes_simd::cpu_info().model)
 }
 
 /// Creates the daemon's status service (`panoptes/daemon/status`, history 1 so that

@@ -195,6 +195,8 @@ fn status(node: &Node, json: bool, timeout: Duration, out: &mut impl Write) -> a
             let mut v = serde_json::to_value(n)?;
             if let Value::Object(map) = &mut v {
                 map.insert("role".into(), Value::from(role));
+                // The daemon's SIMD level, on every node line (the lines are per node).
+                map.insert("simd".into(), Value::from(report.simd.as_str()));
             }
             writeln!(out, "{v}")?;
         }
@@ -202,11 +204,21 @@ fn status(node: &Node, json: bool, timeout: Duration, out: &mut impl Write) -> a
     }
     writeln!(
         out,
-        "panoptesd {} (pid {}, domain {}, up {:.0} s)",
+        "panoptesd {} (pid {}, domain {}, up {:.0} s, simd {}, cpu {})",
         report.version,
         report.pid,
         report.domain.as_deref().unwrap_or("default"),
-        report.uptime_s
+        report.uptime_s,
+        if report.simd.is_empty() {
+            "?"
+        } else {
+            &report.simd
+        },
+        if report.cpu.is_empty() {
+            "?"
+        } else {
+            &report.cpu
+        },
     )?;
     writeln!(
         out,

@@ -56,6 +56,13 @@ pub struct StatusReport {
     /// reclaimed since it started.
     #[serde(default)]
     pub dead_nodes_cleaned: u64,
+    /// The SIMD level the daemon's kernels run at (`PANOPTES_SIMD` capped to what the CPU has:
+    /// `avx512`, `avx2`, `neon` or `scalar`); empty from a daemon that predates it.
+    #[serde(default)]
+    pub simd: String,
+    /// The daemon's CPU model, for bug reports; empty from a daemon that predates it.
+    #[serde(default)]
+    pub cpu: String,
 }
 
 /// One source or plugin.
