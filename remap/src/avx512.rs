@@ -368,9 +368,9 @@ mod tests {
                 got[(e - s) * C..].iter().all(|&b| b == 0xA5),
                 "wrote past the segment"
             );
-            if C != 1 {
+            {
                 let mut got2 = vec![0u8; (e - s) * C + 8];
-                crate::simd::row_packed_avx2::<C>(&es[s..e], &src, stride, &mut got2, &border);
+                crate::avx2::row_packed_avx2::<C>(&es[s..e], &[], &src, stride, &mut got2, &border);
                 assert_eq!(&got2[..(e - s) * C], &want[s * C..e * C], "AVX2 differs");
             }
             s = e;

@@ -133,7 +133,6 @@ pub(crate) fn kernel_level(simd: Simd, name: &str) -> panoptes_simd::Level {
     use panoptes_simd::Level;
     match (simd, name) {
         (Simd::Scalar | Simd::Neon, _) => Level::Scalar,
-        (Simd::Avx2, "remap.gray8") => Level::Scalar,
         (Simd::Avx2, _) | (Simd::Avx512, "remap.nv12") => Level::Avx2,
         (Simd::Avx512, _) => Level::Avx512,
     }
@@ -221,11 +220,12 @@ impl Remapper {
         let simd = self.simd;
         let band = |rows: Range<usize>, band: &mut [u8]| {
             #[cfg(target_arch = "x86_64")]
-            if let (Simd::Avx512, Src::Packed { data, stride, .. }) = (simd, k) {
-                // AVX-512 packed rows: whole rows in order; while row r is computed, the
-                // source neighbourhoods of row r + PREFETCH_ROWS are prefetched (its new source
-                // lines: a rotated or curved map walks diagonally through the source, which
-                // the hardware prefetcher cannot follow). Faster than tiles with this kernel.
+            if let (Simd::Avx512 | Simd::Avx2, Src::Packed { data, stride, .. }) = (simd, k) {
+                // AVX-512 and AVX2 packed rows: whole rows in order; while row r is computed,
+                // the source neighbourhoods of row r + PREFETCH_ROWS are prefetched (its new
+                // source lines: a rotated or curved map walks diagonally through the source,
+                // which the hardware prefetcher cannot follow). Faster than tiles with these
+                // kernels.
                 for r in rows.clone() {
                     let i = r - rows.start;
                     let entries = &lut.entries[r * ow..(r + 1) * ow];
@@ -236,7 +236,7 @@ impl Remapper {
                         &[]
                     };
                     let o = &mut band[i * out_stride..i * out_stride + ow * obpp];
-                    avx512_packed_row(obpp, entries, ahead, data, stride, o, &border);
+                    x86_packed_row(simd, obpp, entries, ahead, data, stride, o, &border);
                 }
                 return;
             }
@@ -347,10 +347,13 @@ impl Remapper {
     }
 }
 
-/// The AVX-512 packed row of `channels` (1, 3 or 4) bytes per pixel, prefetching `ahead`.
+/// The AVX-512 or AVX2 packed row of `channels` (1, 3 or 4) bytes per pixel, prefetching
+/// `ahead`.
 #[cfg(target_arch = "x86_64")]
 #[inline]
-fn avx512_packed_row(
+#[allow(clippy::too_many_arguments)]
+fn x86_packed_row(
+    simd: Simd,
     channels: usize,
     entries: &[crate::lut::Entry],
     ahead: &[crate::lut::Entry],
@@ -359,11 +362,15 @@ fn avx512_packed_row(
     out: &mut [u8],
     border: &[u8; 4],
 ) {
+    use crate::avx2::row_packed_avx2;
     use crate::avx512::row_packed_avx512;
-    match channels {
-        1 => row_packed_avx512::<1>(entries, ahead, src, stride, out, border),
-        3 => row_packed_avx512::<3>(entries, ahead, src, stride, out, border),
-        _ => row_packed_avx512::<4>(entries, ahead, src, stride, out, border),
+    match (simd, channels) {
+        (Simd::Avx512, 1) => row_packed_avx512::<1>(entries, ahead, src, stride, out, border),
+        (Simd::Avx512, 3) => row_packed_avx512::<3>(entries, ahead, src, stride, out, border),
+        (Simd::Avx512, _) => row_packed_avx512::<4>(entries, ahead, src, stride, out, border),
+        (_, 1) => row_packed_avx2::<1>(entries, ahead, src, stride, out, border),
+        (_, 3) => row_packed_avx2::<3>(entries, ahead, src, stride, out, border),
+        _ => row_packed_avx2::<4>(entries, ahead, src, stride, out, border),
     }
 }
 
@@ -384,8 +391,9 @@ fn packed_row<const C: usize>(
             crate::avx512::row_packed_avx512::<C>(entries, ahead, src, stride, out, border);
             return;
         }
-        Simd::Avx2 if C != 1 => {
-            crate::simd::row_packed_avx2::<C>(entries, src, stride, out, border);
+        Simd::Avx2 => {
+            let ahead = entries.get(kernels::PREFETCH_AHEAD..).unwrap_or(&[]);
+            crate::avx2::row_packed_avx2::<C>(entries, ahead, src, stride, out, border);
             return;
         }
         _ => {}

@@ -6,6 +6,7 @@
 use std::ops::Range;
 use std::sync::{Mutex, PoisonError};
 
+#[cfg(target_arch = "x86_64")]
 use crate::kernels::Src;
 use crate::lut::{BORDER, Entry, encode};
 use crate::remapper::{Simd, row_dispatch, run_bands, validate_src};
@@ -331,7 +332,7 @@ impl Remapper {
                     cw: cw1,
                     ch: ch1,
                 },
-            ) if simd == Simd::Avx512 && crate::avx512_nv12::available() => {
+            ) if matches!(simd, Simd::Avx512 | Simd::Avx2) => {
                 let a = crate::simd::Nv12 {
                     y,
                     ys,
@@ -348,7 +349,11 @@ impl Remapper {
                     cw: cw1,
                     ch: ch1,
                 };
-                (crate::avx512_nv12::fits(&a) && crate::avx512_nv12::fits(&b)).then_some([a, b])
+                use crate::{avx2_nv12 as v2, avx512_nv12 as v4};
+                // AVX-512 (`wide`) where the remapper uses it and the sources fit, else AVX2.
+                let wide = simd == Simd::Avx512 && v4::available() && v4::fits(&a) && v4::fits(&b);
+                let narrow = v2::available() && v2::fits(&a) && v2::fits(&b);
+                (wide || narrow).then_some((wide, [a, b]))
             }
             _ => None,
         };
@@ -364,19 +369,30 @@ impl Remapper {
                     let (s, n) = (run.start as usize, run.len as usize);
                     let o = &mut row[s * ch..];
                     #[cfg(target_arch = "x86_64")]
-                    if let Some(nv) = &fused {
+                    if let Some((wide, nv)) = &fused {
                         let o = &mut o[..n * 3];
                         match run.kind {
                             KIND_SRC0 | KIND_SRC1 => {
                                 let l = usize::from(run.kind == KIND_SRC1);
                                 let g = (!unit[l]).then_some(&gq[l]);
                                 let e = &entries[s..s + n];
-                                crate::avx512_nv12::row_single(e, &nv[l], &coeffs, g, o, &border);
+                                if *wide {
+                                    crate::avx512_nv12::row_single(
+                                        e, &nv[l], &coeffs, g, o, &border,
+                                    );
+                                } else {
+                                    crate::avx2_nv12::row_single(e, &nv[l], &coeffs, g, o, &border);
+                                }
                                 continue;
                             }
                             KIND_BLEND => {
                                 let off = run.offset as usize;
-                                crate::avx512_nv12::row_blend(
+                                let blend_row = if *wide {
+                                    crate::avx512_nv12::row_blend
+                                } else {
+                                    crate::avx2_nv12::row_blend
+                                };
+                                blend_row(
                                     &entries[s..s + n],
                                     &table.second[off..off + n],
                                     &table.weight0[off..off + n],

@@ -1,163 +1,16 @@
-//! AVX2 kernels for RGB8 and RGBA8 (two output pixels per 256-bit register, one per lane),
-//! bit-identical to [`crate::kernels::row_packed`].
-//!
-//! Per pixel: the 8 bytes at the top-left neighbour and the 8 bytes one row below are loaded
-//! into one 128-bit lane; `vpshufb` spreads them into 16-bit pairs `(left, right)` per channel;
-//! `vpmaddwd` with `(W - fx, fx)` gives the horizontal pass; after the Q7 rounding shift the
-//! top and bottom results are packed into pairs `(top, bot)` and a second `vpmaddwd` with
-//! `(W - fy, fy)` gives the vertical pass.
+//! AVX2 kernel for NV12 -> RGB8 (eight pixels per iteration, 32-bit lanes, hardware gathers),
+//! bit-identical to the scalar kernel. The packed-row AVX2 kernels are in `avx2`.
 
 use std::arch::x86_64::*;
 
-use crate::kernels::{PREFETCH_AHEAD, prefetch_entry, prefetch_nv12, px_nv12, px_packed};
-use crate::lut::{BORDER, Entry, ONE};
+use crate::kernels::{PREFETCH_AHEAD, prefetch_nv12, px_nv12};
+use crate::lut::{Entry, ONE};
 use crate::yuv::Coeffs;
 
 /// Whether the running CPU has AVX2 (x86-64-v3; the SIMD switch's cap is applied by the
 /// caller).
 pub(crate) fn available() -> bool {
     panoptes_simd::Level::Avx2.on_cpu()
-}
-
-#[inline(always)]
-fn weights(e: Entry) -> (i32, i32) {
-    let (fx, fy) = (e.fx(), e.fy());
-    (
-        ((ONE - fx) | (fx << 16)) as i32,
-        ((ONE - fy) | (fy << 16)) as i32,
-    )
-}
-
-/// One output row of RGB8 (`C = 3`) or RGBA8 (`C = 4`).
-///
-/// Safe wrapper: checks AVX2 once per call, falls back to the scalar row otherwise.
-#[allow(unsafe_code)]
-pub(crate) fn row_packed_avx2<const C: usize>(
-    entries: &[Entry],
-    src: &[u8],
-    stride: usize,
-    out: &mut [u8],
-    border: &[u8; 4],
-) {
-    assert!(C == 3 || C == 4);
-    assert!(out.len() >= entries.len() * C);
-    if !available() {
-        crate::kernels::row_packed::<C>(entries, src, stride, out, border);
-        return;
-    }
-    // SAFETY: AVX2 is available (checked just above); the slice bounds the kernel relies on were
-    // asserted above and are re-checked per pixel inside.
-    unsafe { row_avx2::<C>(entries, src, stride, out, border) }
-}
-
-/// # Safety
-/// The CPU must support AVX2, and `out.len() >= entries.len() * C`.
-#[allow(unsafe_code)]
-#[target_feature(enable = "avx2")]
-unsafe fn row_avx2<const C: usize>(
-    entries: &[Entry],
-    src: &[u8],
-    stride: usize,
-    out: &mut [u8],
-    border: &[u8; 4],
-) {
-    let n = entries.len();
-    const Z: i8 = -128;
-    let (shuf_top, shuf_bot) = if C == 3 {
-        (
-            _mm256_setr_epi8(
-                0, Z, 3, Z, 1, Z, 4, Z, 2, Z, 5, Z, Z, Z, Z, Z, 0, Z, 3, Z, 1, Z, 4, Z, 2, Z, 5, Z,
-                Z, Z, Z, Z,
-            ),
-            _mm256_setr_epi8(
-                8, Z, 11, Z, 9, Z, 12, Z, 10, Z, 13, Z, Z, Z, Z, Z, 8, Z, 11, Z, 9, Z, 12, Z, 10,
-                Z, 13, Z, Z, Z, Z, Z,
-            ),
-        )
-    } else {
-        (
-            _mm256_setr_epi8(
-                0, Z, 4, Z, 1, Z, 5, Z, 2, Z, 6, Z, 3, Z, 7, Z, 0, Z, 4, Z, 1, Z, 5, Z, 2, Z, 6, Z,
-                3, Z, 7, Z,
-            ),
-            _mm256_setr_epi8(
-                8, Z, 12, Z, 9, Z, 13, Z, 10, Z, 14, Z, 11, Z, 15, Z, 8, Z, 12, Z, 9, Z, 13, Z, 10,
-                Z, 14, Z, 11, Z, 15, Z,
-            ),
-        )
-    };
-    let round7 = _mm256_set1_epi32(64);
-    let round21 = _mm256_set1_epi32(1 << 20);
-    let idx_x = _mm256_setr_epi32(0, 0, 0, 0, 2, 2, 2, 2);
-    let idx_y = _mm256_setr_epi32(1, 1, 1, 1, 3, 3, 3, 3);
-    let len = src.len();
-    let sp = src.as_ptr();
-    let op = out.as_mut_ptr();
-    // A pair (i, i + 1) stores 4 bytes at i * C and (i + 1) * C: stay inside `out` (which may
-    // extend past this segment of the row: bytes beyond pixel n - 1 are rewritten later).
-    let olen = out.len();
-    let mut i = 0;
-    while i + 2 <= n && (i + 1) * C + 4 <= olen {
-        prefetch_entry(entries, i + PREFETCH_AHEAD, src, stride, C);
-        let ea = entries[i];
-        let eb = entries[i + 1];
-        let simd_ok = ea.xy != BORDER && eb.xy != BORDER && {
-            let oa = ea.y0() * stride + ea.x0() * C;
-            let ob = eb.y0() * stride + eb.x0() * C;
-            oa.max(ob) + stride + 8 <= len
-        };
-        if !simd_ok {
-            px_packed::<C>(ea, src, stride, &mut out[i * C..(i + 1) * C], border);
-            px_packed::<C>(eb, src, stride, &mut out[(i + 1) * C..(i + 2) * C], border);
-            i += 2;
-            continue;
-        }
-        let oa = ea.y0() * stride + ea.x0() * C;
-        let ob = eb.y0() * stride + eb.x0() * C;
-        // SAFETY: oa, ob + stride + 8 <= src.len() (checked above), so the four 8-byte
-        // unaligned loads are in bounds; stores write 4 bytes at i * C and (i + 1) * C, inside
-        // `out` by the loop condition.
-        unsafe {
-            let a = _mm_unpacklo_epi64(
-                _mm_loadl_epi64(sp.add(oa) as *const __m128i),
-                _mm_loadl_epi64(sp.add(oa + stride) as *const __m128i),
-            );
-            let b = _mm_unpacklo_epi64(
-                _mm_loadl_epi64(sp.add(ob) as *const __m128i),
-                _mm_loadl_epi64(sp.add(ob + stride) as *const __m128i),
-            );
-            let v = _mm256_inserti128_si256::<1>(_mm256_castsi128_si256(a), b);
-            let (wxa, wya) = weights(ea);
-            let (wxb, wyb) = weights(eb);
-            let w = _mm256_castsi128_si256(_mm_setr_epi32(wxa, wya, wxb, wyb));
-            let wx = _mm256_permutevar8x32_epi32(w, idx_x);
-            let wy = _mm256_permutevar8x32_epi32(w, idx_y);
-            let top = _mm256_madd_epi16(_mm256_shuffle_epi8(v, shuf_top), wx);
-            let bot = _mm256_madd_epi16(_mm256_shuffle_epi8(v, shuf_bot), wx);
-            let top = _mm256_srli_epi32::<7>(_mm256_add_epi32(top, round7));
-            let bot = _mm256_srli_epi32::<7>(_mm256_add_epi32(bot, round7));
-            let pair = _mm256_or_si256(top, _mm256_slli_epi32::<16>(bot));
-            let r = _mm256_madd_epi16(pair, wy);
-            let r = _mm256_srli_epi32::<21>(_mm256_add_epi32(r, round21));
-            let r = _mm256_packus_epi32(r, r);
-            let r = _mm256_packus_epi16(r, r);
-            let lo = _mm_cvtsi128_si32(_mm256_castsi256_si128(r));
-            let hi = _mm_cvtsi128_si32(_mm256_extracti128_si256::<1>(r));
-            (op.add(i * C) as *mut i32).write_unaligned(lo);
-            (op.add((i + 1) * C) as *mut i32).write_unaligned(hi);
-        }
-        i += 2;
-    }
-    while i < n {
-        px_packed::<C>(
-            entries[i],
-            src,
-            stride,
-            &mut out[i * C..(i + 1) * C],
-            border,
-        );
-        i += 1;
-    }
 }
 
 /// Geometry of an NV12 source for [`row_nv12_avx2`].
@@ -198,7 +51,7 @@ pub(crate) fn row_nv12_avx2(
 #[allow(unsafe_code)]
 #[target_feature(enable = "avx2")]
 #[inline]
-fn bil7v(t: __m256i, b: __m256i, wx: __m256i, wy: __m256i) -> __m256i {
+pub(crate) fn bil7v(t: __m256i, b: __m256i, wx: __m256i, wy: __m256i) -> __m256i {
     let r64 = _mm256_set1_epi32(64);
     let t = _mm256_srli_epi32::<7>(_mm256_add_epi32(_mm256_madd_epi16(t, wx), r64));
     let b = _mm256_srli_epi32::<7>(_mm256_add_epi32(_mm256_madd_epi16(b, wx), r64));
@@ -210,7 +63,7 @@ fn bil7v(t: __m256i, b: __m256i, wx: __m256i, wy: __m256i) -> __m256i {
 #[allow(unsafe_code)]
 #[target_feature(enable = "avx2")]
 #[inline]
-fn pair_weights(f: __m256i) -> __m256i {
+pub(crate) fn pair_weights(f: __m256i) -> __m256i {
     _mm256_or_si256(
         _mm256_sub_epi32(_mm256_set1_epi32(ONE as i32), f),
         _mm256_slli_epi32::<16>(f),
@@ -222,7 +75,7 @@ fn pair_weights(f: __m256i) -> __m256i {
 #[allow(unsafe_code)]
 #[target_feature(enable = "avx2")]
 #[inline]
-fn chroma_axis_v(c: __m256i, last: __m256i) -> (__m256i, __m256i) {
+pub(crate) fn chroma_axis_v(c: __m256i, last: __m256i) -> (__m256i, __m256i) {
     let i = _mm256_srli_epi32::<14>(c);
     let f = _mm256_and_si256(c, _mm256_set1_epi32(ONE as i32 - 1));
     let at_last = _mm256_cmpeq_epi32(i, last);
@@ -245,9 +98,14 @@ unsafe fn nv12_avx2(
     const Z: i8 = -128;
     let n = entries.len();
     let mask16 = _mm256_set1_epi32(0xffff);
-    let shuf_luma = _mm256_setr_epi8(
+    // Lanes `top pair | bottom pair << 16` (luma) to 16-bit pairs of each row.
+    let shuf_top2 = _mm256_setr_epi8(
         0, Z, 1, Z, 4, Z, 5, Z, 8, Z, 9, Z, 12, Z, 13, Z, 0, Z, 1, Z, 4, Z, 5, Z, 8, Z, 9, Z, 12,
         Z, 13, Z,
+    );
+    let shuf_bot2 = _mm256_setr_epi8(
+        2, Z, 3, Z, 6, Z, 7, Z, 10, Z, 11, Z, 14, Z, 15, Z, 2, Z, 3, Z, 6, Z, 7, Z, 10, Z, 11, Z,
+        14, Z, 15, Z,
     );
     let shuf_u = _mm256_setr_epi8(
         0, Z, 2, Z, 4, Z, 6, Z, 8, Z, 10, Z, 12, Z, 14, Z, 0, Z, 2, Z, 4, Z, 6, Z, 8, Z, 10, Z, 12,
@@ -281,8 +139,6 @@ unsafe fn nv12_avx2(
     let zero = _mm256_setzero_si256();
     let max8 = _mm256_set1_epi32(255);
     let border_px = _mm256_set1_epi32(i32::from_le_bytes([border[0], border[1], border[2], 0]));
-    let yp = s.y.as_ptr() as *const i32;
-    let uvp = s.uv.as_ptr() as *const i32;
     let ep = entries.as_ptr();
     let op = out.as_mut_ptr();
     let mut i = 0;
@@ -333,23 +189,6 @@ unsafe fn nv12_avx2(
             i += 8;
             continue;
         }
-        // SAFETY: every luma offset satisfies off + ys + 4 <= y.len() (checked just above);
-        // chroma offsets satisfy coff + uvs + 4 <= (ch - 1) * uvs + width <= uv.len() because
-        // the chroma index is at most (cw - 2, ch - 2). Border lanes use offset 0.
-        let (lt, lb) = unsafe {
-            (
-                _mm256_i32gather_epi32::<1>(yp, off),
-                _mm256_i32gather_epi32::<1>(yp, _mm256_add_epi32(off, ysv)),
-            )
-        };
-        let wx = pair_weights(fx);
-        let wy = pair_weights(fy);
-        let y7 = bil7v(
-            _mm256_shuffle_epi8(lt, shuf_luma),
-            _mm256_shuffle_epi8(lb, shuf_luma),
-            wx,
-            wy,
-        );
         let xf = _mm256_add_epi32(_mm256_slli_epi32::<14>(x0), fx);
         let yf = _mm256_add_epi32(_mm256_slli_epi32::<14>(y0), fy);
         let cx = _mm256_min_epi32(_mm256_srli_epi32::<1>(xf), cmax_x);
@@ -360,13 +199,18 @@ unsafe fn nv12_avx2(
         let (cxi, cfx) = chroma_axis_v(cx, last_x);
         let (cyi, cfy) = chroma_axis_v(cy, last_y);
         let coff = _mm256_add_epi32(_mm256_mullo_epi32(cyi, uvsv), _mm256_slli_epi32::<1>(cxi));
-        // SAFETY: see above.
-        let (ct, cb) = unsafe {
-            (
-                _mm256_i32gather_epi32::<1>(uvp, coff),
-                _mm256_i32gather_epi32::<1>(uvp, _mm256_add_epi32(coff, uvsv)),
-            )
-        };
+        // SAFETY: every luma offset satisfies off + ys + 4 <= y.len() (checked above); chroma
+        // offsets satisfy coff + uvs + 4 <= (ch - 1) * uvs + width <= uv.len() because the
+        // chroma index is at most (cw - 2, ch - 2). Border lanes use offset 0.
+        let (ct, cb, l) = unsafe { crate::avx2_nv12::load8(s, off, coff) };
+        let wx = pair_weights(fx);
+        let wy = pair_weights(fy);
+        let y7 = bil7v(
+            _mm256_shuffle_epi8(l, shuf_top2),
+            _mm256_shuffle_epi8(l, shuf_bot2),
+            wx,
+            wy,
+        );
         let cwx = pair_weights(cfx);
         let cwy = pair_weights(cfy);
         let u7 = bil7v(
