@@ -350,3 +350,65 @@ unsafe fn store<const C: usize>(dst: *mut u8, px: __m256i, compact3: __m256i) {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::avx512::tests::{Rng, entries};
+    use crate::kernels::row_packed;
+
+    /// The AVX2 rows against the scalar rows on random entries (NaN, out of range, edges,
+    /// the bottom-right corner of an unpadded source, long border runs), in segments of every
+    /// length 0..=40 and longer ones, into buffers of exactly the segment's bytes plus guard
+    /// bytes that must stay untouched.
+    fn check<const C: usize>(seed: u64, w: usize, h: usize, pad: usize, n: usize) {
+        let mut rng = Rng(seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1);
+        let stride = w * C + pad;
+        let src: Vec<u8> = (0..(h - 1) * stride + w * C)
+            .map(|_| (rng.next() >> 56) as u8)
+            .collect();
+        let es = entries(&mut rng, n, w, h);
+        let border = [7, 99, 201, 33];
+        let mut want = vec![0u8; n * C];
+        row_packed::<C>(&es, &src, stride, &mut want, &border);
+        let (mut s, mut len) = (0, 0);
+        while s < n {
+            let e = (s + len).min(n);
+            for ahead in [&[][..], &es[e..]] {
+                let mut got = vec![0xA5u8; (e - s) * C + 8];
+                row_packed_avx2::<C>(&es[s..e], ahead, &src, stride, &mut got, &border);
+                assert_eq!(
+                    &got[..(e - s) * C],
+                    &want[s * C..e * C],
+                    "C={C} {w}x{h} pad {pad} segment {s}..{e}"
+                );
+                assert!(
+                    got[(e - s) * C..].iter().all(|&b| b == 0xA5),
+                    "wrote past the segment"
+                );
+            }
+            s = e;
+            len = if len >= 40 { 300 } else { len + 1 };
+        }
+    }
+
+    #[test]
+    fn avx2_rows_equal_scalar_rows() {
+        if !crate::simd::available() {
+            eprintln!("no AVX2 on this CPU: only the fallback is checked");
+        }
+        for (seed, w, h, pad) in [
+            (11, 37, 23, 0),
+            (12, 2, 2, 0),
+            (13, 130, 71, 5),
+            (14, 3, 64, 1),
+        ] {
+            check::<1>(seed, w, h, pad, 3000);
+            check::<3>(seed, w, h, pad, 3000);
+            check::<4>(seed, w, h, pad, 3000);
+        }
+        check::<1>(15, 3840, 1920, 0, 100_000);
+        check::<3>(16, 3840, 1920, 0, 200_000);
+        check::<4>(17, 1000, 700, 4, 100_000);
+    }
+}

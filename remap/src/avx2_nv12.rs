@@ -596,3 +596,139 @@ unsafe fn blend(
     }
     stats.count += count;
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::avx512::tests::{Rng, entries};
+    use crate::kernels::px_nv12;
+    use crate::yuv::YuvMatrix;
+
+    fn scalar_row(es: &[Entry], s: &Nv12<'_>, coeffs: &Coeffs, border: &[u8; 4]) -> Vec<u8> {
+        let mut out = vec![0u8; es.len() * 3];
+        for (&e, o) in es.iter().zip(out.chunks_exact_mut(3)) {
+            px_nv12(e, s.y, s.ys, s.uv, s.uvs, s.cw, s.ch, coeffs, o, border);
+        }
+        out
+    }
+
+    /// A random NV12 frame of `w x h` with `pad` bytes after each row but the last of each plane
+    /// (tight at the end, so the luma fallback runs).
+    fn frame(rng: &mut Rng, w: usize, h: usize, pad: usize) -> (Vec<u8>, Vec<u8>, usize) {
+        let stride = w + pad;
+        let y = (0..(h - 1) * stride + w)
+            .map(|_| (rng.next() >> 56) as u8)
+            .collect();
+        let uv = (0..(h / 2 - 1) * stride + w)
+            .map(|_| (rng.next() >> 56) as u8)
+            .collect();
+        (y, uv, stride)
+    }
+
+    /// The fused AVX2 kernels (single with and without gains, blend with statistics) and the
+    /// plain AVX2 NV12 row against the scalar path, on random entries (NaN, out of range,
+    /// edges and corners, border runs) in runs of every length 0..=40 and longer ones.
+    #[test]
+    fn avx2_nv12_kernels_equal_scalar() {
+        if !available() {
+            eprintln!("no AVX2 on this CPU: nothing to compare");
+            return;
+        }
+        let coeffs = YuvMatrix::Bt709.coeffs();
+        let border = [9, 200, 31, 255];
+        for (seed, w, h, pad) in [(21u64, 36, 24, 0), (22, 4, 4, 0), (23, 130, 70, 6)] {
+            let mut rng = Rng(seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1);
+            let (y0, uv0, st0) = frame(&mut rng, w, h, pad);
+            let (y1, uv1, st1) = frame(&mut rng, w, h, pad);
+            let cw = (w / 2) as u32;
+            let ch = (h / 2) as u32;
+            let s0 = Nv12 {
+                y: &y0,
+                ys: st0,
+                uv: &uv0,
+                uvs: st0,
+                cw,
+                ch,
+            };
+            let s1 = Nv12 {
+                y: &y1,
+                ys: st1,
+                uv: &uv1,
+                uvs: st1,
+                cw,
+                ch,
+            };
+            assert!(fits(&s0) && fits(&s1));
+            let n = 2500;
+            let ea = entries(&mut rng, n, w, h);
+            let eb = entries(&mut rng, n, w, h);
+            let ws: Vec<u16> = (0..n)
+                .map(|_| (rng.next() % (u64::from(WEIGHT_ONE) + 1)) as u16)
+                .collect();
+            let g: [[u32; 4]; 2] = [
+                core::array::from_fn(|_| (rng.next() % 65_536) as u32),
+                core::array::from_fn(|_| (rng.next() % 65_536) as u32),
+            ];
+            let want_a = scalar_row(&ea, &s0, &coeffs, &border);
+            let want_b = scalar_row(&eb, &s1, &coeffs, &border);
+            let (mut s, mut len) = (0, 0);
+            while s < n {
+                let e = (s + len).min(n);
+                let m = e - s;
+                // Plain NV12 row.
+                let mut got = vec![0xA5u8; m * 3 + 8];
+                crate::simd::row_nv12_avx2(&ea[s..e], &s0, &coeffs, &mut got[..m * 3], &border);
+                assert_eq!(&got[..m * 3], &want_a[s * 3..e * 3], "nv12 row {s}..{e}");
+                // Single-source runs, unit and other gains.
+                for gains in [None, Some(&g[1])] {
+                    let mut got = vec![0xA5u8; m * 3 + 8];
+                    row_single(&ea[s..e], &s0, &coeffs, gains, &mut got, &border);
+                    let mut want = want_a[s * 3..e * 3].to_vec();
+                    if let Some(q) = gains {
+                        crate::seam::scale(&mut want, q, 3);
+                    }
+                    assert_eq!(&got[..m * 3], &want[..], "single {s}..{e} gains {gains:?}");
+                    assert!(
+                        got[m * 3..].iter().all(|&b| b == 0xA5),
+                        "wrote past the run"
+                    );
+                }
+                // Blended runs with their statistics (first index s + 1: every phase).
+                let mut got = vec![0xA5u8; m * 3 + 8];
+                let mut stats = SeamStats::default();
+                let first = s + 1;
+                row_blend(
+                    &ea[s..e],
+                    &eb[s..e],
+                    &ws[s..e],
+                    first,
+                    [&s0, &s1],
+                    &coeffs,
+                    &g,
+                    &mut got,
+                    &border,
+                    &mut stats,
+                );
+                let mut want = want_a[s * 3..e * 3].to_vec();
+                let mut want_stats = SeamStats::default();
+                crate::seam::blend(
+                    &mut want,
+                    &want_b[s * 3..e * 3],
+                    &ws[s..e],
+                    &g,
+                    3,
+                    first,
+                    &mut want_stats,
+                );
+                assert_eq!(&got[..m * 3], &want[..], "blend {s}..{e}");
+                assert!(
+                    got[m * 3..].iter().all(|&b| b == 0xA5),
+                    "wrote past the run"
+                );
+                assert_eq!(stats, want_stats, "statistics {s}..{e}");
+                s = e;
+                len = if len >= 40 { 300 } else { len + 1 };
+            }
+        }
+    }
+}

@@ -292,27 +292,27 @@ unsafe fn store<const C: usize>(dst: *mut u8, px: __m512i, pack3: __m512i) {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use crate::kernels::row_packed;
     use crate::lut::encode;
 
-    struct Rng(u64);
+    pub(crate) struct Rng(pub(crate) u64);
     impl Rng {
-        fn next(&mut self) -> u64 {
+        pub(crate) fn next(&mut self) -> u64 {
             self.0 ^= self.0 << 13;
             self.0 ^= self.0 >> 7;
             self.0 ^= self.0 << 17;
             self.0
         }
-        fn f(&mut self) -> f64 {
+        pub(crate) fn f(&mut self) -> f64 {
             (self.next() >> 11) as f64 / (1u64 << 53) as f64
         }
     }
 
     /// Random entries: inside, on the edges (incl. the bottom-right corner), outside, NaN, and
     /// runs of border entries longer than a group.
-    fn entries(rng: &mut Rng, n: usize, w: usize, h: usize) -> Vec<Entry> {
+    pub(crate) fn entries(rng: &mut Rng, n: usize, w: usize, h: usize) -> Vec<Entry> {
         let mut v = Vec::with_capacity(n);
         while v.len() < n {
             let r = rng.f();

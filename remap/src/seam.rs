@@ -245,7 +245,7 @@ fn quantise_gains(g: &[[f32; 4]; 2], ch: usize) -> Result<[[u32; 4]; 2], RemapEr
 
 /// Scales `bytes` (whole pixels of `ch` channels) by `g` (Q12 per channel).
 #[inline]
-fn scale(bytes: &mut [u8], g: &[u32; 4], ch: usize) {
+pub(crate) fn scale(bytes: &mut [u8], g: &[u32; 4], ch: usize) {
     // 48 bytes hold whole pixels of 1, 3 or 4 channels: one gain pattern per call.
     let pattern: [u32; 48] = core::array::from_fn(|k| g[k % ch]);
     let round = 1u32 << (GAIN_BITS - 1);
@@ -459,7 +459,7 @@ impl Remapper {
 /// `a = (w a ga + (W - w) b gb + W/2) / W` per channel, and the statistics of every
 /// [`STATS_EVERY`]-th pixel (`first` is the global index of pixel 0).
 #[inline]
-fn blend(
+pub(crate) fn blend(
     a: &mut [u8],
     b: &[u8],
     ws: &[u16],
