@@ -22,16 +22,26 @@
 //! Output rows are split into `threads` contiguous bands (one per pool thread, the caller runs
 //! band 0). Inside a band the output is walked in tiles of 16 rows x 256 pixels, so a rotated or
 //! curved map touches a small source footprint, and the source neighbourhood 32 pixels ahead is
-//! prefetched from the LUT (the hardware prefetcher cannot follow a remap's curves). AVX2
-//! kernels: RGB8 and RGBA8 (two pixels per 256-bit register) and NV12 -> RGB8 (eight pixels,
-//! hardware gathers); GRAY8, YUYV and blending are scalar.
+//! prefetched from the LUT (the hardware prefetcher cannot follow a remap's curves). YUYV rows
+//! and the accumulating blend are scalar.
+//!
+//! The SIMD level follows the one switch of the workspace (`panoptes_simd`, `PANOPTES_SIMD`),
+//! read when a [`Remapper`] is created; [`simd_kernels`] lists the level of each kernel.
+//!
+//! At the AVX2 level (x86-64-v3), GRAY8/RGB8/RGBA8 rows take eight pixels per iteration: the
+//! 2x2 neighbourhoods come in by scalar 8-byte loads (one pixel per 128-bit lane; measured
+//! faster than 64-bit gathers), `vpshufb` spreads them into 16-bit pairs and two `vpmaddwd`
+//! passes do the bilinear; NV12 -> RGB8 rows and the fused two-source NV12 seam (gains,
+//! feathered blend and the overlap statistics in the sampling registers) take eight pixels in
+//! 32-bit lanes.
 //!
 //! On CPUs with AVX-512 F/BW/VBMI/VNNI, GRAY8/RGB8/RGBA8 rows use the AVX-512 kernel
 //! instead (sixteen pixels per iteration: 64-bit gathers of both neighbourhood rows, byte
-//! permutes into 16-bit pairs, `vpdpwssd` passes, a 48-byte store per 16 RGB pixels). That
-//! path walks whole output rows in order and, while computing row `r`, prefetches the source
+//! permutes into 16-bit pairs, `vpdpwssd` passes, a 48-byte store per 16 RGB pixels), and so
+//! does the fused NV12 seam; plain NV12 rows use the AVX2 kernel. The AVX-512 and AVX2 packed
+//! paths walk whole output rows in order and, while computing row `r`, prefetch the source
 //! neighbourhoods of row `r + 2` (every 4th pixel): the lines a rotated or curved map needs
-//! next are then in cache, which measured faster than the tiles with this kernel.
+//! next are then in cache, which measured faster than the tiles with these kernels.
 //!
 //! # Accuracy
 //!
@@ -42,8 +52,8 @@
 //! 255/512 LSB per axis, about 1.5 LSB in total after rounding. OpenCV's `CV_16SC2` maps use
 //! 5-bit fractions (errors up to about 4 LSB on sharp edges).
 //!
-//! The SIMD kernels (AVX-512 or AVX2, chosen at run time) compute exactly the same integers as
-//! the portable scalar kernels; the tests check bit equality.
+//! The SIMD kernels (AVX-512, AVX2 or NEON, chosen at run time) compute exactly the same
+//! integers as the portable scalar kernels; the tests check bit equality at every level.
 
 #[cfg(target_arch = "x86_64")]
 mod avx2;

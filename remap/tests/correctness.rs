@@ -472,3 +472,30 @@ fn argument_errors() {
         .is_err()
     );
 }
+
+#[test]
+fn simd_kernels_names_each_kernel_at_a_level_the_switch_allows() {
+    let k = panoptes_remap::simd_kernels();
+    let names: Vec<&str> = k.iter().map(|(n, _)| *n).collect();
+    assert_eq!(
+        names,
+        [
+            "remap.gray8",
+            "remap.rgb8",
+            "remap.rgba8",
+            "remap.nv12",
+            "remap.seam_nv12"
+        ]
+    );
+    let top = panoptes_simd::selected();
+    for (name, level) in &k {
+        assert!(
+            level.on_cpu() && *level <= top,
+            "{name} at {level} above {top}"
+        );
+    }
+    // The packed kernels run at the selected level (x86 AVX-512 needs VBMI and VNNI too).
+    let rgb = k[1].1;
+    let default = Remapper::new(RemapOptions::default()).unwrap();
+    assert_eq!(default.simd_kernels(), rgb.name());
+}
