@@ -68,6 +68,8 @@ mod kernels;
 mod lut;
 #[cfg(target_arch = "aarch64")]
 mod neon;
+#[cfg(target_arch = "aarch64")]
+mod neon_nv12;
 mod pool;
 mod remapper;
 mod seam;

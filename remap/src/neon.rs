@@ -167,7 +167,7 @@ fn row_gray(entries: &[Entry], src: &[u8], stride: usize, out: &mut [u8], border
         let ht = lerp_q7(left(t), right(t), wx, fx);
         let hb = lerp_q7(left(b), right(b), wx, fx);
         let px = bytes4(vert8(ht, hb, wy, fy));
-        let px = (px & !bmask) | (u32::from(border) * 0x0101_0101 & bmask);
+        let px = (px & !bmask) | ((u32::from(border) * 0x0101_0101) & bmask);
         out[i..i + 4].copy_from_slice(&px.to_le_bytes());
         i += 4;
     }

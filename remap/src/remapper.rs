@@ -132,7 +132,8 @@ pub(crate) const KERNELS: [&str; 5] = [
 pub(crate) fn kernel_level(simd: Simd, name: &str) -> panoptes_simd::Level {
     use panoptes_simd::Level;
     match (simd, name) {
-        (Simd::Scalar | Simd::Neon, _) => Level::Scalar,
+        (Simd::Scalar, _) => Level::Scalar,
+        (Simd::Neon, _) => Level::Neon,
         (Simd::Avx2, _) | (Simd::Avx512, "remap.nv12") => Level::Avx2,
         (Simd::Avx512, _) => Level::Avx512,
     }
@@ -446,6 +447,26 @@ pub(crate) fn row_dispatch(
                 ch,
             };
             crate::simd::row_nv12_avx2(entries, &s, coeffs, o, border);
+        }
+        #[cfg(target_arch = "aarch64")]
+        Src::Nv12 {
+            y,
+            ys,
+            uv,
+            uvs,
+            cw,
+            ch,
+        } if simd == Simd::Neon => {
+            let s = crate::neon_nv12::Nv12 {
+                y,
+                ys,
+                uv,
+                uvs,
+                cw,
+                ch,
+            };
+            let n = entries.len() * 3;
+            crate::neon_nv12::row_nv12(entries, &s, coeffs, &mut o[..n], border);
         }
         _ => kernels::row_yuv(entries, k, coeffs, o, border),
     }

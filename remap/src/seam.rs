@@ -357,6 +357,12 @@ impl Remapper {
             }
             _ => None,
         };
+        // Both sources NV12 and NEON kernels in use: the fused NEON kernels.
+        #[cfg(target_arch = "aarch64")]
+        let fused_neon = match (crate::neon_nv12::nv12(&k0), crate::neon_nv12::nv12(&k1)) {
+            (Some(a), Some(b)) if simd == Simd::Neon => Some([a, b]),
+            _ => None,
+        };
         let total = Mutex::new(SeamStats::default());
         let band = |rows: Range<usize>, band: &mut [u8]| {
             let mut stats = SeamStats::default();
@@ -393,6 +399,36 @@ impl Remapper {
                                     crate::avx2_nv12::row_blend
                                 };
                                 blend_row(
+                                    &entries[s..s + n],
+                                    &table.second[off..off + n],
+                                    &table.weight0[off..off + n],
+                                    off,
+                                    [&nv[0], &nv[1]],
+                                    &coeffs,
+                                    &gq,
+                                    o,
+                                    &border,
+                                    &mut stats,
+                                );
+                                continue;
+                            }
+                            _ => {}
+                        }
+                    }
+                    #[cfg(target_arch = "aarch64")]
+                    if let Some(nv) = &fused_neon {
+                        let o = &mut o[..n * 3];
+                        match run.kind {
+                            KIND_SRC0 | KIND_SRC1 => {
+                                let l = usize::from(run.kind == KIND_SRC1);
+                                let g = (!unit[l]).then_some(&gq[l]);
+                                let e = &entries[s..s + n];
+                                crate::neon_nv12::row_single(e, &nv[l], &coeffs, g, o, &border);
+                                continue;
+                            }
+                            KIND_BLEND => {
+                                let off = run.offset as usize;
+                                crate::neon_nv12::row_blend(
                                     &entries[s..s + n],
                                     &table.second[off..off + n],
                                     &table.weight0[off..off + n],
