@@ -14,8 +14,9 @@ use std::io::Cursor;
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use panoptes_codec::aedat::{Aedat4Reader, Aedat4Writer, StreamKind};
-use panoptes_codec::evt::{Evt2Decoder, Evt2Encoder, Evt3Decoder, Evt3Encoder, set_evt3_simd};
+use panoptes_codec::evt::{Evt2Decoder, Evt2Encoder, Evt3Decoder, Evt3Encoder};
 use panoptes_codec::{Event, EventReader, EventWriter, Geometry};
+use panoptes_simd::{Cap, Level};
 
 const GEOMETRY: Geometry = Geometry {
     width: 1280,
@@ -89,15 +90,20 @@ fn bench(c: &mut Criterion) {
     assert_eq!(d.count(&evt3), ev.len());
     g.bench_function("count", |b| b.iter(|| d.count(std::hint::black_box(&evt3))));
     let mut out = vec![Event::default(); ev.len()];
-    for (name, simd) in [("decode", true), ("decode_scalar", false)] {
+    let before = panoptes_simd::cap();
+    for (name, cap) in [
+        ("decode", before),
+        ("decode_avx2", Cap::At(Level::Avx2)),
+        ("decode_scalar", Cap::At(Level::Scalar)),
+    ] {
         g.bench_function(name, |b| {
-            set_evt3_simd(simd);
+            panoptes_simd::set_cap(cap);
             b.iter(|| {
                 let mut d = Evt3Decoder::new(Some(GEOMETRY));
                 d.decode(std::hint::black_box(&evt3), &mut out)
                     .expect("decode")
             });
-            set_evt3_simd(true);
+            panoptes_simd::set_cap(before);
         });
     }
     assert!(out == ev);

@@ -16,13 +16,17 @@
 //! - `store-only baseline`: only writing that many events into the whole-file buffer (the
 //!   memory-bandwidth bound of this machine for a 16-byte event layout).
 //!
-//! Where the CPU has AVX-512 the EVT 3.0 figures are printed twice: with the run-time-selected
-//! SIMD kernels (the default), then with the scalar code (lines prefixed `scalar`).
+//! The EVT 3.0 figures are printed once per SIMD level of its kernels, from the one
+//! `PANOPTES_SIMD` selects (default `native`: the best this CPU has) down to `scalar`, each
+//! line prefixed by the level (`avx512 `, `avx2 `, `neon `, `scalar `); the levels are switched
+//! with `panoptes_simd::set_cap`. EVT 2.0 has no SIMD kernels: its lines have no prefix. Then
+//! the loan-chunk figures of every level in alternating passes.
 
 use std::time::Instant;
 
 use panoptes_codec::Event;
-use panoptes_codec::evt::{EvtFormat, RawDecoder, RawHeader, evt3_simd_active, set_evt3_simd};
+use panoptes_codec::evt::{EvtFormat, RawDecoder, RawHeader, evt3_level};
+use panoptes_simd::{Cap, Level};
 
 /// Bytes per group of the daemon's replay source (`RAW_GROUP` in daemon/src/source/replay.rs).
 const REPLAY_GROUP: usize = 1024;
@@ -60,21 +64,79 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let words = &bytes[n..];
         let format = header.format()?;
         let geometry = header.geometry();
-        let simd = format == EvtFormat::Evt3 && evt3_simd_active();
-        measure(&name, words, format, geometry, "");
-        if simd {
-            set_evt3_simd(false);
-            measure(&name, words, format, geometry, "scalar ");
-            set_evt3_simd(true);
-            alternate(words, format, geometry);
+        if let Ok(what) = std::env::var("EVT_SPEED_ONLY") {
+            only(&what, words, format, geometry);
+            continue;
         }
+        if format != EvtFormat::Evt3 {
+            measure(&name, words, format, geometry, "");
+            continue;
+        }
+        let levels = evt3_levels();
+        for &level in &levels {
+            panoptes_simd::set_cap(Cap::At(level));
+            assert_eq!(evt3_level(), level);
+            measure(&name, words, format, geometry, &format!("{level} "));
+        }
+        if levels.len() > 1 {
+            alternate(words, format, geometry, &levels);
+        }
+        panoptes_simd::set_cap(Cap::At(levels[0]));
     }
     Ok(())
 }
 
-/// The loan-chunk count + decode and decode alone with the SIMD kernels on and off in
-/// alternating passes (a fair comparison on a machine whose load changes during the run).
-fn alternate(words: &[u8], format: EvtFormat, geometry: Option<panoptes_codec::Geometry>) {
+/// `EVT_SPEED_ONLY=count|decode|count+decode` (with `EVT_SPEED_PASSES`, default 20): only
+/// that many whole-file passes of that work at the level `PANOPTES_SIMD` selects, nothing
+/// printed but the level, for counting cycles with `perf stat -e cycles:u` (two runs, with 0
+/// passes and with N, give the cycles of N passes whatever else the machine runs).
+fn only(what: &str, words: &[u8], format: EvtFormat, geometry: Option<panoptes_codec::Geometry>) {
+    let passes: usize = std::env::var("EVT_SPEED_PASSES")
+        .ok()
+        .and_then(|p| p.parse().ok())
+        .unwrap_or(ROUNDS);
+    let count = RawDecoder::new(format, geometry).count(words);
+    let mut out = vec![Event::default(); count];
+    // Touch the output once so page faults stay out of the passes.
+    out.fill(Event::default());
+    for _ in 0..passes {
+        let mut d = RawDecoder::new(format, geometry);
+        let n = if what.contains("count") {
+            d.count(std::hint::black_box(words))
+        } else {
+            count
+        };
+        if what.contains("decode") {
+            d.decode(std::hint::black_box(words), &mut out[..n])
+                .expect("decode");
+        }
+        std::hint::black_box(&out);
+    }
+    println!("{what}: {passes} passes of {count} events at {}", evt3_level());
+}
+
+/// The distinct levels the EVT 3.0 kernels run at under caps from the selected level down.
+fn evt3_levels() -> Vec<Level> {
+    let top = panoptes_simd::selected();
+    let mut levels = Vec::new();
+    for cap in Level::ALL.into_iter().rev().filter(|l| *l <= top) {
+        panoptes_simd::set_cap(Cap::At(cap));
+        let l = evt3_level();
+        if !levels.contains(&l) {
+            levels.push(l);
+        }
+    }
+    levels
+}
+
+/// The loan-chunk count + decode and decode alone at every level in alternating passes (a fair
+/// comparison on a machine whose load changes during the run).
+fn alternate(
+    words: &[u8],
+    format: EvtFormat,
+    geometry: Option<panoptes_codec::Geometry>,
+    levels: &[Level],
+) {
     let mut loan = vec![Event::default(); LOAN_CHUNK / 2 * 12];
     let counts: Vec<usize> = {
         let d = RawDecoder::new(format, geometry);
@@ -88,11 +150,11 @@ fn alternate(words: &[u8], format: EvtFormat, geometry: Option<panoptes_codec::G
             .collect()
     };
     let count: usize = counts.iter().sum();
-    // best[mode][kernel]: mode 0 count + decode, 1 decode alone; kernel 0 SIMD, 1 scalar.
-    let mut best = [[f64::MAX; 2]; 2];
-    for round in 0..2 * ROUNDS {
-        let simd = round % 2 == 0;
-        set_evt3_simd(simd);
+    // best[mode][level]: mode 0 count + decode, 1 decode alone.
+    let mut best = [vec![f64::MAX; levels.len()], vec![f64::MAX; levels.len()]];
+    for round in 0..levels.len() * ROUNDS {
+        let which = round % levels.len();
+        panoptes_simd::set_cap(Cap::At(levels[which]));
         for (mode, slot) in best.iter_mut().enumerate() {
             let start = Instant::now();
             let mut d = RawDecoder::new(format, geometry);
@@ -102,18 +164,22 @@ fn alternate(words: &[u8], format: EvtFormat, geometry: Option<panoptes_codec::G
                 std::hint::black_box(&loan);
             }
             let secs = start.elapsed().as_secs_f64();
-            let k = usize::from(!simd);
-            slot[k] = slot[k].min(secs);
+            slot[which] = slot[which].min(secs);
         }
     }
-    set_evt3_simd(true);
     let mev = count as f64 / 1e6;
+    let figures = |mode: usize| {
+        levels
+            .iter()
+            .zip(&best[mode])
+            .map(|(l, s)| format!("{:.0} ({l})", mev / s))
+            .collect::<Vec<_>>()
+            .join(" / ")
+    };
     println!(
-        "  alternating passes, loan chunks: count+decode {:.0} (SIMD) / {:.0} (scalar) Mev/s, decode alone {:.0} (SIMD) / {:.0} (scalar) Mev/s",
-        mev / best[0][0],
-        mev / best[0][1],
-        mev / best[1][0],
-        mev / best[1][1]
+        "  alternating passes, loan chunks, Mev/s: count+decode {}; decode alone {}",
+        figures(0),
+        figures(1)
     );
 }
 

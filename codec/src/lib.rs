@@ -58,3 +58,11 @@ pub trait EventWriter {
     /// Completes the file (trailers, tables, flushing). Must be called once at the end.
     fn finish(&mut self) -> Result<(), CodecError>;
 }
+
+/// The level each run-time-dispatched kernel of this crate runs at under the current
+/// `PANOPTES_SIMD` cap (for `panoptes simd`): the EVT 3.0 count and decode.
+#[must_use]
+pub fn simd_kernels() -> panoptes_simd::KernelLevels {
+    let evt3 = evt::evt3_level();
+    vec![("evt3.count", evt3), ("evt3.decode", evt3)]
+}

@@ -15,29 +15,57 @@ const TIME_LOW: u16 = 0x6;
 const TIME_HIGH: u16 = 0x8;
 const EXT_TRIGGER: u16 = 0xA;
 
+/// Which vector-word writer [`Evt3State::decode_words_with`] uses for full-room vectors: the
+/// portable one, or an x86 kernel's (only from functions compiled with its features).
+const SCALAR_K: u8 = 0;
+#[cfg(target_arch = "x86_64")]
+const AVX512_K: u8 = 1;
+#[cfg(target_arch = "x86_64")]
+const AVX2_K: u8 = 2;
+
 /// Largest base x kept (VECT words advance it; corrupt streams must not overflow it).
 const BASE_X_CAP: u32 = 1 << 16;
 
 #[cfg(target_arch = "x86_64")]
+mod avx2;
+#[cfg(target_arch = "aarch64")]
+mod neon;
+#[cfg(target_arch = "x86_64")]
 mod x86;
 
-/// Turns the EVT 3.0 decoder's SIMD kernels (AVX-512, chosen at run time where the CPU has
-/// them) off, or back on, for the whole process. Results are identical either way; this is for
-/// benchmarks and comparisons.
-pub fn set_evt3_simd(enabled: bool) {
-    #[cfg(target_arch = "x86_64")]
-    x86::set_enabled(enabled);
-    #[cfg(not(target_arch = "x86_64"))]
-    let _ = enabled;
+use panoptes_simd::Level;
+
+/// The level the EVT 3.0 count and decode kernels run at under the current `PANOPTES_SIMD`
+/// cap ([`panoptes_simd::set_cap`]): `avx512` where the cap allows it and the CPU also has
+/// AVX-512 BITALG and VBMI2, else `avx2` (x86-64-v3), `neon` on aarch64, else `scalar`.
+/// Every level decodes bit-identically.
+#[must_use]
+pub fn evt3_level() -> Level {
+    if panoptes_simd::allows(Level::Avx512)
+        && panoptes_simd::x86_has("avx512bitalg")
+        && panoptes_simd::x86_has("avx512vbmi2")
+    {
+        Level::Avx512
+    } else if panoptes_simd::allows(Level::Avx2) {
+        Level::Avx2
+    } else if panoptes_simd::allows(Level::Neon) {
+        Level::Neon
+    } else {
+        Level::Scalar
+    }
 }
 
-/// Whether the EVT 3.0 decoder uses its SIMD kernels (this CPU has them and they are on).
-#[must_use]
-pub fn evt3_simd_active() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    return x86::available();
-    #[cfg(not(target_arch = "x86_64"))]
-    false
+/// Whether this CPU runs the EVT 3.0 kernels of `level` (AVX-512 also needs BITALG and VBMI2).
+#[inline]
+pub(crate) fn level_on_cpu(level: Level) -> bool {
+    match level {
+        Level::Avx512 => {
+            level.on_cpu()
+                && panoptes_simd::x86_has("avx512bitalg")
+                && panoptes_simd::x86_has("avx512vbmi2")
+        }
+        _ => level.on_cpu(),
+    }
 }
 
 /// EVT 3.0 decoder state: row, vector base and polarity, time (loop, high, low).
@@ -130,22 +158,69 @@ impl WordFormat for Evt3State {
             words = &words[i..];
             self.started = true;
         }
-        #[cfg(target_arch = "x86_64")]
-        if x86::available() {
-            // SAFETY: `available` has checked at run time that this CPU has every feature the
-            // AVX-512 functions are compiled with.
-            #[allow(unsafe_code)]
-            return unsafe {
-                if WRITE {
-                    x86::decode_words(self, words, out, n, triggers)
-                } else {
+        self.run_at::<WRITE>(evt3_level(), words, out, n, triggers)
+    }
+}
+
+impl Evt3State {
+    /// Counts (without `WRITE`) or decodes `words` (after the start) with the kernels of
+    /// `level` (a level this CPU lacks, or without EVT 3.0 kernels on this architecture, runs
+    /// the scalar code).
+    #[inline]
+    pub(crate) fn run_at<const WRITE: bool>(
+        &mut self,
+        level: Level,
+        words: &[[u8; 2]],
+        out: &mut [Event],
+        n: &mut usize,
+        triggers: &mut Vec<Trigger>,
+    ) -> Result<(), OutOfSpace> {
+        match level {
+            #[cfg(target_arch = "x86_64")]
+            Level::Avx512 if level_on_cpu(Level::Avx512) => {
+                // SAFETY: `level_on_cpu` has checked at run time that this CPU has x86-64-v4
+                // (with v3's BMI1/2, LZCNT, POPCNT) plus AVX-512 BITALG and VBMI2, every feature
+                // the AVX-512 functions are compiled with.
+                #[allow(unsafe_code)]
+                unsafe {
+                    if WRITE {
+                        return x86::decode_words(self, words, out, n, triggers);
+                    }
                     *n += x86::count_words(self, words);
-                    Ok(())
+                    return Ok(());
                 }
-            };
+            }
+            #[cfg(target_arch = "x86_64")]
+            Level::Avx2 if level_on_cpu(Level::Avx2) => {
+                // SAFETY: `level_on_cpu` has checked at run time that this CPU has x86-64-v3
+                // (AVX2, BMI1/2, LZCNT, POPCNT), every feature the AVX2 functions are compiled
+                // with.
+                #[allow(unsafe_code)]
+                unsafe {
+                    if WRITE {
+                        return avx2::decode_words(self, words, out, n, triggers);
+                    }
+                    *n += avx2::count_words(self, words);
+                    return Ok(());
+                }
+            }
+            #[cfg(target_arch = "aarch64")]
+            Level::Neon => {
+                // SAFETY: Advanced SIMD (NEON) is part of ARMv8-A and enabled in every aarch64
+                // Rust target: every CPU this code runs on has it.
+                #[allow(unsafe_code)]
+                unsafe {
+                    if WRITE {
+                        return neon::decode_words(self, words, out, n, triggers);
+                    }
+                    *n += neon::count_words(self, words);
+                    return Ok(());
+                }
+            }
+            _ => {}
         }
         if WRITE {
-            self.decode_words_with::<false>(words, out, n, triggers)
+            self.decode_words_with::<SCALAR_K>(words, out, n, triggers)
         } else {
             *n += self.count_words(words);
             Ok(())
@@ -211,11 +286,12 @@ impl Evt3State {
     }
 
     /// Decodes `words` (after the start) into `out[*n..]`. On [`OutOfSpace`] the state is
-    /// left half-updated: the caller restores its saved copy. With `AVX`, vector words with
-    /// room for 12 events are written by the AVX-512 kernel (only called from a function
-    /// compiled with AVX-512 after run-time detection), the rest by the scalar code.
+    /// left half-updated: the caller restores its saved copy. With `K` = `AVX512_K` or `AVX2_K`,
+    /// vector words with room for 12 events are written by that kernel's `vector_inside` (only
+    /// called from a function compiled with its features after run-time detection), the rest
+    /// by the scalar code.
     #[inline(always)]
-    fn decode_words_with<const AVX: bool>(
+    fn decode_words_with<const K: u8>(
         &mut self,
         words: &[[u8; 2]],
         out: &mut [Event],
@@ -239,12 +315,17 @@ impl Evt3State {
                 VECT_12 => {
                     let mask = u32::from(w & 0xFFF);
                     #[cfg(target_arch = "x86_64")]
-                    if AVX && base + 12 <= lim && k + 12 <= out.len() {
-                        // SAFETY: `AVX` is only set by `x86::decode_words`, which runs after
-                        // `x86::available`; room for 12 events at `k` is checked above.
+                    if K != SCALAR_K && base + 12 <= lim && k + 12 <= out.len() {
+                        // SAFETY: `K` is `AVX512_K` only in `x86::decode_words`, `AVX2_K` only
+                        // in `avx2::decode_words`, which run after run-time detection of their
+                        // features; room for 12 events at `k` is checked above.
                         #[allow(unsafe_code)]
                         unsafe {
-                            x86::vector_inside::<12>(mask, t, row, &mut base, out, &mut k);
+                            if K == AVX512_K {
+                                x86::vector_inside::<12>(mask, t, row, &mut base, out, &mut k);
+                            } else {
+                                avx2::vector_inside::<12>(mask, t, row, &mut base, out, &mut k);
+                            }
                         }
                         continue;
                     }
@@ -264,12 +345,17 @@ impl Evt3State {
                 VECT_8 => {
                     let mask = u32::from(w & 0xFF);
                     #[cfg(target_arch = "x86_64")]
-                    if AVX && base + 8 <= lim && k + 12 <= out.len() {
-                        // SAFETY: `AVX` is only set by `x86::decode_words`, which runs after
-                        // `x86::available`; room for 12 events at `k` is checked above.
+                    if K != SCALAR_K && base + 8 <= lim && k + 12 <= out.len() {
+                        // SAFETY: `K` is `AVX512_K` only in `x86::decode_words`, `AVX2_K` only
+                        // in `avx2::decode_words`, which run after run-time detection of their
+                        // features; room for 12 events at `k` is checked above.
                         #[allow(unsafe_code)]
                         unsafe {
-                            x86::vector_inside::<8>(mask, t, row, &mut base, out, &mut k);
+                            if K == AVX512_K {
+                                x86::vector_inside::<8>(mask, t, row, &mut base, out, &mut k);
+                            } else {
+                                avx2::vector_inside::<8>(mask, t, row, &mut base, out, &mut k);
+                            }
                         }
                         continue;
                     }
@@ -567,6 +653,9 @@ impl Evt3Encoder {
         }
     }
 }
+
+#[cfg(test)]
+mod kernel_tests;
 
 #[cfg(test)]
 mod tests {

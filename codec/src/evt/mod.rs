@@ -46,7 +46,7 @@ mod stream;
 pub use evt2::{
     Evt2Decoder, Evt2Encoder, Evt2State, Evt21Decoder, Evt21Encoder, Evt21LegacyDecoder, Evt21State,
 };
-pub use evt3::{Evt3Decoder, Evt3Encoder, Evt3State, evt3_simd_active, set_evt3_simd};
+pub use evt3::{Evt3Decoder, Evt3Encoder, Evt3State, evt3_level};
 pub use header::{EvtFormat, RawHeader};
 pub use io::{RawReader, RawWriter, T_OFFSET_KEY};
 pub use stream::{OutOfSpace, StreamDecoder, WordFormat};

@@ -1,6 +1,7 @@
-//! AVX-512 kernels of the EVT 3.0 decoder, chosen at run time ([`available`]) and bit-identical
-//! to the scalar code (the tests below compare the two on random streams of every word type,
-//! encoded runs past the 2^24 us wrap and the fixture recordings):
+//! AVX-512 kernels of the EVT 3.0 decoder, chosen at run time (`super::evt3_level`) and
+//! bit-identical to the scalar code (the tests in `super::kernel_tests` compare the two on
+//! random streams of every word type, encoded runs past the 2^24 us wrap and the fixture
+//! recordings):
 //! - decoding ([`decode_words`]): runs of up to 32 words without TIME_HIGH or EXT_TRIGGER go
 //!   through [`decode_block`]: the state before every word (last TIME_LOW, ADDR_Y, VECT_BASE_X
 //!   and the vector spans since) is computed in registers for the whole run, then every word
@@ -14,6 +15,7 @@
 //!   bits of its vector words plus its in-sensor ADDR_X words, else the block is counted word
 //!   by word.
 
+use panoptes_proto::{Event, Trigger};
 use std::arch::x86_64::{
     __m512i, _mm512_add_epi16, _mm512_add_epi64, _mm512_and_si512, _mm512_castsi512_si256,
     _mm512_cmpeq_epi16_mask, _mm512_cmplt_epu16_mask, _mm512_cvtepu16_epi32,
@@ -25,32 +27,9 @@ use std::arch::x86_64::{
     _mm512_set1_epi16, _mm512_setzero_si512, _mm512_srli_epi16, _mm512_storeu_si512,
     _mm512_sub_epi16, _mm512_test_epi16_mask, _pdep_u32,
 };
-use std::sync::atomic::{AtomicBool, Ordering};
 
-use panoptes_proto::{Event, Trigger};
-
-use super::{BASE_X_CAP, Evt3State, OutOfSpace};
+use super::{AVX512_K, BASE_X_CAP, Evt3State, OutOfSpace};
 use crate::pairs::as_pairs;
-
-static DISABLED: AtomicBool = AtomicBool::new(false);
-
-/// Turns the AVX-512 kernels off (or back on, where the CPU has them) for the whole process.
-pub(crate) fn set_enabled(on: bool) {
-    DISABLED.store(!on, Ordering::Relaxed);
-}
-
-/// Whether the AVX-512 kernels run: not disabled, and this CPU has every feature they are
-/// compiled with (std caches the detection: a few loads).
-#[inline]
-pub(crate) fn available() -> bool {
-    !DISABLED.load(Ordering::Relaxed)
-        && std::is_x86_feature_detected!("avx512f")
-        && std::is_x86_feature_detected!("avx512bw")
-        && std::is_x86_feature_detected!("avx512bitalg")
-        && std::is_x86_feature_detected!("avx512vbmi2")
-        && std::is_x86_feature_detected!("bmi2")
-        && std::is_x86_feature_detected!("popcnt")
-}
 
 /// [`Evt3State::decode_words_with`] with the AVX-512 kernels: runs of up to 32 words without
 /// TIME_HIGH or EXT_TRIGGER words go through [`decode_block`] when its rule applies, every other
@@ -100,7 +79,7 @@ fn decode_words_hybrid(
     n: &mut usize,
     triggers: &mut Vec<Trigger>,
 ) -> Result<(), OutOfSpace> {
-    state.decode_words_with::<true>(words, out, n, triggers)
+    state.decode_words_with::<AVX512_K>(words, out, n, triggers)
 }
 
 /// For each 4-bit mask, the permutation of a register of 4 events (8 lanes) that packs the
@@ -479,292 +458,4 @@ fn count_block(s: &mut Evt3State, block: &[[u8; 2]; 32]) -> Option<usize> {
         s.base_x = (s.base_x + spans).min(BASE_X_CAP);
     }
     Some(vec_events as usize + x_events as usize)
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::Geometry;
-    use crate::evt::{Evt3Decoder, Evt3Encoder, WordFormat};
-
-    struct Rng(u64);
-    impl Rng {
-        fn next(&mut self) -> u32 {
-            self.0 ^= self.0 << 13;
-            self.0 ^= self.0 >> 7;
-            self.0 ^= self.0 << 17;
-            (self.0 >> 32) as u32
-        }
-        fn below(&mut self, n: u32) -> u32 {
-            self.next() % n
-        }
-    }
-
-    /// A random stream of every word type, rows and bases around the sensor's edges, full and
-    /// partial vectors, TIME_HIGH words in any order (so the loop rule wraps), triggers.
-    fn random_words(
-        rng: &mut Rng,
-        len: usize,
-        (w, h): (u32, u32),
-        special_per_1000: u32,
-        clean: bool,
-    ) -> Vec<u16> {
-        // Clean streams keep rows inside and bases far from the edge (the blocks' fast rules).
-        let (yr, xr) = if clean {
-            (h, w - 300)
-        } else {
-            (h + h / 8 + 2, w + 20)
-        };
-        let mut ws = vec![0x8000 | rng.below(4096) as u16];
-        while ws.len() < len {
-            let r = rng.below(1000);
-            let word = if r < special_per_1000 / 2 {
-                0x8000 | rng.below(4096) as u16
-            } else if r < special_per_1000 {
-                0xA000 | rng.below(4096) as u16
-            } else {
-                match rng.below(16) {
-                    0 | 1 => rng.below(yr) as u16,
-                    2 => 0x2000 | (rng.below(2) << 11) as u16 | rng.below(xr).min(2047) as u16,
-                    3 | 4 => {
-                        let x = if rng.below(4) == 0 {
-                            xr.saturating_sub(rng.below(30))
-                        } else {
-                            rng.below(xr)
-                        };
-                        0x3000 | (rng.below(2) << 11) as u16 | x.min(2047) as u16
-                    }
-                    5..=8 => {
-                        0x4000
-                            | if rng.below(2) == 0 {
-                                0xFFF
-                            } else {
-                                rng.below(4096) as u16
-                            }
-                    }
-                    9 | 10 => {
-                        0x5000
-                            | if rng.below(2) == 0 {
-                                0xFF
-                            } else {
-                                rng.below(256) as u16
-                            }
-                    }
-                    11 => 0x6000 | rng.below(4096) as u16,
-                    12 => 0xE000 | rng.below(4096) as u16,
-                    13 => 0x7000 | rng.below(4096) as u16,
-                    14 => 0xF000 | rng.below(4096) as u16,
-                    _ => ((1 + 8 * rng.below(2)) << 12) as u16 | rng.below(4096) as u16,
-                }
-            };
-            ws.push(word);
-        }
-        ws
-    }
-
-    fn as_words(ws: &[u16]) -> Vec<[u8; 2]> {
-        ws.iter().map(|w| w.to_le_bytes()).collect()
-    }
-
-    /// Decodes and counts `words` from `state` with the scalar code and the AVX-512 kernels
-    /// into outputs of `room` events: same result, events, triggers and state.
-    fn compare(state: Evt3State, words: &[[u8; 2]], room: usize) -> Option<usize> {
-        let (mut s1, mut s2) = (state, state);
-        let mut out1 = vec![Event::default(); room];
-        let mut out2 = vec![Event::default(); room];
-        let (mut n1, mut n2) = (0, 0);
-        let (mut tr1, mut tr2) = (Vec::new(), Vec::new());
-        let r1 = s1.decode_words_with::<false>(words, &mut out1, &mut n1, &mut tr1);
-        // SAFETY: the callers check `available()` first.
-        #[allow(unsafe_code)]
-        let r2 = unsafe { decode_words(&mut s2, words, &mut out2, &mut n2, &mut tr2) };
-        assert_eq!(r1.is_ok(), r2.is_ok());
-        let (mut c1, mut c2) = (state, state);
-        let k1 = c1.count_words(words);
-        // SAFETY: as above.
-        #[allow(unsafe_code)]
-        let k2 = unsafe { count_words(&mut c2, words) };
-        assert_eq!(k1, k2, "count");
-        assert_eq!(format!("{c1:?}"), format!("{c2:?}"), "state after counting");
-        if r1.is_err() {
-            assert!(k1 > room);
-            return None;
-        }
-        assert_eq!(n1, n2, "events");
-        assert_eq!(n1, k1, "count = decoded");
-        assert!(out1[..n1] == out2[..n2], "events differ");
-        assert_eq!(tr1, tr2, "triggers");
-        assert_eq!(format!("{s1:?}"), format!("{s2:?}"), "state after decoding");
-        Some(n1)
-    }
-
-    fn started(g: Option<Geometry>) -> Evt3State {
-        let mut s = Evt3State::with_geometry(g);
-        s.started = true;
-        s
-    }
-
-    #[test]
-    fn kernels_match_scalar_on_random_streams() {
-        if !available() {
-            eprintln!("no AVX-512 on this CPU: the scalar code is the only one");
-            return;
-        }
-        let mut rng = Rng(0x9E37_79B9_7F4A_7C15);
-        let geometries = [
-            Some(Geometry {
-                width: 100,
-                height: 90,
-            }),
-            Some(Geometry {
-                width: 1280,
-                height: 720,
-            }),
-            Some(Geometry {
-                width: 13,
-                height: 5,
-            }),
-            None,
-        ];
-        let mut decoded = 0;
-        for round in 0..400 {
-            let g = geometries[round % geometries.len()];
-            let (w, h) = g.map_or((2048, 2048), |g| (g.width, g.height));
-            let special = [0, 2, 10, 60][round / 4 % 4];
-            let len = 50 + rng.below(3000) as usize;
-            // Every other round on the larger sensors: rows inside, bases away from the edge.
-            let clean = w >= 1280 && round % 8 < 4;
-            let ws = as_words(&random_words(&mut rng, len, (w, h), special, clean));
-            let exact = started(g).count_words(&ws);
-            // Exactly enough room (the tails go word by word), generous room, too little.
-            for room in [exact, exact + 40, exact.saturating_sub(1 + exact / 3)] {
-                if let Some(n) = compare(started(g), &ws, room) {
-                    decoded += n;
-                }
-            }
-            // From a state in the middle of a row and time (split anywhere).
-            let cut = rng.below(ws.len() as u32) as usize;
-            let mut tmp = vec![Event::default(); started(g).count_words(&ws[..cut])];
-            let mut s = started(g);
-            let (mut n, mut tr) = (0, Vec::new());
-            s.decode_words_with::<false>(&ws[..cut], &mut tmp, &mut n, &mut tr)
-                .expect("room");
-            let rest = s.count_words(&ws[cut..]);
-            compare(s, &ws[cut..], rest + 5);
-        }
-        assert!(decoded > 100_000, "{decoded}");
-    }
-
-    #[test]
-    fn kernels_match_scalar_on_encoded_runs_and_wraps() {
-        if !available() {
-            return;
-        }
-        // Rows of long vectorised runs ending at the sensor's right edge, times past 2^24 us.
-        let mut rng = Rng(7);
-        let (w, h) = (640u16, 480u16);
-        let mut events = Vec::new();
-        let mut t = (1i64 << 24) - 50_000;
-        while events.len() < 300_000 {
-            t += i64::from(rng.below(300));
-            for _ in 0..1 + rng.below(6) {
-                let y = rng.below(u32::from(h)) as u16;
-                let p = rng.below(2) as u8;
-                let start = if rng.below(3) == 0 {
-                    w - 1 - rng.below(40) as u16
-                } else {
-                    rng.below(u32::from(w)) as u16
-                };
-                let mut x = start;
-                while x < w && rng.below(30) != 0 {
-                    events.push(Event::new(t, x, y, p));
-                    x += 1 + u16::from(rng.below(6) == 0);
-                }
-            }
-            // Events of one time sorted by row then x, as the encoder wants runs.
-            let first = events.iter().rposition(|e| e.t != t).map_or(0, |i| i + 1);
-            events[first..].sort_by_key(|e| (e.y, e.p, e.x));
-            events.dedup_by_key(|e| (e.t, e.x, e.y, e.p));
-        }
-        let mut bytes = Vec::new();
-        Evt3Encoder::new()
-            .encode(&events, &mut bytes)
-            .expect("encode");
-        let ws: Vec<[u8; 2]> = bytes.as_chunks::<2>().0.to_vec();
-        let g = Some(Geometry {
-            width: u32::from(w),
-            height: u32::from(h),
-        });
-        let n = started(g).count_words(&ws);
-        assert_eq!(compare(started(g), &ws, n), Some(events.len()));
-        // A narrower sensor clips the runs at its edge.
-        let g = Some(Geometry {
-            width: 600,
-            height: 400,
-        });
-        let n = started(g).count_words(&ws);
-        compare(started(g), &ws, n);
-        // And through the streaming decoder in odd pieces (the dispatching entry point).
-        let mut d = Evt3Decoder::new(Some(Geometry {
-            width: u32::from(w),
-            height: u32::from(h),
-        }));
-        let mut back = Vec::new();
-        for piece in bytes.chunks(777) {
-            d.decode_to_vec(piece, &mut back).expect("decode");
-        }
-        assert_eq!(back, events);
-    }
-
-    #[test]
-    fn kernels_match_scalar_on_fixture_recordings() {
-        if !available() {
-            return;
-        }
-        // `$PANOPTES_FIXTURES`, default `../shared/fixtures` from the project root.
-        let root = std::env::var_os("PANOPTES_FIXTURES").map_or_else(
-            || std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/fixtures"),
-            std::path::PathBuf::from,
-        );
-        let dir = root.join("events");
-        if !dir.is_dir() {
-            assert!(
-                std::env::var("CI").as_deref() != Ok("true"),
-                "fixtures not found at {} (set PANOPTES_FIXTURES)",
-                root.display()
-            );
-            println!("skipped: fixtures not found at {}", root.display());
-            return;
-        }
-        let mut seen = 0;
-        for entry in std::fs::read_dir(&dir).expect("fixtures/events") {
-            let path = entry.expect("entry").path();
-            if path.extension().is_none_or(|e| e != "raw") {
-                continue;
-            }
-            let bytes = std::fs::read(&path).expect("read");
-            let Ok((header, n)) = crate::evt::RawHeader::parse(&bytes) else {
-                continue;
-            };
-            if header.format().ok() != Some(crate::evt::EvtFormat::Evt3) {
-                continue;
-            }
-            let body = &bytes[n..];
-            let ws = &body.as_chunks::<2>().0;
-            let Some(i) = ws.iter().position(|w| w[1] >> 4 == 0x8) else {
-                continue;
-            };
-            let ws = &ws[i..];
-            let g = header.geometry();
-            let count = started(g).count_words(ws);
-            assert_eq!(
-                compare(started(g), ws, count),
-                Some(count),
-                "{}",
-                path.display()
-            );
-            seen += 1;
-        }
-        assert!(seen > 0, "no EVT 3.0 recording in {}", dir.display());
-    }
 }
