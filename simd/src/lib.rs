@@ -421,7 +421,7 @@ mod tests {
         assert_eq!(Cap::parse("avx512"), Ok(Cap::At(Level::Avx512)));
         assert_eq!(Cap::parse("neon"), Ok(Cap::At(Level::Neon)));
         assert_eq!(Cap::parse("scalar"), Ok(Cap::At(Level::Scalar)));
-        let e = Cap::parse("sse9").unwrap_err();
+        let e = Cap::parse("sse9").expect_err("sse9 is no level");
         assert!(e.to_string().contains("\"sse9\""), "{e}");
         for l in Level::ALL {
             assert_eq!(Cap::parse(l.name()), Ok(Cap::At(l)));
