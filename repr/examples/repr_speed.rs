@@ -4,6 +4,13 @@
 //! the peers.
 //!
 //! `cargo run --release -p panoptes-repr --example repr_speed [FILE] [--width W --height H]`
+//!
+//! The kernels run at the level `PANOPTES_SIMD` selects (default: the best this CPU has);
+//! the lines without a suffix are at that level. For the measurements with a run-time-selected
+//! SIMD kernel (voxel grid, time-surface update, accumulator) the example adds one line per
+//! lower level this CPU has, named with the level as a suffix (`accumulator_avx2`,
+//! `accumulator_scalar`, ...), the same code capped through `panoptes_simd::set_cap`. A first
+//! line `{"simd": ...}` says which level each kernel ran at.
 
 use std::time::Instant;
 
@@ -11,6 +18,7 @@ use panoptes_repr::{
     Accumulator, AccumulatorParams, BackgroundActivityFilter, Event, Histogram, Sensor,
     TimeSurface, VoxelGrid, VoxelNorm,
 };
+use panoptes_simd::{Cap, Level};
 
 /// Seconds of CPU time this thread has used (`CLOCK_THREAD_CPUTIME_ID`), for comparisons on a
 /// loaded machine (REPR_SPEED_CLOCK=cpu); `None` off Linux.
@@ -52,11 +60,11 @@ fn timed(cpu_clock: bool, f: &mut dyn FnMut()) -> f64 {
     }
 }
 
-/// A measurement: its name, whether it runs with the SIMD kernels off, whether its speed is
-/// per event (else it reports cells), one pass, and the best pass so far.
+/// A measurement: its name, the level it is capped at (`None`: the selected one), whether its
+/// speed is per event (else it reports cells), one pass, and the best pass so far.
 struct Measure<'a> {
-    name: &'static str,
-    scalar: bool,
+    name: String,
+    level: Option<Level>,
     per_event: bool,
     pass: Box<dyn FnMut() + 'a>,
     best_s: f64,
@@ -64,14 +72,18 @@ struct Measure<'a> {
 
 fn add<'a>(
     all: &mut Vec<Measure<'a>>,
-    name: &'static str,
-    scalar: bool,
+    name: &str,
+    level: Option<Level>,
     per_event: bool,
     pass: Box<dyn FnMut() + 'a>,
 ) {
+    let name = match level {
+        Some(l) => format!("{name}_{l}"),
+        None => name.to_string(),
+    };
     all.push(Measure {
         name,
-        scalar,
+        level,
         per_event,
         pass,
         best_s: f64::MAX,
@@ -122,6 +134,26 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let t_first = events.first().map_or(0, |e| e.t);
     let t_last = events.last().map_or(0, |e| e.t);
     let ev = &events[..];
+    // The selected level first, then each lower level this CPU has (for the kernels that
+    // have SIMD paths).
+    let selected = panoptes_simd::selected();
+    let lower: Vec<Option<Level>> = std::iter::once(None)
+        .chain(
+            panoptes_simd::available()
+                .into_iter()
+                .filter(|l| *l < selected)
+                .map(Some),
+        )
+        .collect();
+    let kernels: Vec<String> = panoptes_repr::simd_kernels()
+        .iter()
+        .map(|(k, l)| format!("\"{k}\":\"{l}\""))
+        .collect();
+    println!(
+        "{{\"simd\":\"{selected}\",\"cap\":\"{}\",\"file\":\"{file}\",\"kernels\":{{{}}}}}",
+        panoptes_simd::cap().name(),
+        kernels.join(",")
+    );
     let mut all: Vec<Measure> = Vec::new();
     if want("histogram") {
         let hist = Histogram::new(sensor);
@@ -130,15 +162,17 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             counts.fill(0);
             hist.add(ev, &mut counts).expect("histogram");
         };
-        add(&mut all, "histogram", false, true, Box::new(pass));
+        add(&mut all, "histogram", None, true, Box::new(pass));
     }
     if want("voxel") {
         // `render` (straight into the output) and the same window fed in parts (scratch grid,
         // transposed at the end, as windows too large for memory are).
-        let mut voxel = VoxelGrid::new(sensor, 5, VoxelNorm::E2vid)?;
-        let mut grid = vec![0f32; voxel.len()];
-        let pass = move || voxel.render(ev, &mut grid).expect("voxel");
-        add(&mut all, "voxel_5_bins", false, true, Box::new(pass));
+        for &level in &lower {
+            let mut voxel = VoxelGrid::new(sensor, 5, VoxelNorm::E2vid)?;
+            let mut grid = vec![0f32; voxel.len()];
+            let pass = move || voxel.render(ev, &mut grid).expect("voxel");
+            add(&mut all, "voxel_5_bins", level, true, Box::new(pass));
+        }
         let mut voxel = VoxelGrid::new(sensor, 5, VoxelNorm::E2vid)?;
         let mut grid = vec![0f32; voxel.len()];
         let pass = move || {
@@ -149,22 +183,18 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         add(
             &mut all,
             "voxel_5_bins_in_parts",
-            false,
+            None,
             true,
             Box::new(pass),
         );
     }
     if want("timesurface") {
-        // `_scalar`: the same with the SIMD kernels off (where the CPU has them).
-        for (name, scalar) in [
-            ("timesurface_update", false),
-            ("timesurface_update_scalar", true),
-        ] {
+        for &level in &lower {
             let mut ts = TimeSurface::new(sensor);
             add(
                 &mut all,
-                name,
-                scalar,
+                "timesurface_update",
+                level,
                 true,
                 Box::new(move || ts.update(ev)),
             );
@@ -175,16 +205,16 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let pass = move || {
             ts.render(t_last, 50_000.0, &mut surface).expect("render");
         };
-        add(&mut all, "timesurface_render", false, false, Box::new(pass));
+        add(&mut all, "timesurface_render", None, false, Box::new(pass));
     }
     if want("accumulator") {
-        for (name, scalar) in [("accumulator", false), ("accumulator_scalar", true)] {
+        for &level in &lower {
             let mut acc = Accumulator::new(sensor, AccumulatorParams::default())?;
             let pass = move || {
                 acc.reset();
                 acc.accumulate(ev);
             };
-            add(&mut all, name, scalar, true, Box::new(pass));
+            add(&mut all, "accumulator", level, true, Box::new(pass));
         }
         // With the surface written out after the accumulation, as dv-processing's
         // `generateFrame` (which scales it to 8 bits) for a like-for-like with one frame per
@@ -199,7 +229,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         add(
             &mut all,
             "accumulator_with_frame",
-            false,
+            None,
             true,
             Box::new(pass),
         );
@@ -211,29 +241,30 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             baf.reset();
             std::hint::black_box(baf.decide(ev, &mut keep));
         };
-        add(&mut all, "baf", false, true, Box::new(pass));
+        add(&mut all, "baf", None, true, Box::new(pass));
     }
     // Round-robin over short bursts: burst k of every measurement (BURST passes in a row,
     // so that its state is warm in the caches as in steady use), then burst k + 1, so that
     // each measurement's passes are spread over the whole run and a stretch of interference
     // from other work on the machine cannot spoil all of them (tests/peers/bench_repr.py
     // measures the peers the same way). The best pass counts.
+    let cap = panoptes_simd::cap();
     for _ in 0..runs {
         for m in &mut all {
-            if m.scalar {
-                panoptes_repr::set_simd(false);
+            if let Some(l) = m.level {
+                panoptes_simd::set_cap(Cap::At(l));
             }
             for _ in 0..burst {
                 m.best_s = m.best_s.min(timed(cpu_clock, &mut *m.pass));
             }
-            panoptes_repr::set_simd(true);
+            panoptes_simd::set_cap(cap);
         }
     }
     for m in &all {
         if m.per_event {
-            report(m.name, m.best_s);
+            report(&m.name, m.best_s);
         } else {
-            let (name, secs) = (m.name, m.best_s);
+            let (name, secs) = (&m.name, m.best_s);
             println!(
                 "{{\"impl\":\"panoptes\",\"file\":\"{file}\",\"what\":\"{name}\",\"cells\":{},\"seconds\":{secs:.6}}}",
                 2 * sensor.pixels()

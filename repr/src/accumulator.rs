@@ -10,6 +10,12 @@
 
 use crate::fastexp;
 use crate::{Event, ReprError, Sensor, check_len};
+use panoptes_simd::Level;
+
+#[cfg(target_arch = "x86_64")]
+mod avx2;
+#[cfg(target_arch = "aarch64")]
+mod neon;
 
 /// How a pixel's potential returns to the neutral value.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -90,8 +96,11 @@ struct Cell {
 /// Relative times stay within (-RANGE, RANGE]; the base moves when a time passes RANGE.
 const RANGE: i64 = 1 << 30;
 
-/// States larger than this are prefetched by the SIMD kernel (smaller ones stay in L2).
-#[cfg(target_arch = "x86_64")]
+/// States larger than this are prefetched by the SIMD kernels (smaller ones stay in L2).
+#[cfg_attr(
+    not(any(target_arch = "x86_64", target_arch = "aarch64")),
+    allow(dead_code)
+)]
 const PREFETCH_ABOVE_BYTES: usize = 1 << 20;
 
 /// The accumulator state.
@@ -210,41 +219,73 @@ impl Accumulator {
 
     /// Adds `events` (time-ordered).
     pub fn accumulate(&mut self, events: &[Event]) {
-        self.accumulate_with(events, true);
+        self.accumulate_at(events, panoptes_simd::selected());
     }
 
-    /// [`Self::accumulate`], with the SIMD kernel where it applies when `simd`.
-    fn accumulate_with(&mut self, events: &[Event], simd: bool) {
+    /// [`Self::accumulate`] with the kernel of `level` where it applies (the scalar code
+    /// where the CPU lacks `level`, for other decays, or for states whose indices exceed
+    /// `i32`).
+    pub(crate) fn accumulate_at(&mut self, events: &[Event], level: Level) {
         let (Some(first), Some(last)) = (events.first(), events.last()) else {
             return;
         };
         if last.t - first.t >= RANGE {
             // More than 2^30 us in one call: in parts that each fit the relative times.
             let cut = events.partition_point(|e| e.t - first.t < RANGE).max(1);
-            self.accumulate_with(&events[..cut], simd);
-            self.accumulate_with(&events[cut..], simd);
+            self.accumulate_at(&events[..cut], level);
+            self.accumulate_at(&events[cut..], level);
             return;
         }
         self.rebase_for(first.t, last.t);
         let p = self.params;
         let base = self.base_us;
-        #[cfg(target_arch = "x86_64")]
-        let events = if simd && p.decay == Decay::Exponential && x86::available(self.cells.len()) {
-            // SAFETY: `available` checked the CPU features and that indices fit i32.
-            #[allow(unsafe_code)]
-            let done = unsafe {
-                if self.cells.len() * size_of::<Cell>() > PREFETCH_ABOVE_BYTES {
-                    x86::accumulate::<true>(&mut self.cells, self.sensor, &p, base, events)
-                } else {
-                    x86::accumulate::<false>(&mut self.cells, self.sensor, &p, base, events)
-                }
-            };
-            &events[done..]
+        let level = if p.decay == Decay::Exponential && self.cells.len() <= i32::MAX as usize {
+            crate::kernel_level(level)
         } else {
-            events
+            Level::Scalar
         };
-        for e in events {
-            one(&mut self.cells, self.sensor, &p, base, e);
+        let big = self.cells.len() * size_of::<Cell>() > PREFETCH_ABOVE_BYTES;
+        let (cells, sensor) = (&mut self.cells[..], self.sensor);
+        let done = match level {
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: `kernel_level` checked that this CPU has the level (x86-64-v4 includes
+            // AVX-512F), and the cell indices fit i32 (checked above).
+            #[allow(unsafe_code)]
+            Level::Avx512 => unsafe {
+                if big {
+                    x86::accumulate::<true>(cells, sensor, &p, base, events)
+                } else {
+                    x86::accumulate::<false>(cells, sensor, &p, base, events)
+                }
+            },
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: as above (x86-64-v3: AVX2, BMI1/2, POPCNT).
+            #[allow(unsafe_code)]
+            Level::Avx2 => unsafe {
+                if big {
+                    avx2::accumulate::<true>(cells, sensor, &p, base, events)
+                } else {
+                    avx2::accumulate::<false>(cells, sensor, &p, base, events)
+                }
+            },
+            #[cfg(target_arch = "aarch64")]
+            // SAFETY: NEON is baseline on aarch64 (and `kernel_level` checked it); the cell
+            // indices fit i32 (checked above).
+            #[allow(unsafe_code)]
+            Level::Neon => unsafe {
+                if big {
+                    neon::accumulate::<true>(cells, sensor, &p, base, events)
+                } else {
+                    neon::accumulate::<false>(cells, sensor, &p, base, events)
+                }
+            },
+            _ => {
+                let _ = big;
+                0
+            }
+        };
+        for e in &events[done..] {
+            one(cells, sensor, &p, base, e);
         }
         self.highest_t = last.t;
     }
@@ -314,9 +355,7 @@ mod x86 {
         _mm512_xor_si512,
     };
 
-    use std::arch::x86_64::{
-        _MM_HINT_T0, _mm_prefetch, _mm512_maskz_mov_epi32, _mm512_storeu_si512,
-    };
+    use std::arch::x86_64::{_mm512_maskz_mov_epi32, _mm512_storeu_si512};
 
     use super::{AccumulatorParams, Cell, one};
 
@@ -326,12 +365,6 @@ mod x86 {
     const EVENTS_AHEAD: usize = 16;
     use crate::fastexp as fx;
     use crate::{Event, Sensor};
-
-    /// Whether [`accumulate`] can run: the CPU has AVX-512F and cell indices fit `i32`.
-    #[inline]
-    pub(super) fn available(cells: usize) -> bool {
-        cells <= i32::MAX as usize && crate::simd_on() && std::is_x86_feature_detected!("avx512f")
-    }
 
     /// Whether two of the 16 lanes of `idx` are equal: each lane against the lanes 1 to 8 on
     /// (cyclically), which covers every pair (a lane 9 to 15 on is 1 to 7 back), with 16
@@ -356,7 +389,8 @@ mod x86 {
     #[inline]
     fn exp16(x: __m512) -> __m512 {
         let ps = _mm512_set1_ps;
-        let xc = _mm512_min_ps(_mm512_max_ps(x, ps(fx::MIN_X)), ps(fx::MAX_X));
+        // max(MIN_X, x) keeps a NaN as f32::clamp does (the second operand when either is NaN).
+        let xc = _mm512_min_ps(ps(fx::MAX_X), _mm512_max_ps(ps(fx::MIN_X), x));
         let round = ps(fx::ROUND);
         let big = _mm512_add_ps(_mm512_mul_ps(xc, ps(fx::LOG2_E)), round);
         let n = _mm512_sub_ps(big, round);
@@ -509,13 +543,12 @@ mod x86 {
                 }
                 for &i in &ahead {
                     // A prefetch is a hint: it never faults, and `i` < `cells.len()` anyway.
-                    let at = cells.as_ptr().wrapping_add(i as usize).cast::<i8>();
-                    _mm_prefetch::<_MM_HINT_T0>(at);
+                    panoptes_simd::prefetch_l1(cells.as_ptr().wrapping_add(i as usize));
                 }
             }
             // (With the cells prefetched, the events PREFETCH steps ahead are read above: the
             // hint goes further, so that those reads do not wait either.)
-            crate::prefetch_events16::<_MM_HINT_T0>(chunk, EVENTS_AHEAD);
+            crate::prefetch_events::<false>(chunk.as_ptr(), 16 * EVENTS_AHEAD, 4);
             let next = chunks.get(n + 1).map(&decode);
             if let Some((q0, q1)) = updated {
                 // SAFETY: as for the gathers; no two written lanes share a cell (no
@@ -620,18 +653,40 @@ mod tests {
                 decay_param: 1e5,
                 ..AccumulatorParams::default()
             },
+            // tau 0 in f32 (NaN factors where dt is 0, 0 elsewhere) and infinite tau.
+            AccumulatorParams {
+                decay_param: 1e-50,
+                min: -1.0,
+                ..AccumulatorParams::default()
+            },
+            AccumulatorParams {
+                decay_param: 1e300,
+                contribution: 0.01,
+                ..AccumulatorParams::default()
+            },
         ];
         for p in variants {
-            let mut simd = Accumulator::new(sensor, p).expect("accumulator");
-            let mut scalar = simd.clone();
-            for part in events.chunks(1000) {
-                simd.accumulate_with(part, true);
-                scalar.accumulate_with(part, false);
+            let scalar = {
+                let mut a = Accumulator::new(sensor, p).expect("accumulator");
+                for part in events.chunks(1000) {
+                    a.accumulate_at(part, Level::Scalar);
+                }
+                a
+            };
+            assert!(scalar.cells.iter().any(|c| c.v != p.neutral));
+            for level in crate::test_levels() {
+                let mut simd = Accumulator::new(sensor, p).expect("accumulator");
+                for part in events.chunks(1000) {
+                    simd.accumulate_at(part, level);
+                }
+                for (k, (a, b)) in simd.cells.iter().zip(&scalar.cells).enumerate() {
+                    assert_eq!(
+                        (a.v.to_bits(), a.t),
+                        (b.v.to_bits(), b.t),
+                        "{level}, cell {k}, {p:?}"
+                    );
+                }
             }
-            for (a, b) in simd.cells.iter().zip(&scalar.cells) {
-                assert_eq!((a.v.to_bits(), a.t), (b.v.to_bits(), b.t), "{p:?}");
-            }
-            assert!(simd.cells.iter().any(|c| c.v != p.neutral));
         }
     }
 

@@ -142,7 +142,7 @@ impl BackgroundActivityFilter {
                 }
                 if i % 4 == 0 {
                     // The event stream itself, further ahead.
-                    crate::prefetch_line(events.as_ptr().wrapping_add(i + EVENTS_AHEAD));
+                    panoptes_simd::prefetch_l1(events.as_ptr().wrapping_add(i + EVENTS_AHEAD));
                 }
                 *k = match self.cell(e) {
                     Some(c) => self.keep_at(c, e.t),
@@ -168,8 +168,8 @@ impl BackgroundActivityFilter {
         let c = (usize::from(e.y) + 1) * self.stride + usize::from(e.x);
         let p = self.map.as_ptr().wrapping_add(c);
         for row in [p.wrapping_sub(self.stride), p, p.wrapping_add(self.stride)] {
-            crate::prefetch_line(row);
-            crate::prefetch_line(row.wrapping_add(2));
+            panoptes_simd::prefetch_l1(row);
+            panoptes_simd::prefetch_l1(row.wrapping_add(2));
         }
     }
 

@@ -20,33 +20,52 @@
 
 pub mod accumulator;
 pub mod activity;
+#[cfg(target_arch = "aarch64")]
+mod arm_neon;
 pub mod baf;
 pub mod fastexp;
 pub mod histogram;
 pub mod timesurface;
 pub mod voxel;
+#[cfg(target_arch = "x86_64")]
+mod x86_avx2;
 
 pub use accumulator::{Accumulator, AccumulatorParams};
 pub use activity::{Activity, ActivityReport};
 pub use baf::BackgroundActivityFilter;
 pub use histogram::Histogram;
 pub use panoptes_proto::Event;
+use panoptes_simd::Level;
 pub use timesurface::TimeSurface;
 pub use voxel::{VoxelGrid, VoxelNorm};
 
-static SIMD_OFF: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
-
-/// Turns the run-time-selected SIMD (AVX-512) kernels off, or back on, for the whole process.
-/// Results are identical either way; this is for benchmarks and comparisons.
-pub fn set_simd(enabled: bool) {
-    SIMD_OFF.store(!enabled, std::sync::atomic::Ordering::Relaxed);
+/// The level each hot kernel of this crate runs at under the current `PANOPTES_SIMD`
+/// selection (what `panoptes simd --json` prints): `repr.accumulator` (exponential decay),
+/// `repr.voxel` (batch preparation), `repr.timesurface` (update) and the scalar-only
+/// `repr.baf` and `repr.histogram`.
+#[must_use]
+pub fn simd_kernels() -> panoptes_simd::KernelLevels {
+    let now = panoptes_simd::selected();
+    vec![
+        ("repr.accumulator", kernel_level(now)),
+        ("repr.voxel", kernel_level(now)),
+        ("repr.timesurface", kernel_level(now)),
+        ("repr.baf", Level::Scalar),
+        ("repr.histogram", Level::Scalar),
+    ]
 }
 
-/// Whether SIMD kernels may run (see [`set_simd`]; each also checks the CPU).
+/// The level a kernel with scalar, NEON, AVX2 and AVX-512 paths runs at when `wanted` is
+/// asked for: `wanted` when this CPU has it, else scalar (every level the crate dispatches on
+/// has a path, so no other fallback is needed; [`panoptes_simd::selected`] is always on the
+/// CPU, the check is for the tests' direct calls).
 #[inline]
-#[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
-pub(crate) fn simd_on() -> bool {
-    !SIMD_OFF.load(std::sync::atomic::Ordering::Relaxed)
+pub(crate) fn kernel_level(wanted: Level) -> Level {
+    if wanted.on_cpu() {
+        wanted
+    } else {
+        Level::Scalar
+    }
 }
 
 /// A representation could not be built or rendered.
@@ -137,39 +156,18 @@ pub(crate) fn state_vec<T: Copy>(value: T, n: usize) -> Vec<T> {
     v
 }
 
-/// Hints the cache to load the line holding `p` into L1 (never dereferenced, so any address
-/// will do); nothing off x86-64.
+/// Asks the cache for the events `ahead` events after `at`, `lines` cache lines of them (4
+/// lines: 16 events), into L1 (`L2` false) or L2: the kernels read the event stream faster
+/// than the hardware prefetcher fetches it. A hint: the address is never read, so it may lie
+/// past the events.
 #[inline(always)]
-pub(crate) fn prefetch_line<T>(p: *const T) {
-    #[cfg(target_arch = "x86_64")]
-    {
-        use std::arch::x86_64::{_MM_HINT_T0, _mm_prefetch};
-        // SAFETY: SSE is part of every x86-64 target; a prefetch never faults and reads
-        // nothing, whatever the address.
-        #[allow(unsafe_code)]
-        unsafe {
-            _mm_prefetch::<_MM_HINT_T0>(p.cast::<i8>());
-        }
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    let _ = p;
-}
-
-/// Asks the cache for the 16 events `steps` steps of 16 after `chunk` (four cache lines), into
-/// the level `HINT` names (`_MM_HINT_T0`: L1, `_MM_HINT_T1`: L2): the kernels read the event
-/// stream faster than the hardware prefetcher fetches it. A hint: the address is never read,
-/// so it may lie past the events.
-#[cfg(target_arch = "x86_64")]
-#[inline(always)]
-pub(crate) fn prefetch_events16<const HINT: i32>(chunk: &[Event; 16], steps: usize) {
-    use std::arch::x86_64::_mm_prefetch;
-    let ahead = chunk.as_ptr().wrapping_add(16 * steps).cast::<i8>();
-    for line in 0..4 {
-        // SAFETY: SSE is part of every x86-64 target; a prefetch never faults and reads
-        // nothing, whatever the address.
-        #[allow(unsafe_code)]
-        unsafe {
-            _mm_prefetch::<HINT>(ahead.wrapping_add(64 * line));
+pub(crate) fn prefetch_events<const L2: bool>(at: *const Event, ahead: usize, lines: usize) {
+    let p = at.wrapping_add(ahead).cast::<u8>();
+    for line in 0..lines {
+        if L2 {
+            panoptes_simd::prefetch_l2(p.wrapping_add(64 * line));
+        } else {
+            panoptes_simd::prefetch_l1(p.wrapping_add(64 * line));
         }
     }
 }
@@ -223,6 +221,16 @@ pub(crate) fn check_len(need: usize, got: usize) -> Result<(), ReprError> {
     } else {
         Err(ReprError::OutputSize { need, got })
     }
+}
+
+/// The levels above scalar this CPU has, for the tests that compare every kernel against the
+/// scalar code.
+#[cfg(test)]
+pub(crate) fn test_levels() -> Vec<Level> {
+    panoptes_simd::available()
+        .into_iter()
+        .filter(|l| *l != Level::Scalar)
+        .collect()
 }
 
 /// A xorshift64 generator for the tests: `rnd(n)` is a pseudo-random number below `n`

@@ -13,6 +13,12 @@
 
 use crate::fastexp;
 use crate::{Event, ReprError, Sensor, check_len};
+use panoptes_simd::Level;
+
+#[cfg(target_arch = "x86_64")]
+mod avx2;
+#[cfg(target_arch = "aarch64")]
+mod neon;
 
 /// A cell that never fired.
 const NEVER: i32 = i32::MIN;
@@ -89,6 +95,11 @@ impl TimeSurface {
     /// Records `events` (time-ordered).
     #[inline]
     pub fn update(&mut self, events: &[Event]) {
+        self.update_at(events, panoptes_simd::selected());
+    }
+
+    /// [`Self::update`] with the kernel of `level` (the scalar code where the CPU lacks it).
+    pub(crate) fn update_at(&mut self, events: &[Event], level: Level) {
         let Some(last) = events.last() else {
             return;
         };
@@ -100,18 +111,45 @@ impl TimeSurface {
             // Every time is representable (time-ordered, the last one is after the rebase):
             // no clamp; the two planes are separate slices so the store is a select, not a
             // polarity branch.
-            #[cfg(target_arch = "x86_64")]
-            let events = if x86::available(self.last.len()) {
-                let (chunks, rest) = events.as_chunks::<16>();
-                // SAFETY: `available` checked that this CPU has AVX-512F and that the cell
-                // indices fit the kernel's 32-bit lanes.
-                #[allow(unsafe_code)]
-                unsafe {
-                    x86::update(&mut self.last, chunks, base, w, h);
-                }
-                rest
+            let level = if self.last.len() <= i32::MAX as usize {
+                crate::kernel_level(level)
             } else {
-                events
+                Level::Scalar
+            };
+            let events = match level {
+                #[cfg(target_arch = "x86_64")]
+                Level::Avx512 => {
+                    let (chunks, rest) = events.as_chunks::<16>();
+                    // SAFETY: `kernel_level` checked that this CPU has x86-64-v4 (AVX-512F);
+                    // the cell indices fit the kernel's 32-bit lanes (checked above).
+                    #[allow(unsafe_code)]
+                    unsafe {
+                        x86::update(&mut self.last, chunks, base, w, h);
+                    }
+                    rest
+                }
+                #[cfg(target_arch = "x86_64")]
+                Level::Avx2 => {
+                    let (chunks, rest) = events.as_chunks::<8>();
+                    // SAFETY: as above, x86-64-v3 (AVX2).
+                    #[allow(unsafe_code)]
+                    unsafe {
+                        avx2::update(&mut self.last, chunks, base, w, h);
+                    }
+                    rest
+                }
+                #[cfg(target_arch = "aarch64")]
+                Level::Neon => {
+                    let (chunks, rest) = events.as_chunks::<4>();
+                    // SAFETY: NEON is baseline on aarch64 (and `kernel_level` checked it);
+                    // the cell indices fit the kernel's 32-bit lanes.
+                    #[allow(unsafe_code)]
+                    unsafe {
+                        neon::update(&mut self.last, chunks, base, w, h);
+                    }
+                    rest
+                }
+                _ => events,
             };
             let (off, on) = self.last.split_at_mut(plane);
             for e in events {
@@ -161,9 +199,9 @@ impl TimeSurface {
 #[cfg(target_arch = "x86_64")]
 mod x86 {
     use std::arch::x86_64::{
-        _MM_HINT_T0, _MM_HINT_T1, _mm512_add_epi32, _mm512_and_si512, _mm512_cmplt_epu32_mask,
-        _mm512_mask_add_epi32, _mm512_mask_i32scatter_epi32, _mm512_mullo_epi32, _mm512_set1_epi32,
-        _mm512_srli_epi32, _mm512_sub_epi32, _mm512_test_epi32_mask,
+        _mm512_add_epi32, _mm512_and_si512, _mm512_cmplt_epu32_mask, _mm512_mask_add_epi32,
+        _mm512_mask_i32scatter_epi32, _mm512_mullo_epi32, _mm512_set1_epi32, _mm512_srli_epi32,
+        _mm512_sub_epi32, _mm512_test_epi32_mask,
     };
 
     use crate::Event;
@@ -172,12 +210,6 @@ mod x86 {
     const EVENTS_AHEAD: usize = 8;
     /// Steps of 16 events between an event prefetch into L2 and its load.
     const EVENTS_AHEAD_L2: usize = 16;
-
-    /// Whether [`update`] can run: the CPU has AVX-512F and `cells` indices fit in `i32`.
-    #[inline]
-    pub(super) fn available(cells: usize) -> bool {
-        cells <= i32::MAX as usize && crate::simd_on() && std::is_x86_feature_detected!("avx512f")
-    }
 
     /// Stores `t - base` (which the caller has checked to fit `i32` for every event) at the
     /// cell (p, y, x) of `last` for every event inside `w` x `h`, in event order (the
@@ -210,14 +242,14 @@ mod x86 {
         for (n, chunk) in chunks.iter().enumerate() {
             // The event stream: into L1 for the steps just ahead, into L2 further ahead (more
             // lines in flight than the L1 fill buffers allow).
-            crate::prefetch_events16::<_MM_HINT_T0>(chunk, EVENTS_AHEAD);
-            crate::prefetch_events16::<_MM_HINT_T1>(chunk, EVENTS_AHEAD_L2);
+            crate::prefetch_events::<false>(chunk.as_ptr(), 16 * EVENTS_AHEAD, 4);
+            crate::prefetch_events::<true>(chunk.as_ptr(), 16 * EVENTS_AHEAD_L2, 4);
             // The next step's events are read before this step's scatter.
             let next = chunks.get(n + 1).map(&decode);
             let (idx, rel, inside) = pending;
             // SAFETY: only lanes inside the sensor are written, whose index
             // p * plane + y * w + x is below 2 * w * h = `last.len()` (and fits i32, checked
-            // by `available`); `last` is exclusively borrowed.
+            // by the caller); `last` is exclusively borrowed.
             #[allow(unsafe_code)]
             unsafe {
                 _mm512_mask_i32scatter_epi32::<4>(ptr, inside, idx, rel);
@@ -290,16 +322,24 @@ mod tests {
                 want[usize::from(e.p != 0) * sensor.pixels() + i] = Some(e.t);
             }
         }
-        for piece in [events.len(), 16, 7, 100] {
+        let levels = [vec![Level::Scalar], crate::test_levels()].concat();
+        for (level, piece) in levels
+            .iter()
+            .flat_map(|l| [events.len(), 16, 7, 100].map(|p| (*l, p)))
+        {
             let mut ts = TimeSurface::new(sensor);
             for part in events.chunks(piece) {
-                ts.update(part);
+                ts.update_at(part, level);
             }
             for on in [false, true] {
                 for y in 0..h {
                     for x in 0..w {
                         let i = usize::from(on) * sensor.pixels() + (y * w + x) as usize;
-                        assert_eq!(ts.last_t(on, x, y), want[i], "({on}, {x}, {y}), {piece}");
+                        assert_eq!(
+                            ts.last_t(on, x, y),
+                            want[i],
+                            "{level}: ({on}, {x}, {y}), {piece}"
+                        );
                     }
                 }
             }

@@ -9,6 +9,12 @@
 //! event, accumulated in `f32`.
 
 use crate::{Event, ReprError, Sensor, check_len};
+use panoptes_simd::Level;
+
+#[cfg(target_arch = "x86_64")]
+mod avx2;
+#[cfg(target_arch = "aarch64")]
+mod neon;
 
 /// How event times are scaled to bins.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -82,28 +88,47 @@ struct Binning {
 const PREFETCH_EVENTS_ABOVE_BYTES: usize = 4 << 20;
 
 impl Binning {
-    /// Fills `out[..part.len()]` (`part`: at most [`BATCH`] events) with their additions: 16
-    /// events per step with AVX-512 when `simd` (which [`x86::available`] allowed), the rest
-    /// one at a time (the same bits either way).
+    /// Fills `out[..part.len()]` (`part`: at most [`BATCH`] events) with their additions:
+    /// whole SIMD steps with the kernel of `level` (16 events per step with AVX-512, 8 with
+    /// AVX2, 4 with NEON; `level` comes from [`crate::kernel_level`] and the grid's cells fit
+    /// `i32`), the rest one at a time (the same bits either way).
     #[inline(always)]
-    fn prepare_batch(&self, part: &[Event], out: &mut Batch, simd: bool) {
-        #[cfg(target_arch = "x86_64")]
-        let done = if simd {
-            let (steps, _) = part.as_chunks::<16>();
-            // SAFETY: the caller's `available` checked the CPU features and that cells fit
-            // `i32`.
-            #[allow(unsafe_code)]
-            unsafe {
-                x86::prepare(self, steps, out);
+    fn prepare_batch(&self, part: &[Event], out: &mut Batch, level: Level) {
+        let done = match level {
+            #[cfg(target_arch = "x86_64")]
+            Level::Avx512 => {
+                let (steps, _) = part.as_chunks::<16>();
+                // SAFETY: the CPU has x86-64-v4 (AVX-512F and DQ), checked by the caller's
+                // `kernel_level`, and the cells fit `i32`.
+                #[allow(unsafe_code)]
+                unsafe {
+                    x86::prepare(self, steps, out);
+                }
+                steps.len() * 16
             }
-            steps.len() * 16
-        } else {
-            0
-        };
-        #[cfg(not(target_arch = "x86_64"))]
-        let done = {
-            let _ = simd;
-            0
+            #[cfg(target_arch = "x86_64")]
+            Level::Avx2 => {
+                let (steps, _) = part.as_chunks::<8>();
+                // SAFETY: the CPU has x86-64-v3 (AVX2), checked by the caller's
+                // `kernel_level`, and the cells fit `i32`.
+                #[allow(unsafe_code)]
+                unsafe {
+                    avx2::prepare(self, steps, out);
+                }
+                steps.len() * 8
+            }
+            #[cfg(target_arch = "aarch64")]
+            Level::Neon => {
+                let (steps, _) = part.as_chunks::<4>();
+                // SAFETY: NEON is baseline on aarch64 (and `kernel_level` checked it); the
+                // cells fit `i32`.
+                #[allow(unsafe_code)]
+                unsafe {
+                    neon::prepare(self, steps, out);
+                }
+                steps.len() * 4
+            }
+            _ => 0,
         };
         self.prepare(&part[done..], out, done);
     }
@@ -142,8 +167,8 @@ impl Binning {
 #[inline(always)]
 fn prefetch(grid: &[f32], batch: &Batch, n: usize) {
     for (&c0, &c1) in batch.c0[..n].iter().zip(&batch.c1[..n]) {
-        crate::prefetch_line(grid.as_ptr().wrapping_add(c0.max(0) as usize));
-        crate::prefetch_line(grid.as_ptr().wrapping_add(c1.max(0) as usize));
+        panoptes_simd::prefetch_l1(grid.as_ptr().wrapping_add(c0.max(0) as usize));
+        panoptes_simd::prefetch_l1(grid.as_ptr().wrapping_add(c1.max(0) as usize));
     }
 }
 
@@ -226,7 +251,14 @@ impl VoxelGrid {
                 pixel: 1,
                 bin_stride: self.sensor.pixels(),
             };
-            self.add_to(out, events, first.t, last.t, layout, true);
+            self.add_to(
+                out,
+                events,
+                first.t,
+                last.t,
+                layout,
+                panoptes_simd::selected(),
+            );
         }
         Ok(())
     }
@@ -267,7 +299,14 @@ impl VoxelGrid {
             pixel: bins,
             bin_stride: 1,
         };
-        self.add_to(&mut grid, events, t_first, t_last, layout, true);
+        self.add_to(
+            &mut grid,
+            events,
+            t_first,
+            t_last,
+            layout,
+            panoptes_simd::selected(),
+        );
         self.scratch = grid;
     }
 
@@ -285,11 +324,14 @@ impl VoxelGrid {
         t_first: i64,
         t_last: i64,
         layout: Layout,
-        simd: bool,
+        level: Level,
     ) {
         let binning = self.binning(t_first, t_last, layout, size_of_val(grid));
-        #[cfg(target_arch = "x86_64")]
-        let simd = simd && x86::available(grid.len());
+        let level = if grid.len() <= i32::MAX as usize {
+            crate::kernel_level(level)
+        } else {
+            Level::Scalar
+        };
         let mut batches = [Batch::EMPTY, Batch::EMPTY];
         let mut pending = 0;
         for (k, part) in events.chunks(BATCH).enumerate() {
@@ -299,7 +341,7 @@ impl VoxelGrid {
             } else {
                 (odd, &*even)
             };
-            binning.prepare_batch(part, fill, simd);
+            binning.prepare_batch(part, fill, level);
             prefetch(grid, fill, part.len());
             apply(grid, ready, pending);
             pending = part.len();
@@ -344,23 +386,11 @@ mod x86 {
         _mm512_test_epi32_mask,
     };
 
-    use std::arch::x86_64::_MM_HINT_T0;
-
     use super::{Batch, Binning};
     use crate::Event;
 
     /// Steps of 16 events between an event prefetch and its load.
     const EVENTS_AHEAD: usize = 16;
-
-    /// Whether [`prepare`] can run: the CPU has AVX-512F and DQ and the grid's cells fit
-    /// `i32`.
-    #[inline]
-    pub(super) fn available(cells: usize) -> bool {
-        cells <= i32::MAX as usize
-            && crate::simd_on()
-            && std::is_x86_feature_detected!("avx512f")
-            && std::is_x86_feature_detected!("avx512dq")
-    }
 
     /// Fills the first `16 * steps.len()` (at most [`super::BATCH`]) events of `out`.
     #[target_feature(enable = "avx512f,avx512dq")]
@@ -384,7 +414,7 @@ mod x86 {
         let none = _mm512_set1_epi32(-1);
         for (s, step) in steps.iter().enumerate().take(super::BATCH / 16) {
             if b.prefetch_events {
-                crate::prefetch_events16::<_MM_HINT_T0>(step, EVENTS_AHEAD);
+                crate::prefetch_events::<false>(step.as_ptr(), 16 * EVENTS_AHEAD, 4);
             }
             let [z0, z1, z2, z3] = crate::load_events16(step);
             let a = _mm512_permutex2var_epi32(z0, pick_xy_p, z1);
@@ -545,12 +575,10 @@ mod tests {
                     hi,
                 ),
             ] {
-                let mut a = vec![0f32; g.len()];
                 let mut b = vec![0f32; g.len()];
                 let mut model = vec![0f32; g.len()];
                 for part in ev.chunks(1000) {
-                    g.add_to(&mut a, part, t0, t1, layout, true);
-                    g.add_to(&mut b, part, t0, t1, layout, false);
+                    g.add_to(&mut b, part, t0, t1, layout, Level::Scalar);
                 }
                 let span = if t1 == t0 { 1.0 } else { (t1 - t0) as f64 };
                 let scale = match norm {
@@ -574,9 +602,15 @@ mod tests {
                 }
                 let same =
                     |x: &[f32], y: &[f32]| x.iter().zip(y).all(|(u, v)| u.to_bits() == v.to_bits());
-                assert!(same(&a, &b), "simd vs scalar, {bins} bins");
                 assert!(same(&b, &model), "scalar vs model, {bins} bins");
-                assert!(a.iter().any(|&v| v != 0.0));
+                assert!(b.iter().any(|&v| v != 0.0));
+                for level in crate::test_levels() {
+                    let mut a = vec![0f32; g.len()];
+                    for part in ev.chunks(1000) {
+                        g.add_to(&mut a, part, t0, t1, layout, level);
+                    }
+                    assert!(same(&a, &b), "{level} vs scalar, {bins} bins");
+                }
             }
         }
     }
