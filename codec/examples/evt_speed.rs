@@ -86,7 +86,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     Ok(())
 }
 
-/// `EVT_SPEED_ONLY=count|decode|count+decode` (with `EVT_SPEED_PASSES`, default 20): only
+/// `EVT_SPEED_ONLY=count|decode|count+decode|loan-decode|loan-count+decode` (with `EVT_SPEED_PASSES`, default 20): only
 /// that many whole-file passes of that work at the level `PANOPTES_SIMD` selects, nothing
 /// printed but the level, for counting cycles with `perf stat -e cycles:u` (two runs, with 0
 /// passes and with N, give the cycles of N passes whatever else the machine runs).
@@ -96,6 +96,37 @@ fn only(what: &str, words: &[u8], format: EvtFormat, geometry: Option<panoptes_c
         .and_then(|p| p.parse().ok())
         .unwrap_or(ROUNDS);
     let count = RawDecoder::new(format, geometry).count(words);
+    if let Some(what) = what.strip_prefix("loan-") {
+        // Loan chunks: count (or not) then decode each chunk into one reused buffer.
+        let mut loan = vec![Event::default(); LOAN_CHUNK / 2 * 12];
+        let counts: Vec<usize> = {
+            let mut d = RawDecoder::new(format, geometry);
+            words
+                .chunks(LOAN_CHUNK)
+                .map(|chunk| {
+                    let n = d.count(chunk);
+                    d.decode(chunk, &mut loan[..n]).expect("decode")
+                })
+                .collect()
+        };
+        for _ in 0..passes {
+            let mut d = RawDecoder::new(format, geometry);
+            for (chunk, &known) in words.chunks(LOAN_CHUNK).zip(&counts) {
+                let n = if what.contains("count") {
+                    d.count(chunk)
+                } else {
+                    known
+                };
+                d.decode(chunk, &mut loan[..n]).expect("decode");
+                std::hint::black_box(&loan);
+            }
+        }
+        println!(
+            "loan-{what}: {passes} passes of {count} events at {}",
+            evt3_level()
+        );
+        return;
+    }
     let mut out = vec![Event::default(); count];
     // Touch the output once so page faults stay out of the passes.
     out.fill(Event::default());
@@ -112,7 +143,10 @@ fn only(what: &str, words: &[u8], format: EvtFormat, geometry: Option<panoptes_c
         }
         std::hint::black_box(&out);
     }
-    println!("{what}: {passes} passes of {count} events at {}", evt3_level());
+    println!(
+        "{what}: {passes} passes of {count} events at {}",
+        evt3_level()
+    );
 }
 
 /// The distinct levels the EVT 3.0 kernels run at under caps from the selected level down.

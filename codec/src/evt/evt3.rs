@@ -205,9 +205,10 @@ impl Evt3State {
                 }
             }
             #[cfg(target_arch = "aarch64")]
-            Level::Neon => {
-                // SAFETY: Advanced SIMD (NEON) is part of ARMv8-A and enabled in every aarch64
-                // Rust target: every CPU this code runs on has it.
+            Level::Neon if level_on_cpu(Level::Neon) => {
+                // SAFETY: `level_on_cpu` has checked that this CPU has Advanced SIMD (NEON),
+                // the one feature the NEON functions are compiled with (part of ARMv8-A and
+                // enabled in every aarch64 Rust target anyway).
                 #[allow(unsafe_code)]
                 unsafe {
                     if WRITE {
