@@ -1,7 +1,8 @@
 //! Throughput of the representations and the filter (events per second, one thread), on a
 //! DAVIS346-sized sensor with 1 M events of a moving edge plus noise.
 //!
-//! `cargo bench -p panoptes-repr`
+//! `cargo bench -p panoptes-repr` (kernels at the level `PANOPTES_SIMD` selects, e.g.
+//! `PANOPTES_SIMD=avx2 cargo bench -p panoptes-repr`; default: the best this CPU has).
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use panoptes_repr::{
