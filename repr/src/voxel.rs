@@ -616,6 +616,50 @@ mod tests {
     }
 
     #[test]
+    fn kernels_agree_on_times_far_from_the_window() {
+        // Times beyond 2^51 us of the window's start (the AVX2 kernel's exact conversion
+        // range: such steps go one event at a time) and just inside it, with ordinary ones.
+        let sensor = Sensor::new(13, 7).expect("sensor");
+        let mut rnd = crate::test_rng(0x1234_5678_9abc_def1);
+        let far = [
+            -(1i64 << 60),
+            -(1 << 51) - 1,
+            -(1 << 51),
+            (1 << 51) - 1,
+            1 << 51,
+            1 << 62,
+        ];
+        let ev: Vec<Event> = (0..600)
+            .map(|k| {
+                let t = if rnd(5) == 0 {
+                    far[rnd(far.len() as u64) as usize]
+                } else {
+                    k * 3
+                };
+                Event::new(t, rnd(15) as u16, rnd(8) as u16, rnd(3) as u8)
+            })
+            .collect();
+        let g = VoxelGrid::new(sensor, 5, VoxelNorm::E2vid).expect("grid");
+        let layout = Layout {
+            pixel: 1,
+            bin_stride: sensor.pixels(),
+        };
+        let mut want = vec![0f32; g.len()];
+        g.add_to(&mut want, &ev, 0, 1800, layout, Level::Scalar);
+        assert!(want.iter().any(|&v| v != 0.0));
+        for level in crate::test_levels() {
+            let mut got = vec![0f32; g.len()];
+            g.add_to(&mut got, &ev, 0, 1800, layout, level);
+            assert!(
+                got.iter()
+                    .zip(&want)
+                    .all(|(a, b)| a.to_bits() == b.to_bits()),
+                "{level}"
+            );
+        }
+    }
+
+    #[test]
     fn empty_window_is_zero() {
         let mut g = grid(2, VoxelNorm::E2vid);
         let mut out = vec![1.0; g.len()];
