@@ -17,6 +17,9 @@
 //!   `map_seam1.npy`, `w0_seam.npy` (float32 (H, W), 0 where lens 0 does not see, 1 where only
 //!   lens 0 does) for the peer.
 //!
+//! `REMAP_SPEED_CPU_TIME=1` times the calling thread's CPU time instead of wall time (for a
+//! loaded machine; 1-thread figures only).
+//!
 //! `--case NAME` runs one case only. `--dump DIR` writes the maps (`map_<case>.npy`, float32 (H, W, 2)), sources
 //! (`src_<case>.npy`) and our outputs (`out_<case>.npy`) for `tests/peers/bench_remap.py`.
 
@@ -163,13 +166,30 @@ fn dump_map(dir: &Path, name: &str, map: &[[f32; 2]]) -> std::io::Result<()> {
 
 fn best_ms(runs: usize, mut f: impl FnMut()) -> f64 {
     f();
+    let cpu = std::env::var_os("REMAP_SPEED_CPU_TIME").is_some();
     (0..runs)
         .map(|_| {
-            let t = Instant::now();
-            f();
-            t.elapsed().as_secs_f64() * 1e3
+            if cpu {
+                let t = thread_cpu_ns();
+                f();
+                (thread_cpu_ns() - t) as f64 / 1e6
+            } else {
+                let t = Instant::now();
+                f();
+                t.elapsed().as_secs_f64() * 1e3
+            }
         })
         .fold(f64::INFINITY, f64::min)
+}
+
+/// CPU time of the calling thread in ns (`/proc/thread-self/schedstat`, Linux), for
+/// `REMAP_SPEED_CPU_TIME=1` on a loaded machine: the time this thread ran, not the time it
+/// waited for a CPU (1-thread figures only; pool threads are not counted).
+fn thread_cpu_ns() -> u64 {
+    std::fs::read_to_string("/proc/thread-self/schedstat")
+        .ok()
+        .and_then(|s| s.split_whitespace().next()?.parse().ok())
+        .unwrap_or(0)
 }
 
 /// Max |ours - exact f64 bilinear| over every 97th output pixel of a packed RGB case.
