@@ -48,7 +48,28 @@ pub trait EventReader {
     /// Appends up to `max` events to `out`. Returns how many were appended; 0 means the end of
     /// the events.
     fn read(&mut self, out: &mut Vec<Event>, max: usize) -> Result<usize, CodecError>;
+
+    /// The next events, in any batch size; an empty slice means the end. Readers that decode
+    /// into a buffer of their own (RAW, AEDAT4) lend it without a copy, in batches small
+    /// enough to stay in cache while the caller consumes them; the others read up to
+    /// [`BATCH_EVENTS`] events into `scratch`. Mixes freely with [`Self::read`].
+    ///
+    /// # Errors
+    /// As [`Self::read`].
+    fn next_batch<'a>(
+        &'a mut self,
+        scratch: &'a mut Vec<Event>,
+    ) -> Result<&'a [Event], CodecError> {
+        scratch.clear();
+        self.read(scratch, BATCH_EVENTS)?;
+        Ok(scratch)
+    }
 }
+
+/// Events per batch of [`EventReader::next_batch`] (at most): a batch stays in the core's L2
+/// cache for whoever consumes it (the summary of `panoptes events info`, a representation, a
+/// writer) right after it is decoded, and the buffer is reused.
+pub const BATCH_EVENTS: usize = 1 << 13;
 
 /// A sink of events written to a file.
 pub trait EventWriter {
@@ -60,9 +81,14 @@ pub trait EventWriter {
 }
 
 /// The level each run-time-dispatched kernel of this crate runs at under the current
-/// `PANOPTES_SIMD` cap (for `panoptes simd`): the EVT 3.0 count and decode.
+/// `PANOPTES_SIMD` cap (for `panoptes simd`): the EVT 3.0 count and decode, and the summary
+/// of `panoptes events info` ([`Summary::add`]).
 #[must_use]
 pub fn simd_kernels() -> panoptes_simd::KernelLevels {
     let evt3 = evt::evt3_level();
-    vec![("evt3.count", evt3), ("evt3.decode", evt3)]
+    vec![
+        ("evt3.count", evt3),
+        ("evt3.decode", evt3),
+        ("events.summary", summary::summary_level()),
+    ]
 }

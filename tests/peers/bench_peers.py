@@ -45,11 +45,13 @@ def dv_read(path: str) -> int:
 def measure(name: str, read, path: str, rounds: int) -> dict:
     read(path)  # warm-up: page cache, imports
     best = float("inf")
+    best_cpu = float("inf")
     events = 0
     for _ in range(rounds):
-        start = time.perf_counter()
+        start, cpu = time.perf_counter(), time.process_time()
         events = read(path)
         best = min(best, time.perf_counter() - start)
+        best_cpu = min(best_cpu, time.process_time() - cpu)
     return {
         "peer": name,
         "file": path,
@@ -57,6 +59,10 @@ def measure(name: str, read, path: str, rounds: int) -> dict:
         "events": events,
         "seconds": round(best, 4),
         "mev_s": round(events / best / 1e6, 2),
+        # CPU time of the process (all its threads) during the read: on a loaded machine the
+        # cost of the work, where the wall time also counts other processes' turns.
+        "cpu_seconds": round(best_cpu, 4),
+        "cpu_mev_s": round(events / best_cpu / 1e6, 2) if best_cpu > 0 else None,
     }
 
 

@@ -777,6 +777,45 @@ impl<R: Read> EventReader for Aedat4Reader<R> {
         }
         Ok(appended)
     }
+
+    fn next_batch<'a>(
+        &'a mut self,
+        scratch: &'a mut Vec<Event>,
+    ) -> Result<&'a [Event], CodecError> {
+        if self.pending_pos < self.pending.len() {
+            let batch = &self.pending[self.pending_pos..];
+            self.pending_pos = self.pending.len();
+            return Ok(batch);
+        }
+        // At most BATCH_EVENTS of the packet at a time, normalised just before the caller
+        // reads them (still in cache).
+        let mut n = (self.unread.len() / 16).min(crate::BATCH_EVENTS);
+        while n == 0 {
+            self.unread = 0..0;
+            self.pending.clear();
+            self.pending_pos = 0;
+            if !self.next_events()? {
+                return Ok(&[]);
+            }
+            n = (self.unread.len() / 16).min(crate::BATCH_EVENTS);
+        }
+        let start = self.unread.start;
+        let end = start + n * 16;
+        self.unread.start = end;
+        let records = &mut self.buf[..self.buf_len][start..end];
+        if normalise_in_place(records) {
+            let records: &'a [u8] = records;
+            if let Some(events) = events_view(records) {
+                return Ok(events);
+            }
+            scratch.clear();
+            convert_events(records, scratch);
+            return Ok(scratch);
+        }
+        scratch.clear();
+        convert_events(records, scratch);
+        Ok(scratch)
+    }
 }
 
 /// Packets in flight per worker thread of [`Aedat4Reader::read_events_parallel`].

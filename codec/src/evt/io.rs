@@ -6,10 +6,11 @@ use panoptes_proto::{Event, Trigger};
 
 use super::header::{MAX_HEADER_BYTES, Scan};
 use super::{EvtFormat, RawDecoder, RawEncoder, RawHeader};
-use crate::{CodecError, EventReader, EventWriter, Geometry};
+use crate::{BATCH_EVENTS, CodecError, EventReader, EventWriter, Geometry};
 
-/// Bytes read per chunk (worst case EVT 3.0: 12 events per 2 bytes, ~25 MB of events).
-const CHUNK_BYTES: usize = 256 * 1024;
+/// Bytes read from the input at a time (as large as the [`crate::open`] buffer, so that its
+/// reads go straight into ours).
+const CHUNK_BYTES: usize = 1 << 20;
 /// Encoded bytes buffered before a write to the sink.
 const FLUSH_BYTES: usize = 1 << 20;
 
@@ -22,10 +23,16 @@ pub struct RawReader<R: Read> {
     format: EvtFormat,
     geometry: Option<Geometry>,
     decoder: RawDecoder,
+    /// Bytes read from the input; `chunk[pos..len]` are not decoded yet (it starts with the
+    /// bytes read with the header).
     chunk: Vec<u8>,
-    /// Leftover bytes read with the header, decoded first.
-    first: Vec<u8>,
+    pos: usize,
+    len: usize,
+    /// Bytes decoded at a time: their events fit in `events` whatever the words hold.
+    step: usize,
+    /// The decoded batch is `events[..n_events]` (`events` keeps its [`BATCH_EVENTS`]).
     events: Vec<Event>,
+    n_events: usize,
     next: usize,
     done: bool,
     /// Added to every timestamp: the `t_offset_us` header key of files whose times were
@@ -48,6 +55,20 @@ fn read_some<R: Read>(r: &mut R, buf: &mut [u8]) -> Result<usize, CodecError> {
             Err(e) => return Err(e.into()),
         }
     }
+}
+
+/// The most bytes of `format` whose decoding writes at most `events` events, whatever the
+/// words and the decoder's state (a carried partial word completes to at most one word more).
+fn step_for(format: EvtFormat, events: usize) -> usize {
+    use super::{Evt2State, Evt3State, Evt21State, WordFormat};
+    let (word, most) = match format {
+        EvtFormat::Evt3 => (Evt3State::WORD, Evt3State::MAX_PER_WORD),
+        EvtFormat::Evt2 => (Evt2State::WORD, Evt2State::MAX_PER_WORD),
+        EvtFormat::Evt21 | EvtFormat::Evt21Legacy => {
+            (Evt21State::<false>::WORD, Evt21State::<false>::MAX_PER_WORD)
+        }
+    };
+    (events / most).saturating_sub(1).max(1) * word
 }
 
 impl<R: Read> RawReader<R> {
@@ -77,7 +98,9 @@ impl<R: Read> RawReader<R> {
         };
         let format = header.format()?;
         let geometry = header.geometry();
-        let first = buf.split_off(header_len);
+        let mut chunk = buf.split_off(header_len);
+        let len = chunk.len();
+        chunk.resize(len.max(CHUNK_BYTES), 0);
         let t_offset_us = match header.get(T_OFFSET_KEY) {
             None => 0,
             Some(v) => v.trim().parse::<i64>().map_err(|_| CodecError::Corrupt {
@@ -93,9 +116,12 @@ impl<R: Read> RawReader<R> {
             header_len,
             format,
             geometry,
-            chunk: vec![0; CHUNK_BYTES],
-            first,
+            chunk,
+            pos: 0,
+            len,
+            step: step_for(format, BATCH_EVENTS),
             events: Vec::new(),
+            n_events: 0,
             next: 0,
             done: false,
         })
@@ -130,12 +156,16 @@ impl<R: Read> RawReader<R> {
         self.decoder.take_triggers(out);
     }
 
-    /// Decodes the next chunk into `self.events`; false at the end.
+    /// Decodes the next batch into `self.events[..self.n_events]` (with the time offset
+    /// added); false at the end.
     fn refill(&mut self) -> Result<bool, CodecError> {
-        self.events.clear();
+        if self.events.is_empty() {
+            self.events = vec![Event::default(); BATCH_EVENTS];
+        }
+        self.n_events = 0;
         self.next = 0;
-        while self.events.is_empty() {
-            let bytes: &[u8] = if self.first.is_empty() {
+        loop {
+            if self.pos == self.len {
                 let n = read_some(&mut self.inner, &mut self.chunk)?;
                 if n == 0 {
                     self.done = true;
@@ -148,14 +178,23 @@ impl<R: Read> RawReader<R> {
                     })?;
                     return Ok(false);
                 }
-                &self.chunk[..n]
-            } else {
-                &self.first
-            };
-            self.decoder.decode_to_vec(bytes, &mut self.events)?;
-            self.first.clear();
+                (self.pos, self.len) = (0, n);
+            }
+            let end = self.len.min(self.pos + self.step);
+            let n = self
+                .decoder
+                .decode(&self.chunk[self.pos..end], &mut self.events)?;
+            self.pos = end;
+            if n > 0 {
+                self.n_events = n;
+                if self.t_offset_us != 0 {
+                    for e in &mut self.events[..n] {
+                        e.t += self.t_offset_us;
+                    }
+                }
+                return Ok(true);
+            }
         }
-        Ok(true)
     }
 }
 
@@ -168,19 +207,25 @@ impl<R: Read> EventReader for RawReader<R> {
         if max == 0 {
             return Ok(0);
         }
-        if self.next == self.events.len() && (self.done || !self.refill()?) {
+        if self.next == self.n_events && (self.done || !self.refill()?) {
             return Ok(0);
         }
-        let take = (self.events.len() - self.next).min(max);
-        let start = out.len();
+        let take = (self.n_events - self.next).min(max);
         out.extend_from_slice(&self.events[self.next..self.next + take]);
-        if self.t_offset_us != 0 {
-            for e in &mut out[start..] {
-                e.t += self.t_offset_us;
-            }
-        }
         self.next += take;
         Ok(take)
+    }
+
+    fn next_batch<'a>(
+        &'a mut self,
+        _scratch: &'a mut Vec<Event>,
+    ) -> Result<&'a [Event], CodecError> {
+        if self.next == self.n_events && (self.done || !self.refill()?) {
+            return Ok(&[]);
+        }
+        let batch = &self.events[self.next..self.n_events];
+        self.next = self.n_events;
+        Ok(batch)
     }
 }
 
