@@ -216,7 +216,10 @@ fn sensor_of(
     Ok((g, sensor))
 }
 
-/// Calls `f` with every chunk of events of `input` (bounded memory), with progress output.
+/// Calls `f` with every batch of events of `input` in file order (bounded memory), with
+/// progress output. Batches have any size: the readers lend their own decoded buffers
+/// without a copy where they can (RAW, AEDAT4), in batches that stay in cache while `f` uses
+/// them. Consumers whose output depends on how the events are split use [`Rechunk`].
 fn for_each_chunk(
     input: &Path,
     label: &'static str,
@@ -224,23 +227,81 @@ fn for_each_chunk(
 ) -> anyhow::Result<panoptes_codec::Opened> {
     let mut opened =
         panoptes_codec::open(input).with_context(|| format!("opening {}", input.display()))?;
-    let mut buf: Vec<Event> = Vec::with_capacity(CHUNK);
+    let mut scratch: Vec<Event> = Vec::new();
     let mut count = 0u64;
     let mut progress = Progress::new(label, opened.file_len);
     loop {
-        buf.clear();
-        let n = opened
+        let batch = opened
             .reader
-            .read(&mut buf, CHUNK)
+            .next_batch(&mut scratch)
             .with_context(|| format!("reading {}", input.display()))?;
-        if n == 0 {
+        if batch.is_empty() {
             break;
         }
-        f(&buf)?;
-        count += n as u64;
+        count += batch.len() as u64;
+        f(batch)?;
         progress.update(count, opened.bytes_read());
     }
     progress.done();
+    Ok(opened)
+}
+
+/// Regroups batches of any size into chunks of exactly [`CHUNK`] events (the last one
+/// shorter), for consumers whose output depends on the split (writers cut their vectorised
+/// runs and packets at call boundaries; the accumulator rebases its time per call): their
+/// output then depends on the events alone, not on how a reader batches them.
+struct Rechunk {
+    buf: Vec<Event>,
+}
+
+impl Rechunk {
+    fn new() -> Rechunk {
+        Rechunk { buf: Vec::new() }
+    }
+
+    fn push(
+        &mut self,
+        mut events: &[Event],
+        f: &mut impl FnMut(&[Event]) -> anyhow::Result<()>,
+    ) -> anyhow::Result<()> {
+        while !events.is_empty() {
+            if self.buf.is_empty() && events.len() >= CHUNK {
+                f(&events[..CHUNK])?;
+                events = &events[CHUNK..];
+                continue;
+            }
+            if self.buf.capacity() == 0 {
+                self.buf.reserve_exact(CHUNK);
+            }
+            let n = (CHUNK - self.buf.len()).min(events.len());
+            self.buf.extend_from_slice(&events[..n]);
+            events = &events[n..];
+            if self.buf.len() == CHUNK {
+                f(&self.buf)?;
+                self.buf.clear();
+            }
+        }
+        Ok(())
+    }
+
+    fn finish(&mut self, f: &mut impl FnMut(&[Event]) -> anyhow::Result<()>) -> anyhow::Result<()> {
+        if !self.buf.is_empty() {
+            f(&self.buf)?;
+            self.buf.clear();
+        }
+        Ok(())
+    }
+}
+
+/// [`for_each_chunk`] with `f` called on chunks of exactly [`CHUNK`] events (see [`Rechunk`]).
+fn for_each_exact_chunk(
+    input: &Path,
+    label: &'static str,
+    mut f: impl FnMut(&[Event]) -> anyhow::Result<()>,
+) -> anyhow::Result<panoptes_codec::Opened> {
+    let mut re = Rechunk::new();
+    let opened = for_each_chunk(input, label, |b| re.push(b, &mut f))?;
+    re.finish(&mut f)?;
     Ok(opened)
 }
 
@@ -282,7 +343,11 @@ fn for_each_batch(
         panoptes_codec::open(input).with_context(|| format!("opening {}", input.display()))?;
     if opened.format != "aedat4" || threads <= 1 {
         drop(opened);
-        let opened = for_each_chunk(input, label, f)?;
+        let opened = if exact_chunks {
+            for_each_exact_chunk(input, label, f)?
+        } else {
+            for_each_chunk(input, label, f)?
+        };
         return Ok((opened.format, opened.reader.geometry()));
     }
     let (format, file_len) = (opened.format, opened.file_len);
@@ -433,7 +498,8 @@ fn render(
         }
         ReprKind::Accumulator => {
             let mut acc = panoptes_repr::Accumulator::new(sensor, p.accumulator)?;
-            for_each_chunk(input, "rendering", |c| {
+            // Exact chunks: the accumulator rebases its time per call.
+            for_each_exact_chunk(input, "rendering", |c| {
                 let win = in_window(c, p.start_us, p.end_us);
                 n_events += win.len() as u64;
                 acc.accumulate(win);
@@ -476,17 +542,36 @@ fn filter(
         .map_err(|e| anyhow::anyhow!("--baf-us: {e}"))?;
     let mut writer = panoptes_codec::create(output, output_format(format), g)
         .with_context(|| format!("creating {}", output.display()))?;
-    let mut kept: Vec<Event> = Vec::with_capacity(CHUNK);
+    // The filter runs on each batch as it is decoded; what it keeps of each CHUNK input
+    // events is written in one call (so the output does not depend on the reader's batches).
+    let mut kept: Vec<Event> = Vec::new();
     let (mut total, mut n_kept) = (0u64, 0u64);
-    for_each_chunk(input, "filtering", |c| {
-        kept.clear();
-        baf.filter(c, &mut kept);
-        total += c.len() as u64;
+    let mut in_chunk = 0usize;
+    let mut write = |kept: &mut Vec<Event>| {
         n_kept += kept.len() as u64;
-        writer
-            .write(&kept)
-            .with_context(|| format!("writing {}", output.display()))
+        let r = writer
+            .write(kept)
+            .with_context(|| format!("writing {}", output.display()));
+        kept.clear();
+        r
+    };
+    for_each_chunk(input, "filtering", |mut c| {
+        total += c.len() as u64;
+        while !c.is_empty() {
+            let n = (CHUNK - in_chunk).min(c.len());
+            baf.filter(&c[..n], &mut kept);
+            c = &c[n..];
+            in_chunk += n;
+            if in_chunk == CHUNK {
+                write(&mut kept)?;
+                in_chunk = 0;
+            }
+        }
+        Ok(())
     })?;
+    if in_chunk > 0 {
+        write(&mut kept)?;
+    }
     writer
         .finish()
         .with_context(|| format!("finishing {}", output.display()))?;
