@@ -9,12 +9,10 @@
 
 use panoptes_remap::{RemapOptions, Remapper, SrcImage};
 
+use crate::kernels::{self, GAIN_BITS, Tap};
 use crate::rig::BlendParams;
 use crate::table::{PACK_COLS, Tables};
 use crate::{BevError, MAX_CAMERAS};
-
-/// Fixed-point bits of the gains.
-const GAIN_BITS: u32 = 10;
 /// Fewest usable samples a pair needs to take part in the estimate.
 const MIN_PAIR_SAMPLES: u64 = 64;
 
@@ -83,6 +81,17 @@ impl Compositor {
     /// expects). Never allocates.
     pub fn compose<'a>(
         &mut self,
+        source: impl FnMut(usize) -> Result<SrcImage<'a>, BevError>,
+        out: &mut [u8],
+    ) -> Result<(), BevError> {
+        self.compose_at(panoptes_simd::selected(), source, out)
+    }
+
+    /// [`Self::compose`] with the compositor's kernels at `level` (at most; the remaps follow
+    /// the remapper's own choice). Every level gives the same bytes.
+    pub(crate) fn compose_at<'a>(
+        &mut self,
+        level: panoptes_simd::Level,
         mut source: impl FnMut(usize) -> Result<SrcImage<'a>, BevError>,
         out: &mut [u8],
     ) -> Result<(), BevError> {
@@ -113,12 +122,10 @@ impl Compositor {
         }
         let one = 1u32 << GAIN_BITS;
         let q = |g: f32| (f64::from(g) * f64::from(one)).round() as u32;
-        let round = 1u32 << (GAIN_BITS - 1);
+        let gq: [[u32; 3]; MAX_CAMERAS] = core::array::from_fn(|c| self.gains[c].map(q));
         // Single-camera runs.
         for (c, cam) in t.cams.iter().enumerate() {
-            let gq = self.gains[c].map(q);
-            let pattern: [u32; 48] = core::array::from_fn(|k| gq[k % 3]);
-            let unity = gq.iter().all(|&g| g == one);
+            let unity = gq[c].iter().all(|&g| g == one);
             for r in &cam.runs {
                 let (s, len, p) = (
                     r.start as usize * 3,
@@ -129,41 +136,23 @@ impl Compositor {
                 let src = &cam.buf[p..p + len];
                 if unity {
                     dst.copy_from_slice(src);
-                    continue;
+                } else {
+                    kernels::scale_at(level, dst, src, gq[c]);
                 }
-                let scale = |d: &mut [u8], s: &[u8], g: &[u32]| {
-                    for ((d, &s), &g) in d.iter_mut().zip(s).zip(g) {
-                        *d = ((u32::from(s) * g + round) >> GAIN_BITS).min(255) as u8;
-                    }
+            }
+        }
+        // Blended pixels: sum of weight * gain * sample, per group of cameras.
+        for g in &t.groups {
+            let mut taps = [Tap::default(); MAX_CAMERAS];
+            for (k, (&c, tap)) in g.cams.iter().zip(&mut taps).enumerate() {
+                *tap = Tap {
+                    buf: &t.cams[c].buf,
+                    off: &g.off[k],
+                    weight: &g.weight[k],
+                    gain: gq[c],
                 };
-                let mut dc = dst.chunks_exact_mut(48);
-                let mut sc = src.chunks_exact(48);
-                for (d, s) in (&mut dc).zip(&mut sc) {
-                    scale(d, s, &pattern);
-                }
-                scale(dc.into_remainder(), sc.remainder(), &pattern);
             }
-        }
-        // Blended pixels: sum of weight * gain * sample.
-        t.acc.fill(0);
-        for (c, cam) in t.cams.iter().enumerate() {
-            let gq = self.gains[c].map(q);
-            for tap in &cam.taps {
-                let wg = [0, 1, 2].map(|k| (tap.weight * gq[k]) >> GAIN_BITS);
-                let s = tap.packed as usize * 3;
-                let a = tap.slot as usize * 3;
-                let px = &cam.buf[s..s + 3];
-                let acc = &mut t.acc[a..a + 3];
-                acc[0] += wg[0] * u32::from(px[0]);
-                acc[1] += wg[1] * u32::from(px[1]);
-                acc[2] += wg[2] * u32::from(px[2]);
-            }
-        }
-        for (&idx, acc) in t.blend_index.iter().zip(t.acc.chunks_exact(3)) {
-            let o = idx as usize * 3;
-            for k in 0..3 {
-                out[o + k] = ((acc[k] + (1 << 14)) >> 15).min(255) as u8;
-            }
+            kernels::blend_at(level, &taps[..g.cams.len()], &g.out, out);
         }
         for &(start, len, colour) in &t.fills {
             let s = start as usize * 3;
@@ -293,8 +282,63 @@ fn solve(
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used, reason = "tests fail loudly")]
 mod tests {
     use super::*;
+    use crate::sim;
+    use panoptes_remap::PixelFormat;
+    use panoptes_simd::Level;
+
+    #[test]
+    fn every_level_composes_the_same_frame() {
+        let (w, h) = (160usize, 100usize);
+        let rig = sim::sim_rig(w as u32, h as u32, 0.1);
+        let frames: Vec<Vec<u8>> = rig
+            .cameras
+            .iter()
+            .zip([1.06f32, 0.93, 1.1, 0.922])
+            .map(|(c, g)| {
+                let mut f = vec![0u8; w * h * 3];
+                sim::SurroundRenderer::new(c, 0.0)
+                    .render(0, g, &mut f)
+                    .unwrap();
+                f
+            })
+            .collect();
+        let levels: Vec<Level> = panoptes_simd::available()
+            .into_iter()
+            .map(kernels::effective)
+            .collect();
+        let mut results = Vec::new();
+        for &l in levels.iter().chain(&[Level::Scalar]) {
+            let mut bev = Compositor::new(Tables::build(&rig, 1).unwrap(), rig.blend, 1).unwrap();
+            assert!(bev.tables().blended_pixels() > 100);
+            let mut out = vec![0u8; bev.frame_len()];
+            // Several frames: the gains move away from 1 (scaled runs).
+            for _ in 0..3 {
+                bev.compose_at(
+                    l,
+                    |i| {
+                        Ok(SrcImage::packed(
+                            PixelFormat::Rgb8,
+                            &frames[i],
+                            w,
+                            h,
+                            w * 3,
+                        )?)
+                    },
+                    &mut out,
+                )
+                .unwrap();
+            }
+            assert!(bev.gains().iter().flatten().any(|&g| g != 1.0));
+            results.push((l, out));
+        }
+        let (_, want) = results.last().unwrap();
+        for (l, got) in &results {
+            assert!(got == want, "{l} differs from scalar");
+        }
+    }
 
     #[test]
     fn solve_small_system() {

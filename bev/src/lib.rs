@@ -26,9 +26,14 @@
 //!     .unwrap();
 //! ```
 
+#[cfg(target_arch = "x86_64")]
+mod avx2;
 pub mod calibrate;
 pub mod compose;
+mod kernels;
 pub mod metrics;
+#[cfg(target_arch = "aarch64")]
+mod neon;
 pub mod rig;
 pub mod sim;
 pub mod table;
@@ -39,6 +44,15 @@ pub use table::{BevMaps, Tables};
 
 /// Most cameras in a rig.
 pub const MAX_CAMERAS: usize = 8;
+
+/// The level each of this crate's run-time dispatched kernels runs at under the current SIMD
+/// selection (`PANOPTES_SIMD`): `bev.compose` (the gain-scaled single-camera runs and the
+/// blended overlaps). The compositor's remaps run remap's packed kernels
+/// (`panoptes_remap::simd_kernels`, `remap.rgb8`).
+#[must_use]
+pub fn simd_kernels() -> panoptes_simd::KernelLevels {
+    vec![("bev.compose", kernels::effective(panoptes_simd::selected()))]
+}
 
 /// Errors of rig loading, table building, composition and calibration.
 #[derive(Debug, thiserror::Error)]

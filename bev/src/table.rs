@@ -27,6 +27,8 @@ use crate::rig::Rig;
 pub(crate) const PACK_COLS: usize = 1024;
 /// Most samples per camera pair the gain estimate reads per frame.
 const MAX_PAIR_SAMPLES: usize = 16384;
+/// Bytes after each packed buffer's pixels.
+pub(crate) const BUF_SLACK: usize = 4;
 
 /// Float maps and weights of every camera over the BEV grid.
 #[derive(Debug, Clone)]
@@ -222,12 +224,18 @@ pub(crate) struct Run {
     pub(crate) packed: u32,
 }
 
-/// One camera's contribution to one blended pixel.
-#[derive(Debug, Clone, Copy)]
-pub(crate) struct Tap {
-    pub(crate) slot: u32,
-    pub(crate) packed: u32,
-    pub(crate) weight: u32,
+/// The output pixels blended from one set of cameras, in structure-of-arrays form for the
+/// blend kernels (`crate::kernels`): pixel `j` is `sum_c weight[c][j] * gain_c * sample_c`.
+#[derive(Debug, Default)]
+pub(crate) struct BlendGroup {
+    /// The cameras, in increasing order (at least two).
+    pub(crate) cams: Vec<usize>,
+    /// Output pixel indices.
+    pub(crate) out: Vec<u32>,
+    /// Per camera of `cams`, the byte offset of each pixel's sample in its packed buffer.
+    pub(crate) off: Vec<Vec<u32>>,
+    /// Per camera of `cams`, each pixel's weight (Q15, summing to 1 over the cameras).
+    pub(crate) weight: Vec<Vec<u32>>,
 }
 
 /// One camera's packed table and what to do with its samples.
@@ -235,8 +243,8 @@ pub(crate) struct Tap {
 pub(crate) struct CamTable {
     pub(crate) lut: Lut,
     pub(crate) runs: Vec<Run>,
-    pub(crate) taps: Vec<Tap>,
-    /// The packed buffer (RGB8, `PACK_COLS` per row).
+    /// The packed buffer (RGB8, `PACK_COLS` per row, then [`BUF_SLACK`] bytes the remap never
+    /// writes, so the blend kernels may read 4 bytes at any sample).
     pub(crate) buf: Vec<u8>,
 }
 
@@ -257,8 +265,7 @@ pub struct Tables {
     pub(crate) height: usize,
     pub(crate) src_sizes: Vec<(usize, usize)>,
     pub(crate) cams: Vec<CamTable>,
-    pub(crate) blend_index: Vec<u32>,
-    pub(crate) acc: Vec<u32>,
+    pub(crate) groups: Vec<BlendGroup>,
     /// Output runs with no camera: `(start, len, colour)`.
     pub(crate) fills: Vec<(u32, u32, [u8; 3])>,
     pub(crate) pairs: Vec<Pair>,
@@ -278,8 +285,7 @@ impl Tables {
         let nc = rig.cameras.len();
         let mut entries: Vec<Vec<[f32; 2]>> = vec![Vec::new(); nc];
         let mut runs: Vec<Vec<Run>> = vec![Vec::new(); nc];
-        let mut taps: Vec<Vec<Tap>> = vec![Vec::new(); nc];
-        let mut blend_index = Vec::new();
+        let mut groups: Vec<BlendGroup> = Vec::new();
         let mut fills: Vec<(u32, u32, [u8; 3])> = Vec::new();
         // Per camera pair: the packed indices of the pixels both see, in each.
         type PairSamples = ((usize, usize), Vec<u32>, Vec<u32>);
@@ -325,14 +331,26 @@ impl Tables {
                 }
                 1 => {}
                 _ => {
-                    let slot = blend_index.len() as u32;
-                    blend_index.push(p as u32);
-                    for &(c, idx) in &involved {
-                        taps[c].push(Tap {
-                            slot,
-                            packed: idx,
-                            weight: u32::from(maps.weights_q[c][p]),
-                        });
+                    let g = match groups
+                        .iter()
+                        .position(|g| g.cams.iter().copied().eq(involved.iter().map(|i| i.0)))
+                    {
+                        Some(g) => g,
+                        None => {
+                            groups.push(BlendGroup {
+                                cams: involved.iter().map(|i| i.0).collect(),
+                                off: vec![Vec::new(); involved.len()],
+                                weight: vec![Vec::new(); involved.len()],
+                                ..BlendGroup::default()
+                            });
+                            groups.len() - 1
+                        }
+                    };
+                    let g = &mut groups[g];
+                    g.out.push(p as u32);
+                    for (k, &(c, idx)) in involved.iter().enumerate() {
+                        g.off[k].push(idx * 3);
+                        g.weight[k].push(u32::from(maps.weights_q[c][p]));
                     }
                     for i in 0..involved.len() {
                         for j in i + 1..involved.len() {
@@ -365,7 +383,7 @@ impl Tables {
             .collect();
         let mut cams = Vec::with_capacity(nc);
         let mut src_sizes = Vec::with_capacity(nc);
-        for (c, ((mut e, r), t)) in entries.into_iter().zip(runs).zip(taps).enumerate() {
+        for (c, (mut e, r)) in entries.into_iter().zip(runs).enumerate() {
             let m = &rig.cameras[c].model;
             let (sw, sh) = (m.width() as usize, m.height() as usize);
             let rows = e.len().div_ceil(PACK_COLS).max(1);
@@ -376,19 +394,16 @@ impl Tables {
             cams.push(CamTable {
                 lut,
                 runs: r,
-                taps: t,
-                buf: vec![0u8; rows * PACK_COLS * 3],
+                buf: vec![0u8; rows * PACK_COLS * 3 + BUF_SLACK],
             });
             src_sizes.push((sw, sh));
         }
-        let acc = vec![0u32; blend_index.len() * 3];
         Ok(Tables {
             width: w,
             height: h,
             src_sizes,
             cams,
-            blend_index,
-            acc,
+            groups,
             fills,
             pairs,
         })
@@ -415,7 +430,7 @@ impl Tables {
     /// Output pixels blended from two or more cameras.
     #[must_use]
     pub fn blended_pixels(&self) -> usize {
-        self.blend_index.len()
+        self.groups.iter().map(|g| g.out.len()).sum()
     }
 
     /// Samples remapped per frame (all cameras).
