@@ -34,6 +34,9 @@ pub fn run(cli: &Cli) -> anyhow::Result<i32> {
     if matches!(cli.command, Command::Devices) {
         return crate::devices::run(cli.json, &mut std::io::stdout().lock());
     }
+    if matches!(cli.command, Command::Simd) {
+        return crate::simd::run(cli.json, &mut std::io::stdout().lock());
+    }
     if let Command::Bev(args) = &cli.command {
         return crate::bev::run(args, cli.json, &mut std::io::stdout().lock());
     }
@@ -92,6 +95,7 @@ pub fn run(cli: &Cli) -> anyhow::Result<i32> {
         | Command::Bev(_)
         | Command::Optics { .. }
         | Command::Dewarp { .. }
+        | Command::Simd
         | Command::Devices => {
             unreachable!("handled above")
         }

@@ -16,6 +16,7 @@ pub mod events;
 pub mod image;
 pub mod npy;
 pub mod optics;
+pub mod simd;
 
 use std::path::PathBuf;
 
@@ -48,6 +49,10 @@ pub enum Command {
     Devices,
     /// Show the daemon's status: sources, plugins, rates, drops, subscribers.
     Status,
+    /// Show this CPU, the SIMD levels it has, the one `PANOPTES_SIMD` selects (`native`,
+    /// `avx512`, `avx2`, `neon`, `scalar`) and the level of every dispatched kernel (no
+    /// daemon needed).
+    Simd,
     /// Change a runtime parameter of a running source or plugin (a bias, the ROI, rate
     /// control, a view's angles ...). Only what changed is written to the device; the change
     /// lasts until the daemon stops or a reload changes that node's configuration. Prints
