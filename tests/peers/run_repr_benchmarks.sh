@@ -7,9 +7,10 @@
 # of interference from the rest of the machine spoils a few bursts, not a whole measurement
 # (tonic, tens of ms to seconds per pass: best of 5).
 # Needs the peers' virtualenv (.ci/run makes it in target/peers-venv) or PANOPTES_PEERS_PYTHON.
-# Output: one JSON line per measurement (see BENCHMARKS.md, "Event representations"); ours
-# include `*_scalar` lines where a run-time-selected SIMD kernel exists (the same code with it
-# off).
+# Output: one JSON line per measurement (see BENCHMARKS.md, "Event representations"). Ours
+# start with a `{"simd": ...}` line (the level and every kernel's), run at the PANOPTES_SIMD
+# level, and add `*_avx2` / `*_scalar` lines for each lower level the CPU has, where a kernel
+# has SIMD paths (panoptes_simd::set_cap; every level gives the same bytes).
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 PY="${PANOPTES_PEERS_PYTHON:-target/peers-venv/bin/python}"

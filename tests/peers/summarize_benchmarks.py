@@ -27,9 +27,13 @@ def ours_evt(text):
     out = {}
     for line in text.splitlines():
         line = line.strip()
+        # evt_speed prefixes each line with the level it ran at (PANOPTES_SIMD and below).
         kernel = "AVX-512"
-        if line.startswith("scalar "):
-            kernel, line = "scalar", line[len("scalar "):]
+        for prefix, name in (("avx512 ", "AVX-512"), ("avx2 ", "AVX2"), ("neon ", "NEON"),
+                             ("scalar ", "scalar")):
+            if line.startswith(prefix):
+                kernel, line = name, line[len(prefix):]
+                break
         for key, value in FIG.findall(line):
             out[(kernel, key)] = float(value)
     return out
@@ -50,7 +54,7 @@ def main():
                 peers[j["peer"]] = j
         fe, dv, fa = peers["faery-evt3"], peers["dv-processing-aedat4"], peers["faery-aedat4"]
         info = (fe["events"], dv["events"])
-        for kernel in ("AVX-512", "scalar"):
+        for kernel in ("AVX-512", "AVX2", "NEON", "scalar"):
             for key, what in NAMES:
                 if (kernel, key) in evt:
                     rows.setdefault((f"EVT 3.0 {what}, {kernel}", "faery 0.7.1"), []).append(
