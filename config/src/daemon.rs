@@ -22,6 +22,11 @@ pub struct DaemonConfig {
     /// instance takes over its streams, and the status report counts the stall,
     /// milliseconds, 500..=600000. Default 3000 (well inside the unit's 10 s watchdog).
     pub stall_timeout_ms: u32,
+    /// `lock_memory`: lock every page of the daemon into RAM once it has started
+    /// (`mlockall(MCL_CURRENT | MCL_FUTURE)`), so the event path never waits for a page fault.
+    /// Needs `CAP_IPC_LOCK` or an `RLIMIT_MEMLOCK` above the daemon's size (systemd:
+    /// `LimitMEMLOCK=`); without them it is a warning. Default false.
+    pub lock_memory: bool,
 }
 
 impl Default for DaemonConfig {
@@ -31,6 +36,7 @@ impl Default for DaemonConfig {
             stats_log_interval_s: 10,
             log: "info".to_owned(),
             stall_timeout_ms: 3000,
+            lock_memory: false,
         }
     }
 }

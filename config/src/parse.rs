@@ -2,15 +2,16 @@
 //!
 //! The text is parsed once into toml's spanned tree ([`DeTable`]). The walk then reads each
 //! `[[source]]` / `[[plugin]]` table's `kind` first, splits the keys every node shares (`name`,
-//! `kind`, `enabled`, `input`, `qos`) from the kind's own, and hands each flat group to serde
-//! (`deny_unknown_fields`), so unknown keys and type errors come back with the span of the
-//! offending key or value. Range and cross-field checks run on the typed structs through
+//! `kind`, `enabled`, `input`, `qos`, `sched`, `cpus`) from the kind's own, and hands each flat
+//! group to serde (`deny_unknown_fields`), so unknown keys and type errors come back with the
+//! span of the offending key or value. Range and cross-field checks run on the typed structs through
 //! [`Check`], which finds the value's position by key.
 
 use std::fmt::Display;
 use std::ops::RangeInclusive;
 
 use panoptes_proto::Stream;
+use panoptes_proto::sched::{SchedPolicy, check_cpus};
 use serde::Deserialize;
 use serde::de::DeserializeOwned;
 use toml::Spanned;
@@ -25,9 +26,9 @@ use crate::{Config, DaemonConfig};
 
 /// Keys every `[[source]]` table may have besides its kind's, in the order error messages list
 /// them.
-const SOURCE_COMMON_KEYS: &[&str] = &["name", "kind", "enabled", "qos"];
+const SOURCE_COMMON_KEYS: &[&str] = &["name", "kind", "enabled", "qos", "sched", "cpus"];
 /// Keys every `[[plugin]]` table may have besides its kind's.
-const PLUGIN_COMMON_KEYS: &[&str] = &["name", "kind", "enabled", "input", "qos"];
+const PLUGIN_COMMON_KEYS: &[&str] = &["name", "kind", "enabled", "input", "qos", "sched", "cpus"];
 /// Top-level keys.
 const TOP_LEVEL_KEYS: &[&str] = &["daemon", "source", "plugin"];
 
@@ -273,6 +274,39 @@ struct NodeCommon {
     name: Option<String>,
     enabled: Option<bool>,
     input: Option<InputKey>,
+    /// `sched = "fifo:50"`: checked by [`NodeCommon::sched_and_cpus`].
+    sched: Option<String>,
+    /// `cpus = [0, 1]`.
+    cpus: Option<Vec<i64>>,
+}
+
+impl NodeCommon {
+    /// The parsed `sched` and `cpus`, or `None` after reporting a bad value through `check`.
+    fn sched_and_cpus(
+        &self,
+        check: &mut Check<'_>,
+    ) -> Option<(Option<SchedPolicy>, Option<Vec<usize>>)> {
+        let mut ok = true;
+        let sched = match self.sched.as_deref().map(str::parse::<SchedPolicy>) {
+            None => None,
+            Some(Ok(policy)) => Some(policy),
+            Some(Err(e)) => {
+                check.fail("sched", e.to_string());
+                ok = false;
+                None
+            }
+        };
+        let cpus = match self.cpus.as_deref().map(check_cpus) {
+            None => None,
+            Some(Ok(cpus)) => Some(cpus),
+            Some(Err(e)) => {
+                check.fail("cpus", e.to_string());
+                ok = false;
+                None
+            }
+        };
+        ok.then_some((sched, cpus))
+    }
 }
 
 /// `input = "a"`, or for kinds that read several inputs, `input = ["a", "b", ...]`.
@@ -295,6 +329,8 @@ struct NodeParts<K> {
     /// Every input (`[input]` for a single one).
     inputs: Vec<String>,
     qos: QosTable,
+    sched: Option<SchedPolicy>,
+    cpus: Option<Vec<usize>>,
     kind: K,
 }
 
@@ -336,6 +372,8 @@ pub(crate) fn parse(text: &str, origin: &str) -> Result<Config, Vec<ConfigError>
                             name: n.name,
                             enabled: n.enabled,
                             qos: n.qos,
+                            sched: n.sched,
+                            cpus: n.cpus,
                             kind: n.kind,
                         }),
                         None => complete = false,
@@ -351,6 +389,8 @@ pub(crate) fn parse(text: &str, origin: &str) -> Result<Config, Vec<ConfigError>
                             input: n.input.unwrap_or_default(),
                             inputs: n.inputs,
                             qos: n.qos,
+                            sched: n.sched,
+                            cpus: n.cpus,
                             kind: n.kind,
                         }),
                         None => complete = false,
@@ -663,6 +703,15 @@ impl<'a> Parser<'a> {
         }
         let common = self.flat::<NodeCommon>(common, header, &path, &[]);
         let mut ok = common.is_some();
+        let mut sched_and_cpus = (None, None);
+        if let Some((c, index)) = &common {
+            let mut check = Check::new(&path, index);
+            match c.sched_and_cpus(&mut check) {
+                Some(parsed) => sched_and_cpus = parsed,
+                None => ok = false,
+            }
+            self.absorb(check);
+        }
         match &name {
             Some((name, offset)) => {
                 if let Some(reason) = graph::name_problem(name) {
@@ -714,7 +763,7 @@ impl<'a> Parser<'a> {
                     NodeCommon {
                         name: Some(name),
                         enabled,
-                        input: _,
+                        ..
                     },
                     _,
                 )),
@@ -730,6 +779,8 @@ impl<'a> Parser<'a> {
                     .collect(),
                 input: input.map(|(n, _)| n),
                 qos,
+                sched: sched_and_cpus.0,
+                cpus: sched_and_cpus.1,
                 kind,
             }),
             _ => None,

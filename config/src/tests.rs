@@ -38,7 +38,7 @@ const INVALID: &[(&str, &str)] = &[
     // [daemon].
     (
         "[daemon]\nlevel = \"debug\"\n",
-        "test.toml:2:1: daemon.level: unknown key `level`; expected one of: status_interval_ms, stats_log_interval_s, log, stall_timeout_ms",
+        "test.toml:2:1: daemon.level: unknown key `level`; expected one of: status_interval_ms, stats_log_interval_s, log, stall_timeout_ms, lock_memory",
     ),
     (
         "[daemon]\nstatus_interval_ms = 10\n",
@@ -119,14 +119,35 @@ const INVALID: &[(&str, &str)] = &[
         "[[source]]\nname = \"pano\"\nkind = \"sim-panoramic\"\n[[plugin]]\nname = \"pano\"\nkind = \"downscale\"\ninput = \"pano\"\n",
         "test.toml:5:8: plugin[0].name: duplicate name `pano`: already used by source[0] (names are unique across sources and plugins)",
     ),
+    // Scheduling keys, common to every node.
+    (
+        "[[source]]\nname = \"dvs\"\nkind = \"sim-events\"\nsched = \"fifo:100\"\n",
+        "test.toml:4:9: source[0].sched: the priority of `fifo` must be between 1 and 99 (got 100)",
+    ),
+    (
+        "[[source]]\nname = \"dvs\"\nkind = \"sim-events\"\nsched = \"rr\"\n",
+        "test.toml:4:9: source[0].sched: `rr` needs a priority: \"rr:N\" with N 1..=99",
+    ),
+    (
+        "[[source]]\nname = \"dvs\"\nkind = \"sim-events\"\ncpus = [3, 3]\n",
+        "test.toml:4:8: source[0].cpus: CPU 3 is listed twice",
+    ),
+    (
+        "[[source]]\nname = \"dvs\"\nkind = \"sim-events\"\n[[plugin]]\nname = \"f\"\ninput = \"dvs\"\nkind = \"event-frame\"\nsched = \"nice:20\"\ncpus = [-1]\n",
+        "test.toml:8:9: plugin[0].sched: the nice value must be between -20 and 19 (got 20)",
+    ),
+    (
+        "[daemon]\nlock_memory = 1\n",
+        "test.toml:2:15: daemon.lock_memory: invalid type: integer `1`, expected a boolean",
+    ),
     // Kind-specific keys.
     (
         "[[source]]\nname = \"pano\"\nkind = \"sim-panoramic\"\nfsp = 30\n",
-        "test.toml:4:1: source[0].fsp: unknown key `fsp`; expected one of: name, kind, enabled, qos, width, height, fps, fov_deg, seed, pattern, lens",
+        "test.toml:4:1: source[0].fsp: unknown key `fsp`; expected one of: name, kind, enabled, qos, sched, cpus, width, height, fps, fov_deg, seed, pattern, lens",
     ),
     (
         "[[source]]\nname = \"pano\"\nkind = \"sim-panoramic\"\ninput = \"dvs\"\n",
-        "test.toml:4:1: source[0].input: unknown key `input`; expected one of: name, kind, enabled, qos, width, height, fps, fov_deg, seed, pattern, lens",
+        "test.toml:4:1: source[0].input: unknown key `input`; expected one of: name, kind, enabled, qos, sched, cpus, width, height, fps, fov_deg, seed, pattern, lens",
     ),
     (
         "[[source]]\nname = \"pano\"\nkind = \"sim-panoramic\"\nfps = \"fast\"\n",
@@ -362,7 +383,7 @@ const INVALID: &[(&str, &str)] = &[
     ),
     (
         "[[source]]\nname = \"dvs\"\nkind = \"sim-events\"\n[[plugin]]\nname = \"r\"\ninput = \"dvs\"\nkind = \"baf\"\nperiod_us = 1000\n",
-        "test.toml:8:1: plugin[0].period_us: unknown key `period_us`; expected one of: name, kind, enabled, input, qos, duration_us",
+        "test.toml:8:1: plugin[0].period_us: unknown key `period_us`; expected one of: name, kind, enabled, input, qos, sched, cpus, duration_us",
     ),
     (
         "[[source]]\nname = \"dvs\"\nkind = \"sim-events\"\n[[plugin]]\nname = \"r\"\ninput = \"dvs\"\nkind = \"activity\"\nperiod_us = 100\n",
@@ -443,7 +464,7 @@ const INVALID: &[(&str, &str)] = &[
     ),
     (
         "[[source]]\nname = \"pano\"\nkind = \"sim-panoramic\"\n[[plugin]]\nname = \"p\"\ninput = \"pano\"\nkind = \"equirect\"\nviews = []\n",
-        "test.toml:8:1: plugin[0].views: unknown key `views`; expected one of: name, kind, enabled, input, qos, calib, fov_deg, camera, half, width, height, yaw, pitch, roll, threads",
+        "test.toml:8:1: plugin[0].views: unknown key `views`; expected one of: name, kind, enabled, input, qos, sched, cpus, calib, fov_deg, camera, half, width, height, yaw, pitch, roll, threads",
     ),
     (
         "[[source]]\nname = \"pano\"\nkind = \"sim-panoramic\"\n[[plugin]]\nname = \"p\"\ninput = \"pano\"\nkind = \"dual-fisheye\"\ncameras = [\"front\"]\n",
@@ -467,7 +488,7 @@ const INVALID: &[(&str, &str)] = &[
     ),
     (
         "[[source]]\nname = \"pano\"\nkind = \"sim-panoramic\"\n[[plugin]]\nname = \"p\"\ninput = \"pano\"\nkind = \"dual-fisheye\"\ncamera = \"front\"\n",
-        "test.toml:8:1: plugin[0].camera: unknown key `camera`; expected one of: name, kind, enabled, input, qos, calib, fov_deg, cameras, width, height, yaw, pitch, roll, blend_deg, gain, gain_smoothing, gain_max, threads",
+        "test.toml:8:1: plugin[0].camera: unknown key `camera`; expected one of: name, kind, enabled, input, qos, sched, cpus, calib, fov_deg, cameras, width, height, yaw, pitch, roll, blend_deg, gain, gain_smoothing, gain_max, threads",
     ),
     // uvc.
     (
@@ -522,7 +543,7 @@ const INVALID: &[(&str, &str)] = &[
     ),
     (
         "[[source]]\nname = \"cam\"\nkind = \"davis346\"\nbias = 1\n",
-        "test.toml:4:1: source[0].bias: unknown key `bias`; expected one of: name, kind, enabled, qos, serial, emulate, emulate_rate_mev_s, emulate_unplug_every_ms, emulate_unplugged_ms, dvs, aps, imu, exposure_us, frame_interval_us, packet_us, max_packet_events, biases",
+        "test.toml:4:1: source[0].bias: unknown key `bias`; expected one of: name, kind, enabled, qos, sched, cpus, serial, emulate, emulate_rate_mev_s, emulate_unplug_every_ms, emulate_unplugged_ms, dvs, aps, imu, exposure_us, frame_interval_us, packet_us, max_packet_events, biases",
     ),
     (
         "[[source]]\nname = \"cam\"\nkind = \"davis346\"\nbiases = { diffbn = [4, 39], onbm = [5, 255] }\n",
@@ -555,7 +576,7 @@ const INVALID: &[(&str, &str)] = &[
     ),
     (
         "[[source]]\nname = \"cam\"\nkind = \"evk4\"\nbias_dif = 3\n",
-        "test.toml:4:1: source[0].bias_dif: unknown key `bias_dif`; expected one of: name, kind, enabled, qos, serial, emulate, speed, loop, emulate_unplug_every_ms, emulate_unplugged_ms, bias_pr, bias_fo, bias_hpf, bias_diff_on, bias_diff, bias_diff_off, bias_inv, bias_refr, bias_reqpuy, bias_reqpux, bias_sendreqpdy, bias_unknown_1, bias_unknown_2, roi, erc_rate_mev_s, erc_period_us, trigger_in, transfers, transfer_kib, max_packet_events, wait_subscribers",
+        "test.toml:4:1: source[0].bias_dif: unknown key `bias_dif`; expected one of: name, kind, enabled, qos, sched, cpus, serial, emulate, speed, loop, emulate_unplug_every_ms, emulate_unplugged_ms, bias_pr, bias_fo, bias_hpf, bias_diff_on, bias_diff, bias_diff_off, bias_inv, bias_refr, bias_reqpuy, bias_reqpux, bias_sendreqpdy, bias_unknown_1, bias_unknown_2, roi, erc_rate_mev_s, erc_period_us, trigger_in, transfers, transfer_kib, max_packet_events, wait_subscribers",
     ),
     (
         "[[source]]\nname = \"cam\"\nkind = \"evk4\"\nroi = [1200, 0, 100, 10]\n",
@@ -1011,4 +1032,32 @@ fn v4l2_examples_parse_with_their_keys() {
     assert_eq!(cam.exposure_us, Some(V4l2Exposure::Us(10_000)));
     assert_eq!(cam.gain, Some(32));
     assert_eq!(one.sources[0].streams(), [Stream::Frames, Stream::Raw]);
+}
+
+#[test]
+fn sched_and_cpus_parse_on_sources_and_plugins() {
+    use panoptes_proto::sched::SchedPolicy;
+    let text = "[daemon]\nlock_memory = true\n[[source]]\nname = \"dvs\"\nkind = \"sim-events\"\nsched = \"fifo:50\"\ncpus = [1]\n[[plugin]]\nname = \"f\"\ninput = \"dvs\"\nkind = \"event-frame\"\nsched = \"batch\"\ncpus = [0, 1]\n[[plugin]]\nname = \"g\"\ninput = \"dvs\"\nkind = \"event-frame\"\n";
+    let config = Config::from_str(text, "t.toml").expect("valid");
+    assert!(config.daemon.lock_memory);
+    assert_eq!(config.sources[0].sched, Some(SchedPolicy::Fifo(50)));
+    assert_eq!(config.sources[0].cpus, Some(vec![1]));
+    assert_eq!(config.plugins[0].sched, Some(SchedPolicy::Batch));
+    assert_eq!(config.plugins[0].cpus, Some(vec![0, 1]));
+    assert_eq!(
+        (config.plugins[1].sched, config.plugins[1].cpus.as_ref()),
+        (None, None)
+    );
+    assert!(!Config::builtin().daemon.lock_memory);
+    // Both problems of one table are reported.
+    let bad = "[[source]]\nname = \"dvs\"\nkind = \"sim-events\"\nsched = \"idle:3\"\ncpus = []\n";
+    let errors = Config::from_str_all(bad, "b.toml").unwrap_err();
+    let messages: Vec<String> = errors.iter().map(ToString::to_string).collect();
+    assert_eq!(
+        messages,
+        [
+            "b.toml:4:9: source[0].sched: `idle` takes no number",
+            "b.toml:5:8: source[0].cpus: must list at least one CPU",
+        ]
+    );
 }

@@ -16,6 +16,7 @@
 
 pub mod layout;
 pub mod pattern;
+pub mod sched;
 
 use iceoryx2_bb_derive_macros::ZeroCopySend;
 use iceoryx2_bb_elementary_traits::zero_copy_send::ZeroCopySend;

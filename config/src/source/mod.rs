@@ -53,6 +53,12 @@ pub struct SourceConfig {
     pub enabled: bool,
     /// `[source.qos.<stream>]` tables.
     pub qos: QosTable,
+    /// `sched`: the scheduling policy of the node's thread and of the threads that feed it
+    /// (`"fifo:N"`, `"rr:N"`, `"other"`, `"nice:N"`, `"batch"`, `"idle"`); `None` leaves the
+    /// daemon's own. A policy the process may not use is a warning when the node starts.
+    pub sched: Option<panoptes_proto::sched::SchedPolicy>,
+    /// `cpus = [..]`: the CPUs those threads may run on; `None` leaves the daemon's own.
+    pub cpus: Option<Vec<usize>>,
     /// `kind` and the kind's own keys.
     pub kind: SourceKind,
 }
