@@ -16,4 +16,5 @@ pub mod control;
 pub mod plugin;
 pub mod publish;
 pub mod runtime;
+pub mod sched;
 pub mod source;

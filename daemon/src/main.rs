@@ -157,6 +157,10 @@ fn run(mut config: Config, path: Option<PathBuf>) -> anyhow::Result<()> {
         .context("control service")?;
     let mut pipeline = Pipeline::start(&config)?;
     check_segment_permissions()?;
+    if config.daemon.lock_memory {
+        // After start-up, so the nodes' buffers and stacks exist and are faulted in now.
+        panoptes_daemon::sched::lock_memory();
+    }
     let mut reporter = StatusReporter::default();
 
     let watchdog_usec = watchdog_usec();
@@ -278,7 +282,13 @@ fn check_segment_permissions() -> anyhow::Result<()> {
 /// RELOADING=1 was sent and READY=1 is still owed.
 fn reload(current: Config, path: Option<&PathBuf>, pipeline: &mut Pipeline) -> (Config, bool) {
     let Some(path) = path else {
+        // Still answered, so a `Type=notify-reload` unit does not wait for its timeout.
+        notify(&[
+            NotifyState::Reloading,
+            NotifyState::MonotonicUsec(i128::from(panoptes_daemon::clock::monotonic_ns() / 1000)),
+        ]);
         info!("SIGHUP: running the built-in configuration, nothing to reload");
+        notify(&[NotifyState::Ready]);
         return (current, false);
     };
     notify(&[

@@ -94,6 +94,8 @@ struct NodeShared {
     /// instance, so a restart or a stall replacement keeps them. Shared with the pipeline's
     /// table, which forgets them when a reload changes the node's definition.
     overrides: Overrides,
+    /// The `sched` / `cpus` of the node's threads (`crate::sched`).
+    sched: crate::sched::NodeSched,
 }
 
 impl NodeShared {
@@ -115,7 +117,7 @@ impl NodeShared {
                 warn!(node = %self.name, key = %c.key, value = %c.value, "runtime change skipped: the client was told it timed out");
                 continue;
             }
-            let result = set(&c.key, &c.value);
+            let result = self.set_any(set, &c.key, &c.value);
             if result.is_ok()
                 && let Ok(mut o) = self.overrides.lock()
             {
@@ -133,7 +135,7 @@ impl NodeShared {
     ) {
         let list = self.overrides.lock().map(|o| o.clone()).unwrap_or_default();
         for (k, v) in list {
-            match set(&k, &v) {
+            match self.set_any(set, &k, &v) {
                 Ok(done) => {
                     info!(node = %self.name, key = %k, value = %v, %done, "runtime setting applied again")
                 }
@@ -142,6 +144,41 @@ impl NodeShared {
                 }
             }
         }
+    }
+
+    /// One `panoptes set` change: `sched` and `cpus` are the runtime's (every kind takes
+    /// them), the other keys the node's own.
+    fn set_any(
+        &self,
+        set: &mut dyn FnMut(&str, &str) -> Result<String, crate::control::SetError>,
+        key: &str,
+        value: &str,
+    ) -> Result<String, crate::control::SetError> {
+        if let Some(result) = self.sched.set(key, value) {
+            return result;
+        }
+        match set(key, value) {
+            Err(crate::control::SetError::UnknownKey { key, known }) => {
+                let common = crate::sched::SET_KEYS.join(", ");
+                Err(crate::control::SetError::UnknownKey {
+                    key,
+                    known: if known == "none" {
+                        common
+                    } else {
+                        format!("{known}, {common}")
+                    },
+                })
+            }
+            other => other,
+        }
+    }
+
+    /// Runs `build` (a rebuild on the node's thread) and adopts the threads it started.
+    fn rebuilding<T>(&self, build: impl FnOnce() -> T) -> T {
+        let before = panoptes_client::sched::thread_ids();
+        let built = build();
+        self.sched.adopt(crate::sched::new_threads(&before));
+        built
     }
 
     fn set_state(&self, state: &'static str, error: Option<String>) {
@@ -360,11 +397,13 @@ impl Pipeline {
             name: sc.name.clone(),
             reason,
         };
+        let before = panoptes_client::sched::thread_ids();
         let src = source::build(sc, base.as_deref()).map_err(|e| err(e.to_string()))?;
+        let helpers = crate::sched::new_threads(&before);
         let specs = src.streams();
         let (config, thread_specs) = (sc.clone(), specs.clone());
         let def = NodeDef::Source(sc.clone(), base.clone());
-        self.spawn_node(def, specs.clone(), move |shared, started| {
+        self.spawn_node(def, specs.clone(), helpers, move |shared, started| {
             run_source(
                 &config,
                 base.as_deref(),
@@ -387,12 +426,15 @@ impl Pipeline {
             name: pc.name.clone(),
             reason,
         };
+        let before = panoptes_client::sched::thread_ids();
         let plugin = plugin::build(pc, &input).map_err(|e| err(e.to_string()))?;
+        let helpers = crate::sched::new_threads(&before);
         let specs = plugin.outputs();
         let (config, thread_specs) = (pc.clone(), specs.clone());
         self.spawn_node(
             NodeDef::Plugin(pc.clone()),
             specs.clone(),
+            helpers,
             move |shared, started| {
                 run_plugin(&config, &input, plugin, &thread_specs, shared, started);
             },
@@ -407,20 +449,25 @@ impl Pipeline {
         &mut self,
         def: NodeDef,
         specs: Vec<StreamSpec>,
+        helpers: Vec<panoptes_client::sched::Tid>,
         body: impl FnOnce(&NodeShared, &mpsc::Sender<Result<(), String>>) + Send + 'static,
     ) -> Result<(), String> {
-        let (name, kind, input, thread_name) = match &def {
+        let (name, kind, input, thread_name, sched, cpus) = match &def {
             NodeDef::Source(sc, _) => (
                 sc.name.as_str(),
                 sc.kind.kind_name(),
                 None,
                 format!("src-{}", sc.name),
+                sc.sched,
+                sc.cpus.clone(),
             ),
             NodeDef::Plugin(pc) => (
                 pc.name.as_str(),
                 pc.kind.kind_name(),
                 Some(pc.input.clone()),
                 format!("plg-{}", pc.name),
+                pc.sched,
+                pc.cpus.clone(),
             ),
         };
         let stop = Arc::new(AtomicBool::new(false));
@@ -440,12 +487,15 @@ impl Pipeline {
             control: Mutex::new(Vec::new()),
             control_pending: AtomicBool::new(false),
             overrides: Arc::clone(self.overrides.entry(name.to_owned()).or_default()),
+            sched: crate::sched::NodeSched::new(name, sched, cpus, helpers),
         });
         let (tx, rx) = mpsc::channel::<Result<(), String>>();
         let thread_shared = Arc::clone(&shared);
         let handle = std::thread::Builder::new()
             .name(thread_name)
             .spawn(move || {
+                // First of all, so that every thread it starts inherits them.
+                thread_shared.sched.start_on_this_thread();
                 // The node's publishers stop sending once it is told to stop (or replaced).
                 crate::publish::revoke_on(Arc::clone(&thread_shared.stop));
                 body(&thread_shared, &tx);
@@ -811,7 +861,7 @@ fn run_source(
         shared,
         "source",
         src,
-        || source::build(config, base).map_err(|e| e.to_string()),
+        || shared.rebuilding(|| source::build(config, base).map_err(|e| e.to_string())),
         |src| {
             shared.reapply_overrides(&mut |k, v| src.set(k, v));
             while !shared.ctx.stopping() {
@@ -861,7 +911,7 @@ fn run_plugin(
         shared,
         "plugin",
         plugin,
-        || plugin::build(config, input_spec).map_err(|e| e.to_string()),
+        || shared.rebuilding(|| plugin::build(config, input_spec).map_err(|e| e.to_string())),
         |plugin| {
             shared.reapply_overrides(&mut |k, v| plugin.set(k, v));
             while !shared.ctx.stopping() {
@@ -1067,7 +1117,7 @@ impl StatusReporter {
                     });
                 }
             }
-            let status = NodeStatus {
+            let mut status = NodeStatus {
                 name: n.name.clone(),
                 kind: n.kind.to_owned(),
                 state,
@@ -1078,7 +1128,9 @@ impl StatusReporter {
                 input: n.input.clone(),
                 streams,
                 activity: n.activity.lock().ok().and_then(|a| *a),
+                ..NodeStatus::default()
             };
+            n.sched.fill_status(&mut status);
             if n.is_source {
                 sources.push(status);
             } else {

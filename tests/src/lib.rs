@@ -91,6 +91,8 @@ pub struct Daemon {
     config: Option<PathBuf>,
     log: PathBuf,
     env: Vec<(String, String)>,
+    /// A command line that execs the daemon (`setpriv ... --`), empty for none.
+    wrapper: Vec<String>,
     scratch: Scratch,
 }
 
@@ -107,13 +109,29 @@ impl Daemon {
     pub fn start_with_env(toml: &str, env: &[(&str, &str)]) -> Daemon {
         let scratch = Scratch::new("daemon");
         let config = scratch.write("panoptes.toml", toml);
-        Self::start_in(unique_domain("d"), Some(config), scratch, env)
+        Self::start_in(unique_domain("d"), Some(config), scratch, env, &[])
+    }
+
+    /// As [`Daemon::start`], with the daemon started through `wrapper` (a program that execs
+    /// its arguments, such as `setpriv --bounding-set=-sys_nice --`), so its pid stays the
+    /// daemon's.
+    #[must_use]
+    pub fn start_wrapped(toml: &str, wrapper: &[&str]) -> Daemon {
+        let scratch = Scratch::new("daemon");
+        let config = scratch.write("panoptes.toml", toml);
+        Self::start_in(unique_domain("d"), Some(config), scratch, &[], wrapper)
     }
 
     /// Starts `panoptesd` with no arguments (the built-in default) in a fresh domain.
     #[must_use]
     pub fn start_default() -> Daemon {
-        Self::start_in(unique_domain("def"), None, Scratch::new("daemon"), &[])
+        Self::start_in(unique_domain("def"), None, Scratch::new("daemon"), &[], &[])
+    }
+
+    /// As [`Daemon::start_default`], with extra environment variables.
+    #[must_use]
+    pub fn start_default_with_env(env: &[(&str, &str)]) -> Daemon {
+        Self::start_in(unique_domain("def"), None, Scratch::new("daemon"), env, &[])
     }
 
     fn start_in(
@@ -121,6 +139,7 @@ impl Daemon {
         config: Option<PathBuf>,
         scratch: Scratch,
         env: &[(&str, &str)],
+        wrapper: &[&str],
     ) -> Daemon {
         let log = scratch.path("panoptesd.log");
         let mut d = Daemon {
@@ -132,6 +151,7 @@ impl Daemon {
                 .iter()
                 .map(|(k, v)| ((*k).to_owned(), (*v).to_owned()))
                 .collect(),
+            wrapper: wrapper.iter().map(|s| (*s).to_owned()).collect(),
             scratch,
         };
         d.spawn();
@@ -169,7 +189,14 @@ impl Daemon {
             .append(true)
             .open(&self.log)
             .expect("open daemon log");
-        let mut cmd = Command::new(bin("panoptesd"));
+        let mut cmd = match self.wrapper.split_first() {
+            Some((program, args)) => {
+                let mut cmd = Command::new(program);
+                cmd.args(args).arg(bin("panoptesd"));
+                cmd
+            }
+            None => Command::new(bin("panoptesd")),
+        };
         if let Some(c) = &self.config {
             cmd.arg("--config").arg(c);
         }

@@ -195,6 +195,26 @@ fn reload_applies_only_the_difference_and_notifies() {
 }
 
 #[test]
+fn sighup_on_the_builtin_configuration_still_answers_reloading_then_ready() {
+    // A `Type=notify-reload` unit waits for RELOADING=1 and READY=1 after its SIGHUP even
+    // when there is no file to read again.
+    let notify = NotifySocket::new();
+    let before = Instant::now();
+    let d = Daemon::start_default_with_env(&[("NOTIFY_SOCKET", notify.path.as_str())]);
+    notify.wait_for("READY=1", before, Duration::from_secs(30));
+    let sent = Instant::now();
+    d.signal("HUP");
+    let reloading = notify.wait_for("RELOADING=1", sent, Duration::from_secs(10));
+    notify.wait_for("READY=1", reloading, Duration::from_secs(10));
+    assert!(
+        d.log()
+            .contains("SIGHUP: running the built-in configuration"),
+        "{}",
+        d.log()
+    );
+}
+
+#[test]
 fn watchdog_pings_at_half_the_period_and_stop_while_a_source_stalls() {
     // A replay source reading a FIFO: while the writer sends nothing, the source's read
     // blocks, exactly like a camera that stopped delivering.

@@ -4,6 +4,7 @@ use std::io::Write;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail};
+use panoptes_client::sched::format_cpus;
 use panoptes_client::{
     Events, Frames, Imu, Raw, Received, StreamKind, SubscribeOptions, Subscriber, Triggers, ipc,
     monotonic_ns, resolve_service_name, subscribe,
@@ -53,7 +54,9 @@ pub fn run(cli: &Cli) -> anyhow::Result<i32> {
             count,
             verify_pattern,
             period_us,
+            sched,
         } => {
+            sched.apply().context("--sched / --cpus")?;
             let echo = Echo {
                 count: *count,
                 verify: *verify_pattern,
@@ -63,7 +66,12 @@ pub fn run(cli: &Cli) -> anyhow::Result<i32> {
             };
             echo.run(&node, service, &mut out)
         }
-        Command::Latency { service, count } => {
+        Command::Latency {
+            service,
+            count,
+            sched,
+        } => {
+            sched.apply().context("--sched / --cpus")?;
             latency(&node, service, *count, cli.json, timeout, &mut out)
         }
         Command::Snapshot {
@@ -78,16 +86,20 @@ pub fn run(cli: &Cli) -> anyhow::Result<i32> {
             out: path,
             duration_s,
             format,
-        } => crate::events::record(
-            &node,
-            service,
-            path,
-            *duration_s,
-            *format,
-            cli.json,
-            timeout,
-            &mut out,
-        ),
+            sched,
+        } => {
+            sched.apply().context("--sched / --cpus")?;
+            crate::events::record(
+                &node,
+                service,
+                path,
+                *duration_s,
+                *format,
+                cli.json,
+                timeout,
+                &mut out,
+            )
+        }
         Command::Events { .. }
         | Command::Bev(_)
         | Command::Optics { .. }
@@ -268,6 +280,25 @@ fn status(node: &Node, json: bool, timeout: Duration, out: &mut impl Write) -> a
                     "", "", c.offset_ns, c.drift_ppm, c.residual_us, c.restarts
                 )?;
             }
+        }
+        if !n.sched.is_empty() {
+            let threads: Vec<String> = n
+                .threads
+                .iter()
+                .map(|t| format!("{} {} cpus {}", t.name, t.sched, format_cpus(&t.cpus)))
+                .collect();
+            writeln!(
+                out,
+                "{:<7} {:<16} sched {} cpus {}; threads: {}",
+                "",
+                "",
+                n.sched,
+                format_cpus(&n.cpus),
+                threads.join(", ")
+            )?;
+        }
+        if let Some(w) = &n.sched_warning {
+            writeln!(out, "{:<7} {:<16} warning: {w}", "", "")?;
         }
     }
     if report.dead_nodes_cleaned > 0 {
@@ -478,27 +509,65 @@ fn latency(
 ) -> anyhow::Result<i32> {
     let (full, stream) = resolve_service_name(service)?;
     let start_ns = monotonic_ns();
-    let mut lat_us = match stream {
-        Stream::Frames => measure::<Frames>(node, &full, count, timeout, start_ns, |h| h.host_ns)?,
-        Stream::Events => measure::<Events>(node, &full, count, timeout, start_ns, |h| h.host_ns)?,
-        Stream::Raw => measure::<Raw>(node, &full, count, timeout, start_ns, |h| h.host_ns)?,
-        Stream::Imu => measure::<Imu>(node, &full, count, timeout, start_ns, |h| h.host_ns)?,
-        Stream::Triggers => {
-            measure::<Triggers>(node, &full, count, timeout, start_ns, |h| h.host_ns)?
-        }
+    let (mut lat_us, mut arrival_us) = match stream {
+        Stream::Frames => measure::<Frames>(node, &full, count, timeout, start_ns, |h| {
+            (h.host_ns, h.arrival_ns)
+        })?,
+        Stream::Events => measure::<Events>(node, &full, count, timeout, start_ns, |h| {
+            (h.host_ns, h.arrival_ns)
+        })?,
+        Stream::Raw => measure::<Raw>(node, &full, count, timeout, start_ns, |h| {
+            (h.host_ns, h.arrival_ns)
+        })?,
+        Stream::Imu => measure::<Imu>(node, &full, count, timeout, start_ns, |h| {
+            (h.host_ns, h.arrival_ns)
+        })?,
+        Stream::Triggers => measure::<Triggers>(node, &full, count, timeout, start_ns, |h| {
+            (h.host_ns, h.arrival_ns)
+        })?,
     };
     lat_us.sort_by(f64::total_cmp);
-    let (p50, p99) = (quantile(&lat_us, 0.5), quantile(&lat_us, 0.99));
+    arrival_us.sort_by(f64::total_cmp);
+    let (p50, p99, p999) = (
+        quantile(&lat_us, 0.5),
+        quantile(&lat_us, 0.99),
+        quantile(&lat_us, 0.999),
+    );
     let max = lat_us.last().copied().unwrap_or(f64::NAN);
+    let arrival = (!arrival_us.is_empty()).then(|| {
+        (
+            quantile(&arrival_us, 0.5),
+            quantile(&arrival_us, 0.99),
+            quantile(&arrival_us, 0.999),
+            arrival_us.last().copied().unwrap_or(f64::NAN),
+        )
+    });
     if json {
-        let v = json!({"n": lat_us.len(), "p50_us": p50, "p99_us": p99, "max_us": max});
+        let mut v = json!({
+            "n": lat_us.len(), "p50_us": p50, "p99_us": p99, "p999_us": p999, "max_us": max
+        });
+        if let (Some((a50, a99, a999, amax)), Value::Object(map)) = (arrival, &mut v) {
+            map.insert("arrival_n".into(), Value::from(arrival_us.len()));
+            map.insert("arrival_p50_us".into(), Value::from(a50));
+            map.insert("arrival_p99_us".into(), Value::from(a99));
+            map.insert("arrival_p999_us".into(), Value::from(a999));
+            map.insert("arrival_max_us".into(), Value::from(amax));
+        }
         writeln!(out, "{v}")?;
     } else {
-        writeln!(
+        write!(
             out,
-            "{full}: n={} p50={p50:.1} us p99={p99:.1} us max={max:.1} us",
+            "{full}: n={} p50={p50:.1} us p99={p99:.1} us p99.9={p999:.1} us max={max:.1} us",
             lat_us.len()
         )?;
+        if let Some((a50, a99, a999, amax)) = arrival {
+            write!(
+                out,
+                "; arrival -> receive: p50={a50:.1} us p99={a99:.1} us p99.9={a999:.1} us \
+                 max={amax:.1} us"
+            )?;
+        }
+        writeln!(out)?;
     }
     Ok(0)
 }
@@ -509,22 +578,28 @@ fn measure<K: StreamKind>(
     count: u64,
     timeout: Duration,
     start_ns: u64,
-    host_ns: impl Fn(&K::Header) -> u64,
-) -> anyhow::Result<Vec<f64>> {
+    stamps: impl Fn(&K::Header) -> (u64, u64),
+) -> anyhow::Result<(Vec<f64>, Vec<f64>)> {
     let mut sub: Subscriber<K> = subscribe(node, service, &options(timeout))?;
-    let mut lat = Vec::with_capacity(usize::try_from(count).unwrap_or(0));
+    let capacity = usize::try_from(count).unwrap_or(0);
+    let mut lat = Vec::with_capacity(capacity);
+    let mut arrival = Vec::with_capacity(capacity);
     while (lat.len() as u64) < count {
         let sample = sub
             .recv_timeout(timeout)?
             .ok_or_else(|| no_data(service, timeout))?;
         let now = monotonic_ns();
-        let sent = host_ns(sample.header());
+        let (sent, arrived) = stamps(sample.header());
         // Samples published before we subscribed (history) say nothing about latency.
         if sent >= start_ns {
             lat.push(now.saturating_sub(sent) as f64 / 1000.0);
+            // 0: the source stamps no USB arrival (simulators, plugins).
+            if arrived != 0 {
+                arrival.push(now.saturating_sub(arrived) as f64 / 1000.0);
+            }
         }
     }
-    Ok(lat)
+    Ok((lat, arrival))
 }
 
 fn snapshot(

@@ -74,14 +74,19 @@ pub enum Command {
         /// Packet period of the event test pattern, microseconds.
         #[arg(long, default_value_t = 1000)]
         period_us: u64,
+        #[command(flatten)]
+        sched: SchedArgs,
     },
-    /// Measure publish (header host_ns) to receive latency.
+    /// Measure publish (header host_ns) to receive latency, and USB arrival (header
+    /// arrival_ns) to receive where the headers carry it.
     Latency {
         /// Service name.
         service: String,
         /// How many samples to measure.
         #[arg(long, short = 'n', default_value_t = 100)]
         count: u64,
+        #[command(flatten)]
+        sched: SchedArgs,
     },
     /// Save one frame, or the events of a time window, as PNG.
     Snapshot {
@@ -107,6 +112,8 @@ pub enum Command {
         /// Word format of a `.raw` output.
         #[arg(long, value_enum, default_value_t = RawFormat::Evt3)]
         format: RawFormat,
+        #[command(flatten)]
+        sched: SchedArgs,
     },
     /// Work on event files offline (no daemon needed).
     Events {
@@ -388,5 +395,49 @@ pub fn run(cli: &Cli) -> i32 {
             eprintln!("panoptes: error: {e:#}");
             1
         }
+    }
+}
+
+/// `--sched` / `--cpus`: the receiving thread's scheduling (`panoptes_client::sched`).
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct SchedArgs {
+    /// Scheduling policy of the receiving thread: `fifo:N`, `rr:N` (real time, N 1..=99;
+    /// needs CAP_SYS_NICE or RLIMIT_RTPRIO), `other`, `nice:N`, `batch`, `idle`.
+    #[arg(long, value_name = "POLICY", value_parser = parse_sched)]
+    pub sched: Option<panoptes_client::sched::SchedPolicy>,
+    /// CPUs the receiving thread may run on: `1`, `0,1`, `0-3`.
+    #[arg(long, value_name = "LIST", value_parser = parse_cpu_list)]
+    pub cpus: Option<CpuList>,
+}
+
+/// A CPU list as `--cpus` takes it (one value, not repeated).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct CpuList(pub Vec<usize>);
+
+fn parse_sched(s: &str) -> Result<panoptes_client::sched::SchedPolicy, String> {
+    s.parse()
+        .map_err(|e: panoptes_client::sched::SchedParseError| e.to_string())
+}
+
+fn parse_cpu_list(s: &str) -> Result<CpuList, String> {
+    panoptes_client::sched::parse_cpus(s)
+        .map(CpuList)
+        .map_err(|e| e.to_string())
+}
+
+impl SchedArgs {
+    /// Applies the policy and CPUs to the calling thread (an error says which and why).
+    ///
+    /// # Errors
+    /// The policy or CPU list could not be applied (for example no permission for `fifo`).
+    pub fn apply(&self) -> Result<(), panoptes_client::sched::SchedError> {
+        let tid = panoptes_client::sched::current_tid();
+        if let Some(policy) = self.sched {
+            panoptes_client::sched::apply_policy(tid, policy)?;
+        }
+        if let Some(CpuList(cpus)) = &self.cpus {
+            panoptes_client::sched::apply_cpus_to(tid, cpus)?;
+        }
+        Ok(())
     }
 }

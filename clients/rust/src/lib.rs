@@ -8,6 +8,7 @@
 //!   on several at once. Subscribers reconnect by themselves when the daemon restarts.
 //! - [`list_services`], [`fetch_status`] / [`StatusReport`].
 //! - [`set_parameter`]: change a runtime parameter of a source or plugin (`panoptes set`).
+//! - [`sched`]: real-time policy and CPU placement of the calling thread (`sched::apply("fifo:50")`).
 //! - [`monotonic_ns`]: the clock of the headers' `host_ns`.
 //! - [`testing`]: a publisher that creates services like the daemon, for tests.
 //!
@@ -31,6 +32,7 @@ pub mod control;
 pub mod error;
 pub mod ipc;
 pub mod list;
+pub mod sched;
 pub mod status;
 pub mod subscriber;
 pub mod testing;
@@ -40,7 +42,8 @@ pub use control::set_parameter;
 pub use error::{ClientError, OpenError, RecvError, Result};
 pub use list::{ServiceInfo, list_services};
 pub use status::{
-    ActivityStatus, ClockFitStatus, NodeStatus, StatusReport, StreamStatus, fetch_status,
+    ActivityStatus, ClockFitStatus, NodeStatus, StatusReport, StreamStatus, ThreadStatus,
+    fetch_status,
 };
 pub use subscriber::{
     EventSubscriber, Events, EventsRef, FrameRef, FrameSubscriber, Frames, Imu, ImuRef,

@@ -92,6 +92,36 @@ pub struct NodeStatus {
     pub streams: Vec<StreamStatus>,
     /// For `activity` plugins: the latest interval's event rate and per-pixel activity.
     pub activity: Option<ActivityStatus>,
+    /// The node thread's scheduling policy as the kernel reports it, spelled as the
+    /// configuration's `sched` (`"fifo:50"`, `"rr:10"`, `"other"`, `"nice:5"`, `"batch"`,
+    /// `"idle"`); empty from a daemon that predates it.
+    pub sched: String,
+    /// The node thread's real-time priority (1..=99 under `fifo` / `rr`, else 0).
+    pub sched_priority: i32,
+    /// The node thread's nice value.
+    pub nice: i32,
+    /// The CPUs the node thread may run on.
+    pub cpus: Vec<usize>,
+    /// The node's thread and the threads that feed it (USB event thread, band workers, table
+    /// thread), each as the kernel has it.
+    pub threads: Vec<ThreadStatus>,
+    /// Why the configured `sched` / `cpus` could not be applied (for example a real-time policy
+    /// without `CAP_SYS_NICE`), if so.
+    pub sched_warning: Option<String>,
+}
+
+/// One thread of a node.
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct ThreadStatus {
+    /// The thread's name (`src-dvs`, `usb-003-004`, `remap-1`; at most 15 bytes).
+    pub name: String,
+    /// Its Linux thread id.
+    pub tid: i32,
+    /// Its policy, spelled as [`NodeStatus::sched`].
+    pub sched: String,
+    /// The CPUs it may run on.
+    pub cpus: Vec<usize>,
 }
 
 /// Event rate and per-pixel activity over one interval of sensor time (an `activity` plugin).

@@ -60,12 +60,15 @@ impl Pipeline {
                     .ok_or_else(|| err(format!("input {n} publishes no {want} stream")))
             })
             .collect::<Result<Vec<_>, _>>()?;
+        let before = panoptes_client::sched::thread_ids();
         let plugin = bev::build(&pc.name, &pc.kind, &inputs).map_err(|e| err(e.to_string()))?;
+        let helpers = crate::sched::new_threads(&before);
         let out_specs = plugin.outputs();
         let (config, thread_specs) = (pc.clone(), out_specs.clone());
         self.spawn_node(
             NodeDef::Plugin(pc.clone()),
             out_specs.clone(),
+            helpers,
             move |shared, started| {
                 run_multi_plugin(&config, &inputs, plugin, &thread_specs, shared, started);
             },
@@ -115,7 +118,11 @@ fn run_multi_plugin(
         shared,
         "plugin",
         plugin,
-        || bev::build(&config.name, &config.kind, input_specs).map_err(|e| e.to_string()),
+        || {
+            shared.rebuilding(|| {
+                bev::build(&config.name, &config.kind, input_specs).map_err(|e| e.to_string())
+            })
+        },
         |plugin| {
             shared.reapply_overrides(&mut |k, v| plugin.set(k, v));
             while !shared.ctx.stopping() {

@@ -10,6 +10,7 @@
 """
 
 from . import pattern
+from ._sched import get_sched, parse_sched, set_cpus, set_sched
 from ._client import (
     DOMAIN_ENV,
     STATUS_SERVICE,
@@ -65,5 +66,5 @@ __all__ = [
     "SampleReleasedError", "TriggerPacket", "EVENT_DTYPE", "IMU_DTYPE", "TRIGGER_DTYPE",
     "WIRE_TYPES", "Event", "EventPacketHeader", "Flags", "FrameHeader", "ImuSample",
     "PixelFormat", "RawFormat", "RawPacketHeader", "StatusHeader", "Trigger", "layout_of",
-    "pattern",
+    "pattern", "get_sched", "parse_sched", "set_cpus", "set_sched",
 ]
