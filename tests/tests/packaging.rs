@@ -1,6 +1,6 @@
 //! The install path for packagers: `packaging/install.sh` with DESTDIR and PREFIX puts every
 //! file where it belongs (and never overwrites an administrator's config); the installed unit
-//! passes `systemd-analyze verify` and scores at most 4.5 in
+//! passes `systemd-analyze verify` and scores at most 2.0 in
 //! `systemd-analyze security --offline=yes` (the score is printed).
 
 use std::path::{Path, PathBuf};
@@ -86,7 +86,7 @@ fn install_script_honours_destdir_and_keeps_the_config() {
 }
 
 #[test]
-fn the_unit_verifies_and_scores_at_most_4_5() {
+fn the_unit_verifies_and_scores_at_most_2_0() {
     let analyze = Command::new("systemd-analyze").arg("--version").output();
     if analyze
         .as_ref()
@@ -142,5 +142,5 @@ fn the_unit_verifies_and_scores_at_most_4_5() {
         .and_then(|s| s.parse().ok())
         .unwrap_or_else(|| panic!("cannot parse {line}"));
     println!("systemd-analyze security --offline=yes: {score}");
-    assert!(score <= 4.5, "{line}");
+    assert!(score <= 2.0, "{line}");
 }
