@@ -1051,7 +1051,7 @@ fn sched_and_cpus_parse_on_sources_and_plugins() {
     assert!(!Config::builtin().daemon.lock_memory);
     // Both problems of one table are reported.
     let bad = "[[source]]\nname = \"dvs\"\nkind = \"sim-events\"\nsched = \"idle:3\"\ncpus = []\n";
-    let errors = Config::from_str_all(bad, "b.toml").unwrap_err();
+    let errors = Config::from_str_all(bad, "b.toml").expect_err("invalid");
     let messages: Vec<String> = errors.iter().map(ToString::to_string).collect();
     assert_eq!(
         messages,

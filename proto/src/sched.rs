@@ -316,7 +316,7 @@ mod tests {
 
     #[test]
     fn bad_policies_say_why() {
-        let err = |s: &str| s.parse::<SchedPolicy>().unwrap_err().to_string();
+        let err = |s: &str| s.parse::<SchedPolicy>().expect_err(s).to_string();
         assert_eq!(
             err("fifo:0"),
             "the priority of `fifo` must be between 1 and 99 (got 0)"

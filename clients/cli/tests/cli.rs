@@ -42,14 +42,42 @@ fn parses_global_options_anywhere() {
             count,
             verify_pattern,
             period_us,
+            sched,
         } => {
             assert_eq!(
                 (service.as_str(), count, verify_pattern, period_us),
                 ("pano/events", 7, true, 500)
             );
+            assert_eq!((sched.sched, sched.cpus), (None, None));
         }
         other => panic!("{other:?}"),
     }
+    let cli = Cli::try_parse_from([
+        "panoptes",
+        "latency",
+        "dvs/events",
+        "--sched",
+        "fifo:50",
+        "--cpus",
+        "0-1,3",
+    ])
+    .unwrap();
+    match cli.command {
+        Cmd::Latency { sched, .. } => {
+            assert_eq!(
+                sched.sched,
+                Some(panoptes_client::sched::SchedPolicy::Fifo(50))
+            );
+            assert_eq!(sched.cpus, Some(panoptes_cli::CpuList(vec![0, 1, 3])));
+        }
+        other => panic!("{other:?}"),
+    }
+    let err = Cli::try_parse_from(["panoptes", "latency", "x", "--sched", "rr:0"]).unwrap_err();
+    assert!(
+        err.to_string()
+            .contains("the priority of `rr` must be between 1 and 99 (got 0)"),
+        "{err}"
+    );
     let cli = Cli::try_parse_from(["panoptes", "snapshot", "a/frames", "--out", "x.png"]).unwrap();
     assert!(matches!(
         cli.command,
