@@ -151,7 +151,7 @@ fn set_without_a_daemon_says_so() {
     assert_eq!(domain_less.status.code(), Some(1));
     let err = String::from_utf8_lossy(&domain_less.stderr);
     assert!(
-        err.contains("panoptes set: t: unknown key `x` (settable: none)"),
+        err.contains("panoptes set: t: unknown key `x` (settable: sched, cpus)"),
         "{err}"
     );
     drop(d);
@@ -229,7 +229,7 @@ fn set_changes_plugin_parameters_between_outputs() {
         (code, err.as_str()),
         (
             1,
-            "panoptes set: ts: unknown key `every_events` (settable: period_us, tau_us)"
+            "panoptes set: ts: unknown key `every_events` (settable: period_us, tau_us, sched, cpus)"
         )
     );
     let status = d.cli(&["status", "--json", "--timeout-s", "5"]);
