@@ -237,9 +237,17 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     if want("baf") {
         let mut baf = BackgroundActivityFilter::new(sensor, 2000)?;
         let mut keep = vec![false; ev.len()];
+        // dv-processing's filter hands back the kept events (`generateEvents`), so ours writes
+        // them too, into a buffer made outside the timed region, as the daemon's plugin writes
+        // them into its loan.
+        let mut kept = Vec::with_capacity(ev.len());
         let pass = move || {
             baf.reset();
-            std::hint::black_box(baf.decide(ev, &mut keep));
+            let n = baf.decide(ev, &mut keep);
+            kept.clear();
+            kept.extend(ev.iter().zip(&keep).filter(|(_, k)| **k).map(|(e, _)| *e));
+            debug_assert_eq!(kept.len(), n);
+            std::hint::black_box(&kept);
         };
         add(&mut all, "baf", None, true, Box::new(pass));
     }
