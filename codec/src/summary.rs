@@ -44,6 +44,16 @@ struct Sums {
     on: u64,
 }
 
+impl std::ops::AddAssign for Sums {
+    fn add_assign(&mut self, o: Sums) {
+        self.t_lo += o.t_lo;
+        self.t_hi += o.t_hi;
+        self.x += o.x;
+        self.y += o.y;
+        self.on += o.on;
+    }
+}
+
 /// Events per block of partial sums: every 64-bit lane adds less than 2^32 per event.
 const BLOCK: usize = 1 << 30;
 
@@ -178,11 +188,7 @@ mod x86 {
         let mut total = Sums::default();
         for block in events.chunks(AVX2_BLOCK) {
             let s = block_avx2(block).unwrap_or_else(|| super::sums_scalar(block));
-            total.t_lo += s.t_lo;
-            total.t_hi += s.t_hi;
-            total.x += s.x;
-            total.y += s.y;
-            total.on += s.on;
+            total += s;
         }
         total
     }
@@ -231,11 +237,7 @@ mod x86 {
         let mut total = Sums::default();
         for block in events.chunks(AVX2_BLOCK) {
             let s = block_avx512(block).unwrap_or_else(|| super::sums_scalar(block));
-            total.t_lo += s.t_lo;
-            total.t_hi += s.t_hi;
-            total.x += s.x;
-            total.y += s.y;
-            total.on += s.on;
+            total += s;
         }
         total
     }
