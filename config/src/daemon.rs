@@ -22,8 +22,9 @@ pub struct DaemonConfig {
     /// instance takes over its streams, and the status report counts the stall,
     /// milliseconds, 500..=600000. Default 3000 (well inside the unit's 10 s watchdog).
     pub stall_timeout_ms: u32,
-    /// `lock_memory`: lock every page of the daemon into RAM once it has started
-    /// (`mlockall(MCL_CURRENT | MCL_FUTURE)`), so the event path never waits for a page fault.
+    /// `lock_memory`: lock the daemon's pages into RAM once it has started
+    /// (`mlockall(MCL_CURRENT | MCL_FUTURE | MCL_ONFAULT)`: the pages in use, and each later
+    /// page from its first touch), so a warm event path never waits for a page fault.
     /// Needs `CAP_IPC_LOCK` or an `RLIMIT_MEMLOCK` above the daemon's size (systemd:
     /// `LimitMEMLOCK=`); without them it is a warning. Default false.
     pub lock_memory: bool,

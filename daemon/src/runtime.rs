@@ -835,6 +835,9 @@ fn node_outputs(
     Ok((node, outputs))
 }
 
+/// How often a source's node thread looks up the threads that feed it.
+const FEEDER_CHECK: Duration = Duration::from_secs(1);
+
 fn run_source(
     config: &SourceConfig,
     base: Option<&std::path::Path>,
@@ -864,7 +867,23 @@ fn run_source(
         || shared.rebuilding(|| source::build(config, base).map_err(|e| e.to_string())),
         |src| {
             shared.reapply_overrides(&mut |k, v| src.set(k, v));
+            // The threads that feed the source (a camera's USB event thread): looked up about
+            // once a second and before runtime changes, so that `sched` / `cpus` reach a
+            // thread started after the node's own (a reconnect's) and `panoptes set` reaches
+            // them all.
+            let mut feeders: Vec<panoptes_client::sched::Tid> = Vec::new();
+            let mut feeders_checked: Option<Instant> = None;
             while !shared.ctx.stopping() {
+                if shared.control_pending.load(Ordering::Acquire)
+                    || feeders_checked.is_none_or(|t| t.elapsed() >= FEEDER_CHECK)
+                {
+                    let now = src.feeder_threads();
+                    if now != feeders {
+                        shared.sched.adopt_feeders(&now);
+                        feeders = now;
+                    }
+                    feeders_checked = Some(Instant::now());
+                }
                 shared.apply_controls(&mut |k, v| src.set(k, v));
                 match src.step(&shared.ctx, &mut outputs) {
                     Ok(()) => {}
@@ -925,6 +944,11 @@ fn run_plugin(
                         shared.input_lost.fetch_add(lost, Ordering::Relaxed);
                         input_log.note_input(&config.name, &input_service, lost);
                         plugin.input_lost(lost);
+                        if input_spec.stream == Stream::Frames {
+                            // One frame in, one frame out: each lost input frame is an output
+                            // frame that will not come, reported in the next one's header.
+                            outputs.note_frames_skipped(lost);
+                        }
                     }
                     match plugin.process(inp, &mut outputs) {
                         // A lost output sample or one odd input: counted, logged, carry on.

@@ -6,7 +6,9 @@
 //! those that appeared while the node was built (band workers of a remapper, table threads),
 //! found by comparing the process's thread list before and after, and those its own thread
 //! creates later (the USB event thread of a camera source once it streams), which inherit the
-//! policy and CPUs from it at creation (Linux copies both into a new thread).
+//! policy and CPUs from it at creation (Linux copies both into a new thread) and which the
+//! source names ([`Source::feeder_threads`](crate::source::Source::feeder_threads)), so that
+//! a later `panoptes set` reaches them too.
 //!
 //! A policy the process may not use (EPERM: no `CAP_SYS_NICE`, `RLIMIT_RTPRIO` 0, systemd's
 //! `RestrictRealtime=yes`) is a warning naming the node, the policy and the reason, logged once
@@ -105,6 +107,24 @@ impl NodeSched {
         let mut s = self.lock();
         s.helpers.extend(tids.iter().copied());
         self.apply(&mut s, &tids, true, true, false);
+    }
+
+    /// The threads that feed the node now (a camera's USB event thread, see
+    /// [`Source::feeder_threads`](crate::source::Source::feeder_threads)): those not known yet
+    /// are remembered for later changes and given the node's current policy and CPUs (a
+    /// thread started before a `panoptes set` kept the policy it inherited).
+    pub fn adopt_feeders(&self, tids: &[Tid]) {
+        let mut s = self.lock();
+        let new: Vec<Tid> = tids
+            .iter()
+            .copied()
+            .filter(|t| Some(*t) != s.node_tid && !s.helpers.contains(t))
+            .collect();
+        if new.is_empty() {
+            return;
+        }
+        s.helpers.extend(new.iter().copied());
+        self.apply(&mut s, &new, true, true, false);
     }
 
     /// `panoptes set NODE sched|cpus VALUE`: `None` when `key` is not one of [`SET_KEYS`].
@@ -265,7 +285,7 @@ fn libc_esrch() -> i32 {
 /// (e.g. `RLIMIT_MEMLOCK`) is a warning.
 pub fn lock_memory() {
     match sched::lock_memory() {
-        Ok(()) => info!("memory locked (mlockall MCL_CURRENT | MCL_FUTURE)"),
+        Ok(()) => info!("memory locked (mlockall MCL_CURRENT | MCL_FUTURE | MCL_ONFAULT)"),
         Err(e) => warn!("lock_memory = true not applied: {e}; pages may be swapped or faulted in"),
     }
 }

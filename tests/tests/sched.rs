@@ -410,3 +410,65 @@ fn latency_reports_p999_and_applies_sched_to_the_subscriber() {
             .contains("the priority of `fifo` must be between 1 and 99 (got 0)")
     );
 }
+
+#[test]
+fn a_camera_sources_usb_thread_takes_its_policy_and_follows_live_changes() {
+    let Some(recording) = panoptes_tests::fixture("events/moving_edges_evt3.raw") else {
+        return;
+    };
+    let d = Daemon::start(&format!(
+        "[daemon]\nstatus_interval_ms = 100\n\n[[source]]\nname = \"cam\"\nkind = \"evk4\"\n\
+         emulate = {:?}\nloop = true\nsched = \"nice:4\"\n",
+        recording.display().to_string()
+    ));
+    // The emulator's USB thread, started by the source's thread once it streams, inherits
+    // the source's policy ...
+    thread_where(&d, "usb-emu-81", |t| t.policy == 0 && t.nice == 4);
+    // ... is listed with the node in `panoptes status` ...
+    status_where(&d, "cam", |n| {
+        n["threads"].as_array().is_some_and(|t| {
+            t.iter()
+                .any(|t| t["name"] == "usb-emu-81" && t["sched"] == "nice:4")
+        })
+    });
+    // ... and follows `panoptes set`, though it started before the change.
+    let (code, out, err) = set(&d, &["cam", "sched", "nice:7"]);
+    assert_eq!(code, 0, "{out} {err}");
+    assert_eq!(out, "cam: sched = nice:7: applied to 2 thread(s)");
+    thread_where(&d, "usb-emu-81", |t| t.policy == 0 && t.nice == 7);
+    thread_where(&d, "src-cam", |t| t.policy == 0 && t.nice == 7);
+    let cpu = last_cpu().to_string();
+    let (code, out, err) = set(&d, &["cam", "cpus", &cpu]);
+    assert_eq!(code, 0, "{out} {err}");
+    thread_where(&d, "usb-emu-81", |t| t.cpus == cpu);
+
+    // The camera's headers carry the USB arrival time: `panoptes latency` reports it.
+    let out = d.cli(&[
+        "latency",
+        "cam/events",
+        "--count",
+        "200",
+        "--json",
+        "--timeout-s",
+        "10",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v = json_lines(&String::from_utf8_lossy(&out.stdout))
+        .pop()
+        .expect("one line");
+    assert_eq!(v["arrival_n"], 200, "{v}");
+    for key in [
+        "arrival_p50_us",
+        "arrival_p99_us",
+        "arrival_p999_us",
+        "arrival_max_us",
+    ] {
+        assert!(v[key].as_f64().is_some_and(|x| x > 0.0), "{key}: {v}");
+    }
+    // Arrival to receive includes publish to receive.
+    assert!(v["arrival_p50_us"].as_f64() >= v["p50_us"].as_f64(), "{v}");
+}

@@ -44,7 +44,7 @@
 
 use std::collections::VecDeque;
 use std::ptr::NonNull;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicI32, Ordering};
 use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::thread::JoinHandle;
 use std::time::Duration;
@@ -365,6 +365,8 @@ pub(crate) struct Ring {
     stop: AtomicBool,
     /// Wakes a producer blocked outside the ring (libusb's event loop) when stopping.
     waker: Option<Box<dyn Fn() + Send + Sync>>,
+    /// The producer thread's kernel thread id, once it runs (0 before).
+    producer_tid: AtomicI32,
 }
 
 impl std::fmt::Debug for Ring {
@@ -526,6 +528,7 @@ impl BulkStream {
             ready: Condvar::new(),
             stop: AtomicBool::new(false),
             waker,
+            producer_tid: AtomicI32::new(0),
         });
         let producer = Producer {
             ring: Arc::clone(&ring),
@@ -533,13 +536,30 @@ impl BulkStream {
         };
         let thread = std::thread::Builder::new()
             .name(name)
-            .spawn(move || body(producer))
+            .spawn(move || {
+                producer.ring.producer_tid.store(
+                    rustix::thread::gettid().as_raw_nonzero().get(),
+                    Ordering::Release,
+                );
+                body(producer);
+            })
             .map_err(|_| StreamError::Spawn)?;
         Ok(Self {
             ring,
             thread: Some(thread),
             config,
         })
+    }
+
+    /// The kernel thread id of the thread that fills the buffers (the libusb event thread, or
+    /// the emulator's), once it has started: the daemon gives it the policy and CPUs of the
+    /// source it feeds (`sched`, `cpus`), also when they change at run time.
+    #[must_use]
+    pub fn producer_tid(&self) -> Option<i32> {
+        match self.ring.producer_tid.load(Ordering::Acquire) {
+            0 => None,
+            tid => Some(tid),
+        }
     }
 
     /// The configuration the stream was started with.

@@ -329,14 +329,26 @@ mod sys {
     }
 
     pub fn lock_memory() -> Result<(), SchedError> {
+        // MCL_ONFAULT (Linux 4.4): lock the pages in use now and each further page when it is
+        // first touched, instead of populating every mapping at once. The daemon maps
+        // gigabytes of frame pools that are partly never touched; populating them made
+        // mlockall take 11 s on a 4K stitch configuration, every thread stalling meanwhile.
         #[allow(unsafe_code, reason = "mlockall")]
         // SAFETY: plain flags; locking memory has no effect on Rust's memory model.
-        let r = unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) };
+        let mut r =
+            unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE | libc::MCL_ONFAULT) };
+        if r != 0 && io::Error::last_os_error().raw_os_error() == Some(libc::EINVAL) {
+            // A kernel before 4.4: no MCL_ONFAULT.
+            #[allow(unsafe_code, reason = "mlockall")]
+            // SAFETY: as above.
+            let again = unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) };
+            r = again;
+        }
         if r == 0 {
             return Ok(());
         }
         let e = io::Error::last_os_error();
-        let what = "mlockall(MCL_CURRENT | MCL_FUTURE)".to_owned();
+        let what = "mlockall(MCL_CURRENT | MCL_FUTURE | MCL_ONFAULT)".to_owned();
         match e.raw_os_error() {
             Some(libc::EPERM | libc::ENOMEM) => Err(SchedError::Denied {
                 what,
@@ -404,8 +416,10 @@ pub fn thread_sched(tid: Tid) -> Result<ThreadSched, SchedError> {
     sys::thread_sched(tid)
 }
 
-/// Locks every page of the process, present and future, into RAM
-/// (`mlockall(MCL_CURRENT | MCL_FUTURE)`), so the hot path never takes a page fault.
+/// Locks the pages of the process into RAM: those in use now and each later one from its
+/// first touch (`mlockall(MCL_CURRENT | MCL_FUTURE | MCL_ONFAULT)`; without `MCL_ONFAULT` on
+/// kernels before 4.4), so a warm hot path never takes a page fault and mappings nobody
+/// touches (most of a frame pool) are not populated.
 ///
 /// # Errors
 /// [`SchedError::Denied`] when `RLIMIT_MEMLOCK` is too small and the process lacks

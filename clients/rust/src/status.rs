@@ -82,9 +82,12 @@ pub struct NodeStatus {
     /// How often it stalled (stayed inside one call longer than the daemon's
     /// `stall_timeout_ms`) and was replaced by a fresh instance.
     pub stalls: u64,
-    /// For plugins: input samples missed because the plugin fell a whole input buffer behind
-    /// (gaps in the input's sequence numbers). What it published from the incomplete input
-    /// carries [`flags::INPUT_LOST`](panoptes_proto::flags::INPUT_LOST).
+    /// For plugins: input samples the plugin did not process: missed because it fell a whole
+    /// input buffer behind (gaps in the input's sequence numbers) and, for multi-input plugins,
+    /// frames skipped for a newer one or too old to pair. A frame plugin reports the output
+    /// frames this cost in the next frame's `dropped_before` (and its stream's
+    /// `source_drops`); what an event plugin published from the incomplete input carries
+    /// [`flags::INPUT_LOST`](panoptes_proto::flags::INPUT_LOST).
     pub input_lost: u64,
     /// For plugins: the input service.
     pub input: Option<String>,

@@ -1,7 +1,9 @@
 //! `kind = "fault-inject"`: a diagnostic plugin that passes frames through and misbehaves on
-//! purpose (panics, or stalls in its processing), to exercise the daemon's supervision: the
-//! rest of the pipeline keeps running, the plugin is restarted, and the status report counts
-//! it. Also useful to check how a deployment's consumers cope with a restarting stream.
+//! purpose (panics, stalls in its processing, or takes `delay_ms` over every frame), to
+//! exercise the daemon's supervision and overload handling: the rest of the pipeline keeps
+//! running, the plugin is restarted or drops the frames it cannot keep up with, and the status
+//! report counts it. Also useful to check how a deployment's consumers cope with a restarting
+//! or a slow stream.
 
 use panoptes_proto::Stream;
 use serde::Deserialize;
@@ -21,6 +23,9 @@ pub struct FaultInjectConfig {
     pub stall_after: u64,
     /// `stall_ms`: how long a stall blocks, 1..=86400000. Default 60000.
     pub stall_ms: u64,
+    /// `delay_ms`: time spent on every frame, milliseconds, 0..=10000: a plugin slower than
+    /// its input, to see frames dropped and counted under overload. Default 0.
+    pub delay_ms: u64,
 }
 
 impl Default for FaultInjectConfig {
@@ -29,6 +34,7 @@ impl Default for FaultInjectConfig {
             panic_after: 0,
             stall_after: 0,
             stall_ms: 60_000,
+            delay_ms: 0,
         }
     }
 }
@@ -48,5 +54,6 @@ impl KindParams for FaultInjectConfig {
         check.range("panic_after", self.panic_after, 0..=1_000_000_000);
         check.range("stall_after", self.stall_after, 0..=1_000_000_000);
         check.range("stall_ms", self.stall_ms, 1..=86_400_000);
+        check.range("delay_ms", self.delay_ms, 0..=10_000);
     }
 }

@@ -2,8 +2,9 @@
 //! events as an `events` stream of its own (one packet per input packet, so other plugins can
 //! take it as input and time keeps moving through quiet periods).
 //!
-//! Count first, then copy: the verdicts of a packet go to a buffer sized once for the input's
-//! largest packet, then a sample of exactly the kept count is loaned and filled.
+//! Count first, then copy: the verdicts of a packet go to a buffer sized for the input's
+//! declared packet size (grown by powers of two when a denser packet comes, as the source's
+//! payloads are), then a sample of exactly the kept count is loaned and filled.
 
 use panoptes_config::BafConfig;
 use panoptes_proto::{Stream, flags};
@@ -84,11 +85,10 @@ impl Plugin for Baf {
             return Ok(());
         };
         if events.len() > self.keep.len() {
-            return Err(PluginError::Input(format!(
-                "packet of {} events exceeds the stream's declared maximum {}",
-                events.len(),
-                self.keep.len()
-            )));
+            // A source's declared packet size is where its payloads start: they grow by powers
+            // of two for denser packets (an EVK4 transfer can hold 4x its 65536), and so does
+            // this scratch, once per new size.
+            self.keep.resize(events.len().next_power_of_two(), false);
         }
         if let Some(first) = events.first() {
             if first.t < self.last_t {
@@ -127,5 +127,94 @@ impl Plugin for Baf {
         }
         loan.send()?;
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use iceoryx2::prelude::SignalHandlingMode;
+    use panoptes_client::{SubscribeOptions, ipc};
+    use panoptes_proto::{Event, EventPacketHeader};
+
+    /// A source declares where its payloads start, not a limit (an EVK4 declares 65536 and
+    /// sends up to 4x that): a packet above the declared size is filtered, not rejected.
+    #[test]
+    fn a_packet_larger_than_the_declared_size_is_filtered() {
+        let domain = format!("baflarge{}", std::process::id());
+        let iox = ipc::iceoryx_config_for(Some(&domain)).expect("domain config");
+        let node =
+            ipc::node_with_signals("baf-large", &iox, SignalHandlingMode::Disabled).expect("node");
+        let input = StreamSpec {
+            stream: Stream::Events,
+            max_len: 16,
+            width: 64,
+            height: 64,
+            pixel_format: 0,
+        };
+        let mut plugin = Baf::new(&BafConfig { duration_us: 1000 }, &input).expect("plugin");
+        let mut out = Outputs::create(
+            &node,
+            "baflarge",
+            &plugin.outputs(),
+            &panoptes_config::QosTable::default(),
+        )
+        .expect("outputs");
+        let service = panoptes_proto::service_name("baflarge", Stream::Events);
+        let mut sub =
+            panoptes_client::subscribe_events(&node, &service, &SubscribeOptions::default())
+                .expect("subscriber");
+        out.events().update_connections();
+        // 100 events scattered over the sensor, every fifth one beside the one before it: some
+        // kept, most not.
+        let events: Vec<Event> = (0..100u16)
+            .map(|i| Event {
+                t: 1_000_000 + i64::from(i) * 10,
+                x: if i % 5 == 4 {
+                    (i - 1) * 7 % 64
+                } else {
+                    i * 7 % 64
+                },
+                y: if i % 5 == 4 {
+                    (i - 1) * 13 % 63 + 1
+                } else {
+                    i * 13 % 63
+                },
+                p: 1,
+                ..Event::default()
+            })
+            .collect();
+        let header = EventPacketHeader {
+            count: 100,
+            t_first_us: 1_000_000,
+            t_last_us: 1_000_990,
+            width: 64,
+            height: 64,
+            ..EventPacketHeader::default()
+        };
+        let mut keep = vec![false; 100];
+        let mut reference =
+            BackgroundActivityFilter::new(Sensor::new(64, 64).expect("sensor"), 1000)
+                .expect("filter");
+        let want = reference.decide(&events, &mut keep);
+        assert!(want > 0 && want < 100, "{want}");
+        plugin
+            .process(
+                Input::Events {
+                    header: &header,
+                    events: &events,
+                },
+                &mut out,
+            )
+            .expect("a packet above the declared size is processed");
+        let p = sub.try_recv().expect("recv").expect("a packet");
+        assert_eq!(p.events().len(), want);
+        let kept: Vec<Event> = events
+            .iter()
+            .zip(&keep)
+            .filter(|(_, k)| **k)
+            .map(|(e, _)| *e)
+            .collect();
+        assert_eq!(p.events(), &kept[..]);
     }
 }

@@ -1,7 +1,8 @@
 //! `fault-inject`: passes frames through and misbehaves on purpose (see
 //! [`panoptes_config::FaultInjectConfig`]), so the supervision can be seen and tested: a panic
 //! is caught by the runtime and the plugin rebuilt; a stall is detected by the runtime's stall
-//! check and the plugin replaced. Its counters start again with each (re)build.
+//! check and the plugin replaced; a `delay_ms` on every frame makes it slower than its input,
+//! which then drops frames (counted). Its counters start again with each (re)build.
 
 use panoptes_config::FaultInjectConfig;
 use panoptes_proto::Stream;
@@ -41,14 +42,21 @@ impl Plugin for FaultInject {
     fn set(&mut self, key: &str, value: &str) -> Result<String, crate::control::SetError> {
         use crate::control::{self, SetError};
         let v: u64 = match key {
-            "panic_after" | "stall_after" | "stall_ms" => control::parse(key, value)?,
+            "panic_after" | "stall_after" | "stall_ms" | "delay_ms" => control::parse(key, value)?,
             _ => {
                 return Err(SetError::unknown(
                     key,
-                    &["panic_after", "stall_after", "stall_ms"],
+                    &["panic_after", "stall_after", "stall_ms", "delay_ms"],
                 ));
             }
         };
+        if key == "delay_ms" {
+            if v > 10_000 {
+                return Err(SetError::bad(key, format!("{v} is outside 0..=10000")));
+            }
+            self.config.delay_ms = v;
+            return Ok(format!("delay_ms = {v}"));
+        }
         let at = if v == 0 { 0 } else { self.seen + v };
         match key {
             "panic_after" => self.config.panic_after = at,
@@ -79,6 +87,9 @@ impl Plugin for FaultInject {
         }
         if self.config.stall_after != 0 && self.seen == self.config.stall_after {
             std::thread::sleep(std::time::Duration::from_millis(self.config.stall_ms));
+        }
+        if self.config.delay_ms > 0 {
+            std::thread::sleep(std::time::Duration::from_millis(self.config.delay_ms));
         }
         let len = (header.payload_len as usize).min(data.len());
         if len as u64 > self.spec.max_len {

@@ -106,6 +106,8 @@ fn run_multi_plugin(
         }
     }
     let mut held: Vec<Option<FrameRef>> = (0..subs.len()).map(|_| None).collect();
+    // Per input: frames not used in a set since the last one.
+    let mut missed = vec![0u64; subs.len()];
     if let Ok(mut s) = shared.streams.lock() {
         *s = outputs.stats();
     }
@@ -130,6 +132,7 @@ fn run_multi_plugin(
                 if let Err(e) = pair_and_process(
                     &mut subs,
                     &mut held,
+                    &mut missed,
                     tol,
                     plugin.as_mut(),
                     &mut outputs,
@@ -147,36 +150,46 @@ fn run_multi_plugin(
 }
 
 /// One wake-up: receive, drop stale samples, process a complete set.
+///
+/// Every input frame that goes into no set is counted in `input_lost` (status) and in that
+/// input's `missed`: frames its queue overwrote (the plugin fell behind), frames superseded by
+/// a newer one before their set was complete, frames too old to pair. The next output frame
+/// reports the most any input missed in its `dropped_before`: the sets that could not be made.
+#[allow(clippy::too_many_arguments)]
 fn pair_and_process(
     subs: &mut [panoptes_client::FrameSubscriber],
     held: &mut [Option<FrameRef>],
+    missed: &mut [u64],
     tol: i64,
     plugin: &mut dyn MultiPlugin,
     outputs: &mut source::Outputs,
     note: &mut dyn FnMut(&dyn core::fmt::Display),
     input_lost: &AtomicU64,
 ) -> Result<(), InputError> {
-    // Frames an input's queue overwrote before they were taken (counted in `input_lost`;
-    // the set takes each input's latest frame anyway).
-    let count = |f: &FrameRef| {
+    // Frames an input's queue overwrote before they were taken.
+    let count = |f: &FrameRef, missed: &mut u64| {
         if f.lost_before() > 0 {
             input_lost.fetch_add(f.lost_before(), Ordering::Relaxed);
+            *missed += f.lost_before();
         }
     };
     if let Some(i) = held.iter().position(Option::is_none)
         && let Some(f) = subs[i].recv_timeout(source::IDLE_TICK)?
     {
-        count(&f);
+        count(&f, &mut missed[i]);
         held[i] = Some(f);
     }
-    // Inputs without a sample take their latest.
-    for (s, h) in subs.iter_mut().zip(held.iter_mut()) {
+    // Inputs without a sample take their latest; the older ones they pass are skipped.
+    for ((s, h), m) in subs.iter_mut().zip(held.iter_mut()).zip(missed.iter_mut()) {
         if h.is_none() {
             for _ in 0..MAX_DRAIN {
                 match s.try_recv()? {
                     Some(f) => {
-                        count(&f);
-                        *h = Some(f);
+                        count(&f, m);
+                        if h.replace(f).is_some() {
+                            input_lost.fetch_add(1, Ordering::Relaxed);
+                            *m += 1;
+                        }
                     }
                     None => break,
                 }
@@ -188,14 +201,18 @@ fn pair_and_process(
         return Ok(());
     };
     // Samples too old to pair with the newest are released.
-    for h in held.iter_mut() {
+    for (h, m) in held.iter_mut().zip(missed.iter_mut()) {
         if h.as_ref().is_some_and(|f| f.header().t_us < newest - tol) {
             *h = None;
+            input_lost.fetch_add(1, Ordering::Relaxed);
+            *m += 1;
         }
     }
     if held.iter().any(Option::is_none) {
         return Ok(());
     }
+    outputs.note_frames_skipped(missed.iter().copied().max().unwrap_or(0));
+    missed.fill(0);
     {
         let mut set: [Option<Input<'_>>; MAX_INPUTS] = [None; MAX_INPUTS];
         for (slot, f) in set.iter_mut().zip(held.iter()) {

@@ -626,6 +626,10 @@ fn send_lent(
 }
 
 impl Source for Evk4Source {
+    fn feeder_threads(&self) -> Vec<panoptes_client::sched::Tid> {
+        super::stream_feeder(self.device.as_ref().and_then(|d| d.stream.as_ref()))
+    }
+
     fn set(&mut self, key: &str, value: &str) -> Result<String, SetError> {
         self.apply_setting(key, value)
     }

@@ -65,6 +65,22 @@ pub trait Source: Send {
     fn set(&mut self, key: &str, _value: &str) -> Result<String, crate::control::SetError> {
         Err(crate::control::SetError::unknown(key, &[]))
     }
+
+    /// The threads outside the node's own that feed it now (a camera's USB event thread),
+    /// as kernel thread ids: the runtime gives them the node's `sched` and `cpus`, also after
+    /// a reconnect started a new one and when `panoptes set` changes them. Called on the
+    /// node's thread about once a second and before runtime changes, never per sample.
+    fn feeder_threads(&self) -> Vec<panoptes_client::sched::Tid> {
+        Vec::new()
+    }
+}
+
+/// [`Source::feeder_threads`] of a USB camera source: the thread filling its bulk stream.
+fn stream_feeder(stream: Option<&panoptes_usb::BulkStream>) -> Vec<panoptes_client::sched::Tid> {
+    stream
+        .and_then(panoptes_usb::BulkStream::producer_tid)
+        .into_iter()
+        .collect()
 }
 
 /// Builds the source a config entry describes; relative paths in it are taken from `base`
@@ -277,6 +293,15 @@ impl Outputs {
             return start + period.mul_f64(*frame as f64);
         }
         due
+    }
+
+    /// Records `n` frames this node will not publish (a plugin skipped input frames it could
+    /// not keep up with): counted in the frames stream's `source_drops` and reported in the
+    /// next frame's `dropped_before`. Nothing when the node publishes no frames.
+    pub fn note_frames_skipped(&mut self, n: u64) {
+        if let Some(p) = self.frames.as_mut() {
+            p.note_dropped(n);
+        }
     }
 
     /// The frames publisher. Panics if the node did not declare a frames stream (a bug in the
