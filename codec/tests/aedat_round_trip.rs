@@ -246,3 +246,23 @@ fn truncated_and_bit_flipped_inputs_never_panic() {
     assert!(Aedat4Reader::new(&b"#!AER-DAT3.1\r\n"[..]).is_err());
     assert!(Aedat4Reader::new(&b""[..]).is_err());
 }
+
+#[test]
+fn a_description_that_is_not_xml_is_a_clean_error_at_its_byte() {
+    let (file, ..) = write_all(Compression::Lz4);
+    let at = file.windows(5).position(|w| w == b"</dv>").unwrap();
+    let mut bad = file.clone();
+    bad[at..at + 5].copy_from_slice(b"</dx>");
+    let e = Aedat4Reader::new(&bad[..]).unwrap_err().to_string();
+    assert_eq!(
+        e,
+        format!(
+            "corrupt input at byte {at}: IOHeader XML description: \
+             expected 'dv' tag, not 'dx' at 48:1"
+        )
+    );
+    // The description read back as it is stored.
+    let reader = Aedat4Reader::new(&file[..]).unwrap();
+    let xml = reader.description();
+    assert!(xml.starts_with("<dv version=\"2.0\">") && xml.ends_with("</dv>\n"));
+}

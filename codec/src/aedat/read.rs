@@ -103,9 +103,19 @@ impl<R: Read> Aedat4Reader<R> {
         let description = root
             .string(2)
             .map_err(bad(18, "IOHeader"))?
-            .unwrap_or_default()
-            .to_owned();
-        let streams = parse_description(&description);
+            .unwrap_or_default();
+        let streams = parse_description(description).map_err(|e| {
+            // The description is a slice of `header`, which starts at byte 18.
+            let start = description
+                .as_ptr()
+                .addr()
+                .saturating_sub(header.as_ptr().addr());
+            corrupt(
+                18 + (start + e.at) as u64,
+                format!("IOHeader XML description: {}", e.error),
+            )
+        })?;
+        let description = description.to_owned();
         if streams.is_empty() {
             return Err(corrupt(18, "the IOHeader describes no stream"));
         }
