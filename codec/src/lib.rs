@@ -12,7 +12,8 @@
 //! - [`aedat`]: iniVation AEDAT 4.0 (events, frames, IMU, triggers; LZ4 and zstd);
 //! - [`dat`]: Prophesee DAT (CD events);
 //! - [`text`]: CSV (`t,x,y,p`) and numpy `.npy` structured arrays;
-//! - [`file`]: [`open`] and [`create`] by file name;
+//! - [`file`](mod@file): [`open`] and [`create`] by file name;
+//! - [`replay`]: a recording read window by window of file time (the daemon's `replay` source);
 //! - [`summary`]: the exact summary (`count`, `t_first`, `t_last`, `sum_dt`, ...) tests and
 //!   `panoptes events info` compare against peers.
 
@@ -23,6 +24,7 @@ pub mod evt;
 pub mod file;
 pub mod lz4;
 mod pairs;
+pub mod replay;
 pub mod summary;
 pub mod text;
 

@@ -18,534 +18,38 @@
 //! Sparse streams (`raw`, `imu`, `triggers`) publish a packet only for windows that hold data;
 //! frames publish one sample per frame.
 //!
-//! Files are decoded in bounded chunks (files larger than RAM stream through): RAW files are
-//! decoded by this module in word groups, so the byte offset where each window ends is known
-//! exactly (a group that crosses the window end is bisected on word boundaries); other formats go
-//! through their readers into bounded staging queues. Each packet is then one copy into its
-//! loaned sample, because packet boundaries (sensor time) do not line up with decode chunks.
+//! The file is read window by window by [`panoptes_codec::replay::ReplayReader`], in bounded
+//! chunks (files larger than RAM stream through; RAW files in word groups, so the byte offset
+//! where each window ends is known exactly). Each packet is then one copy into its loaned
+//! sample, because packet boundaries (sensor time) do not line up with decode chunks.
 
-use std::collections::VecDeque;
-use std::fs::File;
-use std::io::{BufReader, Read};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
-use panoptes_codec::aedat::{Aedat4Reader, Frame, FrameFormat, Packet, StreamKind};
-use panoptes_codec::evt::{EvtFormat, RawDecoder, RawHeader};
-use panoptes_codec::{CodecError, Event, EventReader, Geometry};
+use panoptes_codec::aedat::{Frame, FrameFormat};
+use panoptes_codec::replay::{Contents, ReplayReader, Window, frame_time};
+use panoptes_codec::{CodecError, Geometry};
 use panoptes_config::ReplayConfig;
-use panoptes_proto::{EventPacketHeader, ImuSample, Stream, Trigger, pixel_format, raw_format};
+use panoptes_proto::{EventPacketHeader, Stream, pixel_format};
 
 use super::{Outputs, Source, SourceContext, SourceError};
 use crate::publish::{
     FramePublisher, Pod, PublishError, RawPublisher, StreamPublisher, StreamSpec,
 };
 
-/// Events decoded per read (formats read through an [`EventReader`]).
-const CHUNK: usize = 1 << 18;
-/// Bytes of a RAW file read at once.
-const RAW_READ: usize = 256 * 1024;
-/// Bytes of RAW words decoded per group (a multiple of every word size).
-const RAW_GROUP: usize = 1024;
 /// Largest `raw` payload; a longer window is split (on word boundaries).
 const RAW_MAX_PACKET: usize = 1 << 20;
-/// Header key of RAW files whose times were written relative to an offset.
-const RAW_T_OFFSET_KEY: &str = panoptes_codec::evt::T_OFFSET_KEY;
 /// File time skipped per step towards the start offset.
 const SKIP_STEP_US: i64 = 10_000;
-
-/// What one window (`packet_us` of file time) holds, file time.
-#[derive(Debug, Default)]
-struct Window {
-    events: Vec<Event>,
-    raw: Vec<u8>,
-    frames: Vec<Frame>,
-    imu: Vec<ImuSample>,
-    triggers: Vec<Trigger>,
-}
-
-impl Window {
-    fn clear(&mut self) {
-        self.events.clear();
-        self.raw.clear();
-        self.frames.clear();
-        self.imu.clear();
-        self.triggers.clear();
-    }
-
-    /// Latest timestamp in the window.
-    fn t_max(&self) -> Option<i64> {
-        [
-            self.events.iter().map(|e| e.t).max(),
-            self.frames.iter().map(frame_time).max(),
-            self.imu.iter().map(|s| s.t_us).max(),
-            self.triggers.iter().map(|t| t.t_us).max(),
-        ]
-        .into_iter()
-        .flatten()
-        .max()
-    }
-}
-
-/// The sensor time of a frame: its start of exposure ([`panoptes_proto::FrameHeader::t_us`]),
-/// or the AEDAT frame timestamp when the exposure is not recorded.
-fn frame_time(f: &Frame) -> i64 {
-    if f.exposure_begin > 0 {
-        f.exposure_begin
-    } else {
-        f.t
-    }
-}
-
-/// Moves the leading items of `queue` with a time before `until` to `out`.
-fn take_before<T>(queue: &mut VecDeque<T>, until: i64, time: impl Fn(&T) -> i64, out: &mut Vec<T>) {
-    let n = queue
-        .iter()
-        .position(|x| time(x) >= until)
-        .unwrap_or(queue.len());
-    out.extend(queue.drain(..n));
-}
-
-/// Any file with an [`EventReader`] (DAT, CSV, npy): events only.
-struct EventsInput {
-    reader: Box<dyn EventReader + Send>,
-    /// Decoded, not yet played events: `staging[pos..]`.
-    staging: Vec<Event>,
-    pos: usize,
-    eof: bool,
-}
-
-impl EventsInput {
-    fn refill(&mut self) -> Result<(), CodecError> {
-        self.staging.clear();
-        self.pos = 0;
-        if !self.eof && self.reader.read(&mut self.staging, CHUNK)? == 0 {
-            self.eof = true;
-        }
-        Ok(())
-    }
-
-    fn first_time(&mut self) -> Result<Option<i64>, CodecError> {
-        if self.pos == self.staging.len() {
-            self.refill()?;
-        }
-        Ok(self.staging.get(self.pos).map(|e| e.t))
-    }
-
-    fn advance(&mut self, until: i64, w: &mut Window) -> Result<bool, CodecError> {
-        loop {
-            let rest = &self.staging[self.pos..];
-            let n = rest.iter().position(|e| e.t >= until).unwrap_or(rest.len());
-            w.events.extend_from_slice(&rest[..n]);
-            self.pos += n;
-            if self.pos < self.staging.len() {
-                return Ok(false);
-            }
-            self.refill()?;
-            if self.staging.is_empty() {
-                return Ok(true);
-            }
-        }
-    }
-}
-
-/// How far (file time) the AEDAT4 reader reads ahead of the window for a lagging events stream.
-const AEDAT_LOOKAHEAD_US: i64 = 500_000;
-
-/// An AEDAT4 file: events, frames, IMU samples and triggers, each stream in its own queue.
-struct AedatInput {
-    reader: Aedat4Reader<BufReader<File>>,
-    events: VecDeque<Event>,
-    frames: VecDeque<Frame>,
-    imu: VecDeque<ImuSample>,
-    triggers: VecDeque<Trigger>,
-    /// Latest timestamp read from the file (packets of the streams interleave in time).
-    cursor: i64,
-    /// Latest event timestamp read (the events stream may lag the others in the file).
-    events_cursor: i64,
-    done: bool,
-}
-
-impl AedatInput {
-    fn read_packet(&mut self) -> Result<(), CodecError> {
-        let Some(packet) = self.reader.next_packet()? else {
-            self.done = true;
-            return Ok(());
-        };
-        let t = match packet {
-            Packet::Events { events, .. } => {
-                let t = events.iter().map(|e| e.t).max();
-                self.events.extend(events);
-                if let Some(t) = t {
-                    self.events_cursor = self.events_cursor.max(t);
-                }
-                t
-            }
-            Packet::Frame { frame, .. } => {
-                let t = frame_time(&frame);
-                self.frames.push_back(frame);
-                Some(t)
-            }
-            Packet::Imu { samples, .. } => {
-                let t = samples.iter().map(|s| s.t_us).max();
-                self.imu.extend(samples);
-                t
-            }
-            Packet::Triggers { triggers, .. } => {
-                let t = triggers.iter().map(|x| x.t_us).max();
-                self.triggers.extend(triggers);
-                t
-            }
-            Packet::Other { .. } => None,
-        };
-        if let Some(t) = t {
-            self.cursor = self.cursor.max(t);
-        }
-        Ok(())
-    }
-
-    fn queued(&self) -> bool {
-        !(self.events.is_empty()
-            && self.frames.is_empty()
-            && self.imu.is_empty()
-            && self.triggers.is_empty())
-    }
-
-    fn first_time(&mut self) -> Result<Option<i64>, CodecError> {
-        while !self.done && !self.queued() {
-            self.read_packet()?;
-        }
-        Ok([
-            self.events.front().map(|e| e.t),
-            self.frames.front().map(frame_time),
-            self.imu.front().map(|s| s.t_us),
-            self.triggers.front().map(|t| t.t_us),
-        ]
-        .into_iter()
-        .flatten()
-        .min())
-    }
-
-    fn advance(&mut self, until: i64, w: &mut Window) -> Result<bool, CodecError> {
-        // Read until every stream reached the window end; the events stream, which writers
-        // often flush later than frames and IMU samples, gets up to AEDAT_LOOKAHEAD_US of
-        // read-ahead, so that its packets still land in their own windows (and an empty events
-        // packet never claims a time whose events are still to come).
-        while !self.done
-            && (self.cursor < until
-                || (self.events_cursor < until && self.cursor < until + AEDAT_LOOKAHEAD_US))
-        {
-            self.read_packet()?;
-        }
-        // An item a stream wrote later in the file than the window end it belongs to plays in
-        // the next window: late, never lost.
-        take_before(&mut self.events, until, |e| e.t, &mut w.events);
-        take_before(&mut self.frames, until, frame_time, &mut w.frames);
-        take_before(&mut self.imu, until, |s| s.t_us, &mut w.imu);
-        take_before(&mut self.triggers, until, |t| t.t_us, &mut w.triggers);
-        Ok(self.done && !self.queued())
-    }
-}
-
-/// A RAW file, decoded here word group by word group so that each window's words are known.
-struct RawInput {
-    file: File,
-    word: usize,
-    decoder: RawDecoder,
-    /// Added to the decoded times (the `t_offset_us` header key).
-    t_offset_us: i64,
-    /// Read, not yet played bytes: `buf[start..end]`.
-    buf: Box<[u8]>,
-    start: usize,
-    end: usize,
-    eof: bool,
-    scratch: Vec<Event>,
-    scratch_triggers: Vec<Trigger>,
-}
-
-impl RawInput {
-    /// Makes sure `want` bytes are buffered, or the rest of the file.
-    fn fill(&mut self, want: usize) -> Result<(), CodecError> {
-        while !self.eof && self.end - self.start < want {
-            if self.start > 0 {
-                self.buf.copy_within(self.start..self.end, 0);
-                self.end -= self.start;
-                self.start = 0;
-            }
-            if self.end == self.buf.len() {
-                return Ok(());
-            }
-            match self.file.read(&mut self.buf[self.end..]) {
-                Ok(0) => self.eof = true,
-                Ok(n) => self.end += n,
-                Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
-                Err(e) => return Err(e.into()),
-            }
-        }
-        Ok(())
-    }
-
-    /// Decodes `words` with `decoder` into the scratch buffers; true when an event or trigger
-    /// at or after `until` (decoder time) came out.
-    fn probe(
-        decoder: &mut RawDecoder,
-        words: &[u8],
-        until: i64,
-        events: &mut Vec<Event>,
-        triggers: &mut Vec<Trigger>,
-    ) -> Result<bool, CodecError> {
-        events.clear();
-        triggers.clear();
-        decoder.decode_to_vec(words, events)?;
-        decoder.take_triggers(triggers);
-        Ok(events.iter().any(|e| e.t >= until) || triggers.iter().any(|t| t.t_us >= until))
-    }
-
-    fn append(&self, words: &[u8], w: &mut Window) {
-        w.raw.extend_from_slice(words);
-        let off = self.t_offset_us;
-        w.events
-            .extend(self.scratch.iter().map(|e| Event { t: e.t + off, ..*e }));
-        w.triggers
-            .extend(self.scratch_triggers.iter().map(|t| Trigger {
-                t_us: t.t_us + off,
-                ..*t
-            }));
-    }
-
-    fn first_time(&mut self) -> Result<Option<i64>, CodecError> {
-        loop {
-            let avail = self.end - self.start;
-            let whole = avail - avail % self.word;
-            let mut d = self.decoder.clone();
-            Self::probe(
-                &mut d,
-                &self.buf[self.start..self.start + whole],
-                i64::MIN,
-                &mut self.scratch,
-                &mut self.scratch_triggers,
-            )?;
-            let first = [
-                self.scratch.first().map(|e| e.t),
-                self.scratch_triggers.first().map(|t| t.t_us),
-            ]
-            .into_iter()
-            .flatten()
-            .min();
-            if let Some(t) = first {
-                return Ok(Some(t + self.t_offset_us));
-            }
-            if self.eof {
-                return Ok(None);
-            }
-            if avail == self.buf.len() {
-                // A buffer full of words without an event: start at the file's time origin.
-                return Ok(Some(self.t_offset_us));
-            }
-            self.fill(avail + 1)?;
-        }
-    }
-
-    fn advance(&mut self, until: i64, w: &mut Window) -> Result<bool, CodecError> {
-        let until = until - self.t_offset_us;
-        loop {
-            self.fill(RAW_GROUP)?;
-            let avail = self.end - self.start;
-            let whole = avail.min(RAW_GROUP) / self.word * self.word;
-            if whole == 0 {
-                if avail > 0 {
-                    tracing::warn!(
-                        bytes = avail,
-                        "replay: the RAW file ends inside a word; its last bytes are sent as is"
-                    );
-                    w.raw.extend_from_slice(&self.buf[self.start..self.end]);
-                    self.start = self.end;
-                }
-                return Ok(true);
-            }
-            let group = self.start..self.start + whole;
-            let saved = self.decoder.clone();
-            if !Self::probe(
-                &mut self.decoder,
-                &self.buf[group.clone()],
-                until,
-                &mut self.scratch,
-                &mut self.scratch_triggers,
-            )? {
-                self.append(&self.buf[group], w);
-                self.start += whole;
-                continue;
-            }
-            // The window ends inside this group: find the longest prefix of whole words that
-            // stays before `until` (a longer prefix only adds data).
-            let (mut lo, mut hi) = (0, whole / self.word);
-            while hi - lo > 1 {
-                let mid = (lo + hi) / 2;
-                let mut d = saved.clone();
-                let bytes = &self.buf[group.start..group.start + mid * self.word];
-                if Self::probe(
-                    &mut d,
-                    bytes,
-                    until,
-                    &mut self.scratch,
-                    &mut self.scratch_triggers,
-                )? {
-                    hi = mid;
-                } else {
-                    lo = mid;
-                }
-            }
-            self.decoder = saved;
-            let cut = group.start + lo * self.word;
-            Self::probe(
-                &mut self.decoder,
-                &self.buf[group.start..cut],
-                until,
-                &mut self.scratch,
-                &mut self.scratch_triggers,
-            )?;
-            self.append(&self.buf[group.start..cut], w);
-            self.start = cut;
-            return Ok(false);
-        }
-    }
-}
-
-/// Where the data comes from.
-enum Input {
-    Events(EventsInput),
-    Aedat(Box<AedatInput>),
-    Raw(Box<RawInput>),
-}
-
-impl Input {
-    fn first_time(&mut self) -> Result<Option<i64>, CodecError> {
-        match self {
-            Input::Events(i) => i.first_time(),
-            Input::Aedat(i) => i.first_time(),
-            Input::Raw(i) => i.first_time(),
-        }
-    }
-
-    /// Appends to `w` everything before `until` (file time). True when the file is exhausted.
-    fn advance(&mut self, until: i64, w: &mut Window) -> Result<bool, CodecError> {
-        match self {
-            Input::Events(i) => i.advance(until, w),
-            Input::Aedat(i) => i.advance(until, w),
-            Input::Raw(i) => i.advance(until, w),
-        }
-    }
-}
-
-/// What the file holds, learnt when it is opened.
-#[derive(Debug, Clone, Copy, Default)]
-struct Contents {
-    /// The RAW word format (`raw_format` code), for RAW files.
-    raw_format: Option<u32>,
-    frames: Option<Geometry>,
-    imu: bool,
-    triggers: bool,
-}
 
 fn device_error(path: &Path, e: impl core::fmt::Display) -> SourceError {
     SourceError::Device(format!("{}: {e}", path.display()))
 }
 
-fn is_ext(path: &Path, ext: &str) -> bool {
-    path.extension()
-        .and_then(|e| e.to_str())
-        .is_some_and(|e| e.eq_ignore_ascii_case(ext))
-}
-
-/// Opens `path` as the input its extension names.
-fn open(path: &Path) -> Result<(Input, Option<Geometry>, Contents), SourceError> {
-    let err = |e: CodecError| device_error(path, e);
-    if is_ext(path, "raw") {
-        // One open, read sequentially: a FIFO or a character device (a capture tool writing
-        // into a pipe) works as well as a file.
-        let mut file = File::open(path).map_err(|e| device_error(path, e))?;
-        let (header, leftover) = RawHeader::read_from(&mut file).map_err(err)?;
-        let format = header.format().map_err(err)?;
-        let geometry = header.geometry();
-        let t_offset_us = match header.get(RAW_T_OFFSET_KEY) {
-            None => 0,
-            Some(v) => v.trim().parse::<i64>().map_err(|_| {
-                device_error(
-                    path,
-                    format!("header key {RAW_T_OFFSET_KEY} is not an integer"),
-                )
-            })?,
-        };
-        let (code, word) = match format {
-            EvtFormat::Evt3 => (raw_format::EVT3, 2),
-            EvtFormat::Evt2 => (raw_format::EVT2, 4),
-            EvtFormat::Evt21 => (raw_format::EVT21, 8),
-            EvtFormat::Evt21Legacy => (raw_format::EVT21_LEGACY, 8),
-        };
-        let mut buf = vec![0; (2 * RAW_READ).max(leftover.len())].into_boxed_slice();
-        buf[..leftover.len()].copy_from_slice(&leftover);
-        let input = RawInput {
-            file,
-            word,
-            decoder: RawDecoder::new(format, geometry),
-            t_offset_us,
-            buf,
-            start: 0,
-            end: leftover.len(),
-            eof: false,
-            scratch: Vec::with_capacity(RAW_GROUP * 12),
-            scratch_triggers: Vec::new(),
-        };
-        let contents = Contents {
-            raw_format: Some(code),
-            triggers: true,
-            ..Contents::default()
-        };
-        return Ok((Input::Raw(Box::new(input)), geometry, contents));
-    }
-    if is_ext(path, "aedat4") {
-        let file = File::open(path).map_err(|e| device_error(path, e))?;
-        let reader = Aedat4Reader::new(BufReader::new(file)).map_err(err)?;
-        let geometry = EventReader::geometry(&reader);
-        let streams = reader.streams();
-        let frames = streams
-            .iter()
-            .find(|s| s.kind == StreamKind::Frames)
-            .map(|s| match (s.width, s.height, geometry) {
-                (w, h, _) if w > 0 && h > 0 => Geometry {
-                    width: w,
-                    height: h,
-                },
-                (_, _, g) => g.unwrap_or_default(),
-            });
-        let contents = Contents {
-            raw_format: None,
-            frames,
-            imu: streams.iter().any(|s| s.kind == StreamKind::Imu),
-            triggers: streams.iter().any(|s| s.kind == StreamKind::Triggers),
-        };
-        let input = AedatInput {
-            reader,
-            events: VecDeque::with_capacity(CHUNK),
-            frames: VecDeque::new(),
-            imu: VecDeque::new(),
-            triggers: VecDeque::new(),
-            cursor: i64::MIN,
-            events_cursor: i64::MIN,
-            done: false,
-        };
-        return Ok((Input::Aedat(Box::new(input)), geometry, contents));
-    }
-    let opened = panoptes_codec::open(path).map_err(err)?;
-    let g = opened.reader.geometry();
-    let input = EventsInput {
-        reader: opened.reader,
-        staging: Vec::with_capacity(CHUNK),
-        pos: 0,
-        eof: false,
-    };
-    Ok((Input::Events(input), g, Contents::default()))
+/// Opens the recording at `path` (errors name the file).
+fn open(path: &Path) -> Result<ReplayReader, SourceError> {
+    ReplayReader::open(path).map_err(|e| device_error(path, e))
 }
 
 /// The replay source.
@@ -560,7 +64,7 @@ pub struct Replay {
     wait_streams: Vec<Stream>,
     geometry: Geometry,
     contents: Contents,
-    input: Input,
+    input: ReplayReader,
     window: Window,
     /// The file is exhausted (until a loop reopens it).
     ended: bool,
@@ -598,7 +102,8 @@ impl Replay {
             Some(dir) if Path::new(&c.path).is_relative() => dir.join(&c.path),
             _ => PathBuf::from(&c.path),
         };
-        let (input, file_geometry, contents) = open(&path)?;
+        let input = open(&path)?;
+        let (file_geometry, contents) = (input.geometry(), input.contents());
         let geometry = match (c.width, c.height, file_geometry) {
             (w, h, _) if w > 0 && h > 0 => Geometry {
                 width: w,
@@ -677,6 +182,22 @@ impl Replay {
         })
     }
 
+    /// Appends to the window everything before `until` (file time). True when the file is
+    /// exhausted.
+    fn advance(&mut self, until: i64) -> Result<bool, SourceError> {
+        let ended = self
+            .input
+            .advance(until, &mut self.window)
+            .map_err(|e| self.codec(e))?;
+        if self.window.raw_partial_word > 0 {
+            tracing::warn!(
+                bytes = self.window.raw_partial_word,
+                "replay: the RAW file ends inside a word; its last bytes are sent as is"
+            );
+        }
+        Ok(ended)
+    }
+
     /// Skips the file to `t0` (the start offset), discarding what comes before, in steps of
     /// [`SKIP_STEP_US`] so memory stays bounded.
     fn skip_to(&mut self, t0: i64) -> Result<(), SourceError> {
@@ -688,10 +209,7 @@ impl Replay {
             };
             self.window.clear();
             let until = first.saturating_add(SKIP_STEP_US).min(t0);
-            let ended = self
-                .input
-                .advance(until, &mut self.window)
-                .map_err(|e| self.codec(e))?;
+            let ended = self.advance(until)?;
             self.window.clear();
             if ended {
                 self.ended = true;
@@ -709,8 +227,7 @@ impl Replay {
             }
             return Ok(false);
         }
-        let (input, _, _) = open(&self.path)?;
-        self.input = input;
+        self.input = open(&self.path)?;
         self.ended = false;
         if let Some(t0) = self.t0 {
             // Sensor time keeps increasing across loops: the next loop starts one packet after
@@ -1039,11 +556,7 @@ impl Source for Replay {
             }
         }
         self.window.clear();
-        let ended = self
-            .input
-            .advance(self.window_end, &mut self.window)
-            .map_err(|e| self.codec(e))?;
-        self.ended = ended;
+        self.ended = self.advance(self.window_end)?;
         if let Some(t) = self.window.t_max() {
             self.t_last = self.t_last.max(t);
         }
