@@ -2,7 +2,7 @@
 //! eight output pixels per iteration, the per-lens gains and the feathered blend (with its
 //! statistics) applied in the same registers, so single-lens and blended runs are written once.
 //! The AVX2 counterpart of `avx512_nv12`, bit-identical to the portable path
-//! (`kernels::px_nv12`, then `seam::scale` or `seam::blend`); the tests compare every byte and
+//! (`kernels::px_nv12`, then `seam_px::scale` or `seam_px::blend`); the tests compare every byte and
 //! every statistic.
 //!
 //! Per group of 8 pixels (the last group of a run reads its entries from a copy padded with
@@ -22,8 +22,8 @@ use std::arch::x86_64::*;
 use crate::WEIGHT_ONE;
 use crate::kernels::{PREFETCH_AHEAD, prefetch_nv12, yuv_q7_nv12};
 use crate::lut::{BORDER, Entry, ONE};
-use crate::seam::{GAIN_BITS, STATS_EVERY, SeamStats};
-use crate::simd::{Nv12, bil7v, chroma_axis_v, pair_weights};
+use crate::seam_px::{GAIN_BITS, STATS_EVERY, SeamStats};
+use crate::simd::{Nv12, bil7v, chroma_axis_v, load8, pair_weights};
 use crate::yuv::Coeffs;
 
 /// Pixels per iteration.
@@ -244,44 +244,6 @@ unsafe fn sample8(
     ]
 }
 
-/// The source bytes of 8 pixels by scalar loads (faster than gathers on the CPUs measured):
-/// the chroma `U V U V` at `coff` (top row) and `coff + uvs` (bottom row), and per lane the
-/// luma pair at `off` and the one below as `top | bottom << 16`.
-///
-/// # Safety
-/// AVX2; every lane has `off + ys + 2 <= y.len()` and `coff + uvs + 4 <= uv.len()`.
-#[allow(unsafe_code)]
-#[target_feature(enable = "avx2")]
-#[inline]
-pub(crate) unsafe fn load8(
-    s: &Nv12<'_>,
-    off: __m256i,
-    coff: __m256i,
-) -> (__m256i, __m256i, __m256i) {
-    let (mut lo, mut co) = ([0u32; LANES], [0u32; LANES]);
-    let (mut lum, mut ct, mut cb) = ([0u32; LANES], [0u32; LANES], [0u32; LANES]);
-    let (yp, uvp) = (s.y.as_ptr(), s.uv.as_ptr());
-    // SAFETY: the arrays are 32 bytes each; the reads are inside the planes (caller).
-    unsafe {
-        _mm256_storeu_si256(lo.as_mut_ptr() as *mut __m256i, off);
-        _mm256_storeu_si256(co.as_mut_ptr() as *mut __m256i, coff);
-        for k in 0..LANES {
-            let p = yp.add(lo[k] as usize);
-            let t = (p as *const u16).read_unaligned();
-            let b = (p.add(s.ys) as *const u16).read_unaligned();
-            lum[k] = u32::from(t) | u32::from(b) << 16;
-            let q = uvp.add(co[k] as usize);
-            ct[k] = (q as *const u32).read_unaligned();
-            cb[k] = (q.add(s.uvs) as *const u32).read_unaligned();
-        }
-        (
-            _mm256_loadu_si256(ct.as_ptr() as *const __m256i),
-            _mm256_loadu_si256(cb.as_ptr() as *const __m256i),
-            _mm256_loadu_si256(lum.as_ptr() as *const __m256i),
-        )
-    }
-}
-
 /// [`sample8`] with the scalar kernel (groups whose 4-byte luma reads would pass the end of
 /// the plane: its last row).
 ///
@@ -456,7 +418,7 @@ unsafe fn single(
 
 /// One blended run: `out` pixel `j` (exactly `3 * n` bytes written) is the blend of source 0 at
 /// `e0[j]` and source 1 at `e1[j]` with source 0's weight `ws[j]`, gains `g` (Q12), as
-/// `seam::blend`; the statistics of every [`STATS_EVERY`]-th pixel (`first` the global index of
+/// `seam_px::blend`; the statistics of every [`STATS_EVERY`]-th pixel (`first` the global index of
 /// pixel 0) are added to `stats`.
 ///
 /// Panics if the CPU lacks AVX2, a source does not [`fits`], the inputs differ in length or
@@ -685,7 +647,7 @@ mod tests {
                     row_single(&ea[s..e], &s0, &coeffs, gains, &mut got, &border);
                     let mut want = want_a[s * 3..e * 3].to_vec();
                     if let Some(q) = gains {
-                        crate::seam::scale(&mut want, q, 3);
+                        crate::seam_px::scale(&mut want, q, 3);
                     }
                     assert_eq!(&got[..m * 3], &want[..], "single {s}..{e} gains {gains:?}");
                     assert!(
@@ -711,7 +673,7 @@ mod tests {
                 );
                 let mut want = want_a[s * 3..e * 3].to_vec();
                 let mut want_stats = SeamStats::default();
-                crate::seam::blend(
+                crate::seam_px::blend(
                     &mut want,
                     &want_b[s * 3..e * 3],
                     &ws[s..e],

@@ -1,8 +1,8 @@
 //! AVX-512 NV12 -> RGB8 kernels of the two-source stitch ([`crate::Remapper::remap_seam`]):
 //! sixteen output pixels per iteration, the per-lens gains and the feathered blend (with its
 //! statistics) applied in the same registers, so single-lens and blended runs are written once.
-//! Bit-identical to the portable path (`kernels::px_nv12`, then `seam::scale` or
-//! `seam::blend`); the tests compare every byte and every statistic.
+//! Bit-identical to the portable path (`kernels::px_nv12`, then `seam_px::scale` or
+//! `seam_px::blend`); the tests compare every byte and every statistic.
 //!
 //! Needs AVX-512 F, BW, VL, VBMI (byte permutes) and VNNI (`vpdpwssd`: a pair multiply-add plus
 //! the rounding constant in one instruction), checked at run time.
@@ -24,7 +24,7 @@ use std::arch::x86_64::*;
 use crate::WEIGHT_ONE;
 use crate::kernels::{PREFETCH_AHEAD, prefetch_nv12, yuv_q7_nv12};
 use crate::lut::{BORDER, Entry, ONE};
-use crate::seam::{GAIN_BITS, STATS_EVERY, SeamStats};
+use crate::seam_px::{GAIN_BITS, STATS_EVERY, SeamStats};
 use crate::simd::Nv12;
 use crate::yuv::Coeffs;
 
@@ -488,7 +488,7 @@ unsafe fn single(
 
 /// One blended run: `out` pixel `j` (exactly `3 * n` bytes written) is the blend of source 0 at
 /// `e0[j]` and source 1 at `e1[j]` with source 0's weight `ws[j]`, gains `g` (Q12), as
-/// `seam::blend`; the statistics of every [`STATS_EVERY`]-th pixel (`first` the global index of
+/// `seam_px::blend`; the statistics of every [`STATS_EVERY`]-th pixel (`first` the global index of
 /// pixel 0) are added to `stats`.
 ///
 /// Panics if the CPU lacks the subsets ([`available`]), a source does not [`fits`], the inputs

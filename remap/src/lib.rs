@@ -73,6 +73,7 @@ mod neon_nv12;
 mod pool;
 mod remapper;
 mod seam;
+mod seam_px;
 #[cfg(target_arch = "x86_64")]
 mod simd;
 mod yuv;
@@ -80,7 +81,8 @@ mod yuv;
 pub use blend::{BlendAccumulator, WEIGHT_ONE, normalize_weights};
 pub use lut::{FRAC_BITS, Lut};
 pub use remapper::{MAX_THREADS, RemapOptions, Remapper};
-pub use seam::{STATS_EVERY, SeamStats, SeamTable};
+pub use seam::SeamTable;
+pub use seam_px::{STATS_EVERY, SeamStats};
 pub use yuv::YuvMatrix;
 
 /// The level each hot kernel of this crate runs at on a [`Remapper`] built now with default

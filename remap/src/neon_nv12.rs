@@ -1,8 +1,8 @@
 //! aarch64 NEON NV12 -> RGB8 kernels: plain rows (as `kernels::row_yuv` on an NV12 source) and
 //! the fused two-source stitch of [`crate::Remapper::remap_seam`] (the per-lens gains, the
 //! feathered blend and its statistics in the sampling registers, so each run is written once).
-//! Bit-identical to the portable path (`kernels::px_nv12`, then `seam::scale` or
-//! `seam::blend`); the tests compare every byte and every statistic.
+//! Bit-identical to the portable path (`kernels::px_nv12`, then `seam_px::scale` or
+//! `seam_px::blend`); the tests compare every byte and every statistic.
 //!
 //! Eight output pixels per iteration, one per lane (a group of fewer at the end of a run is
 //! padded with border entries and stored through a small buffer, so there is no scalar tail):
@@ -25,7 +25,7 @@ use std::arch::aarch64::*;
 use crate::WEIGHT_ONE;
 use crate::kernels::PREFETCH_AHEAD;
 use crate::lut::{BORDER, Entry, FRAC_BITS, ONE};
-use crate::seam::{GAIN_BITS, STATS_EVERY, SeamStats};
+use crate::seam_px::{GAIN_BITS, STATS_EVERY, SeamStats};
 use crate::yuv::Coeffs;
 
 /// Pixels per iteration.
@@ -318,7 +318,7 @@ fn prefetch_group(entries: &[Entry], i: usize, s: &Nv12<'_>) {
 }
 
 /// One NV12 run to RGB8, scaled by `gains` (Q12 per channel, `None` for none): writes exactly
-/// `entries.len() * 3` bytes at the start of `out` (`kernels::row_yuv`, then `seam::scale`).
+/// `entries.len() * 3` bytes at the start of `out` (`kernels::row_yuv`, then `seam_px::scale`).
 pub(crate) fn row_single(
     entries: &[Entry],
     s: &Nv12<'_>,
@@ -375,7 +375,7 @@ fn single(
 
 /// One blended run: `out` pixel `j` (exactly `3 n` bytes written) is the blend of source 0 at
 /// `e0[j]` and source 1 at `e1[j]` with source 0's weight `ws[j]`, gains `g` (Q12), as
-/// `seam::blend`; the statistics of every [`STATS_EVERY`]-th pixel (`first` the global index
+/// `seam_px::blend`; the statistics of every [`STATS_EVERY`]-th pixel (`first` the global index
 /// of pixel 0) are added to `stats`.
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn row_blend(

@@ -10,6 +10,7 @@ use std::sync::{Mutex, PoisonError};
 use crate::kernels::Src;
 use crate::lut::{BORDER, Entry, encode};
 use crate::remapper::{Simd, row_dispatch, run_bands, validate_src};
+use crate::seam_px::{GAIN_BITS, SeamStats, blend, scale};
 use crate::{RemapError, Remapper, SrcImage, WEIGHT_ONE, check_plane};
 
 /// What a run of output pixels is made of.
@@ -23,12 +24,6 @@ const SNAP: u16 = WEIGHT_ONE / 1024;
 
 /// Pixels of the second source sampled at once into a stack buffer.
 const CHUNK: usize = 128;
-
-/// Fractional bits of the quantised gains.
-pub(crate) const GAIN_BITS: u32 = 12;
-
-/// Every this many blended pixels, one goes into the statistics.
-pub const STATS_EVERY: usize = 4;
 
 /// One run of output pixels of one row.
 #[derive(Debug, Clone, Copy)]
@@ -56,27 +51,6 @@ pub struct SeamTable {
     runs: Vec<Run>,
     /// Per row, the index of its first run (`out_height + 1` entries).
     row_runs: Vec<u32>,
-}
-
-/// Sums over a sample of the blended pixels (every [`STATS_EVERY`]-th, only those with every
-/// channel of both sources within `8..=247`), of each source's value per channel before gains.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
-pub struct SeamStats {
-    /// `sums[source][channel]`.
-    pub sums: [[u64; 4]; 2],
-    /// Pixels summed.
-    pub count: u64,
-}
-
-impl SeamStats {
-    fn add(&mut self, o: &SeamStats) {
-        for (a, b) in self.sums.iter_mut().zip(&o.sums) {
-            for (x, y) in a.iter_mut().zip(b) {
-                *x += y;
-            }
-        }
-        self.count += o.count;
-    }
 }
 
 impl SeamTable {
@@ -241,23 +215,6 @@ fn quantise_gains(g: &[[f32; 4]; 2], ch: usize) -> Result<[[u32; 4]; 2], RemapEr
         }
     }
     Ok(q)
-}
-
-/// Scales `bytes` (whole pixels of `ch` channels) by `g` (Q12 per channel).
-#[inline]
-pub(crate) fn scale(bytes: &mut [u8], g: &[u32; 4], ch: usize) {
-    // 48 bytes hold whole pixels of 1, 3 or 4 channels: one gain pattern per call.
-    let pattern: [u32; 48] = core::array::from_fn(|k| g[k % ch]);
-    let round = 1u32 << (GAIN_BITS - 1);
-    let mut chunks = bytes.chunks_exact_mut(48);
-    for chunk in &mut chunks {
-        for (b, &g) in chunk.iter_mut().zip(&pattern) {
-            *b = ((u32::from(*b) * g + round) >> GAIN_BITS).min(255) as u8;
-        }
-    }
-    for (b, &g) in chunks.into_remainder().iter_mut().zip(&pattern) {
-        *b = ((u32::from(*b) * g + round) >> GAIN_BITS).min(255) as u8;
-    }
 }
 
 impl Remapper {
@@ -492,48 +449,11 @@ impl Remapper {
     }
 }
 
-/// `a = (w a ga + (W - w) b gb + W/2) / W` per channel, and the statistics of every
-/// [`STATS_EVERY`]-th pixel (`first` is the global index of pixel 0).
-#[inline]
-pub(crate) fn blend(
-    a: &mut [u8],
-    b: &[u8],
-    ws: &[u16],
-    g: &[[u32; 4]; 2],
-    ch: usize,
-    first: usize,
-    stats: &mut SeamStats,
-) {
-    let one = u32::from(WEIGHT_ONE);
-    for (j, ((pa, pb), &w)) in a
-        .chunks_exact_mut(ch)
-        .zip(b.chunks_exact(ch))
-        .zip(ws)
-        .enumerate()
-    {
-        if (first + j).is_multiple_of(STATS_EVERY)
-            && pa.iter().chain(pb.iter()).all(|&v| (8..=247).contains(&v))
-        {
-            for c in 0..ch {
-                stats.sums[0][c] += u64::from(pa[c]);
-                stats.sums[1][c] += u64::from(pb[c]);
-            }
-            stats.count += 1;
-        }
-        let w = u32::from(w);
-        for c in 0..ch {
-            let ka = (w * g[0][c] + (1 << (GAIN_BITS - 1))) >> GAIN_BITS;
-            let kb = ((one - w) * g[1][c] + (1 << (GAIN_BITS - 1))) >> GAIN_BITS;
-            let v = (u32::from(pa[c]) * ka + u32::from(pb[c]) * kb + (1 << 14)) >> 15;
-            pa[c] = v.min(255) as u8;
-        }
-    }
-}
-
 #[cfg(test)]
 #[allow(clippy::unwrap_used, reason = "tests fail loudly")]
 mod tests {
     use super::*;
+    use crate::seam_px::STATS_EVERY;
     use crate::{Lut, PixelFormat, RemapOptions};
 
     fn image(w: usize, h: usize, seed: usize) -> Vec<u8> {

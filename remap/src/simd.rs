@@ -202,7 +202,7 @@ unsafe fn nv12_avx2(
         // SAFETY: every luma offset satisfies off + ys + 4 <= y.len() (checked above); chroma
         // offsets satisfy coff + uvs + 4 <= (ch - 1) * uvs + width <= uv.len() because the
         // chroma index is at most (cw - 2, ch - 2). Border lanes use offset 0.
-        let (ct, cb, l) = unsafe { crate::avx2_nv12::load8(s, off, coff) };
+        let (ct, cb, l) = unsafe { load8(s, off, coff) };
         let wx = pair_weights(fx);
         let wy = pair_weights(fy);
         let y7 = bil7v(
@@ -274,5 +274,43 @@ unsafe fn nv12_avx2(
             border,
         );
         i += 1;
+    }
+}
+
+/// The source bytes of 8 pixels by scalar loads (faster than gathers on the CPUs measured):
+/// the chroma `U V U V` at `coff` (top row) and `coff + uvs` (bottom row), and per lane the
+/// luma pair at `off` and the one below as `top | bottom << 16`.
+///
+/// # Safety
+/// AVX2; every lane has `off + ys + 2 <= y.len()` and `coff + uvs + 4 <= uv.len()`.
+#[allow(unsafe_code)]
+#[target_feature(enable = "avx2")]
+#[inline]
+pub(crate) unsafe fn load8(
+    s: &Nv12<'_>,
+    off: __m256i,
+    coff: __m256i,
+) -> (__m256i, __m256i, __m256i) {
+    let (mut lo, mut co) = ([0u32; 8], [0u32; 8]);
+    let (mut lum, mut ct, mut cb) = ([0u32; 8], [0u32; 8], [0u32; 8]);
+    let (yp, uvp) = (s.y.as_ptr(), s.uv.as_ptr());
+    // SAFETY: the arrays are 32 bytes each; the reads are inside the planes (caller).
+    unsafe {
+        _mm256_storeu_si256(lo.as_mut_ptr() as *mut __m256i, off);
+        _mm256_storeu_si256(co.as_mut_ptr() as *mut __m256i, coff);
+        for k in 0..8 {
+            let p = yp.add(lo[k] as usize);
+            let t = (p as *const u16).read_unaligned();
+            let b = (p.add(s.ys) as *const u16).read_unaligned();
+            lum[k] = u32::from(t) | u32::from(b) << 16;
+            let q = uvp.add(co[k] as usize);
+            ct[k] = (q as *const u32).read_unaligned();
+            cb[k] = (q.add(s.uvs) as *const u32).read_unaligned();
+        }
+        (
+            _mm256_loadu_si256(ct.as_ptr() as *const __m256i),
+            _mm256_loadu_si256(cb.as_ptr() as *const __m256i),
+            _mm256_loadu_si256(lum.as_ptr() as *const __m256i),
+        )
     }
 }
