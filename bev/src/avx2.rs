@@ -1,4 +1,4 @@
-//! AVX2 kernels of the compositor (x86-64-v3), bit-identical to `crate::kernels`' scalar code.
+//! AVX2 kernels of the compositor (x86-64-v3), bit-identical to `crate::scalar`'s reference code.
 //!
 //! * scale: 48 bytes (16 RGB pixels) per iteration, each 16-byte block widened to two vectors
 //!   of eight 32-bit lanes, multiplied by the gain pattern of its position (`vpmulld`), rounded,
@@ -10,7 +10,7 @@
 
 use std::arch::x86_64::*;
 
-use crate::kernels::{GAIN_BITS, Tap, blend_scalar, scale_scalar};
+use crate::scalar::{GAIN_BITS, Tap, blend_scalar, scale_scalar};
 
 /// Scales `src` into `dst` (see `kernels::scale_at`).
 #[allow(unsafe_code)]

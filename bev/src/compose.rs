@@ -9,8 +9,9 @@
 
 use panoptes_remap::{RemapOptions, Remapper, SrcImage};
 
-use crate::kernels::{self, GAIN_BITS, Tap};
+use crate::kernels;
 use crate::rig::BlendParams;
+use crate::scalar::{GAIN_BITS, Tap};
 use crate::table::{PACK_COLS, Tables};
 use crate::{BevError, MAX_CAMERAS};
 /// Fewest usable samples a pair needs to take part in the estimate.

@@ -35,6 +35,7 @@ pub mod metrics;
 #[cfg(target_arch = "aarch64")]
 mod neon;
 pub mod rig;
+mod scalar;
 pub mod sim;
 pub mod table;
 

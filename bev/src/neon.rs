@@ -1,4 +1,4 @@
-//! aarch64 NEON kernels of the compositor, bit-identical to `crate::kernels`' scalar code.
+//! aarch64 NEON kernels of the compositor, bit-identical to `crate::scalar`'s reference code.
 //! NEON (Advanced SIMD) is baseline on aarch64: no detection.
 //!
 //! * scale: 48 bytes (16 RGB pixels) per iteration, `ld3` de-interleaves R, G and B, each
@@ -10,7 +10,7 @@
 
 use std::arch::aarch64::*;
 
-use crate::kernels::{GAIN_BITS, Tap, blend_scalar, scale_scalar};
+use crate::scalar::{GAIN_BITS, Tap, blend_scalar, scale_scalar};
 
 /// Scales `src` into `dst` (see `kernels::scale_at`).
 pub(crate) fn scale(dst: &mut [u8], src: &[u8], g: [u32; 3]) {

@@ -7,6 +7,8 @@
 //! on a gentle curve ([`vehicle_pose`]), a function of the sensor time alone, so every camera
 //! (and the truth) agrees on where it is for a given `t_us`.
 
+use std::path::Path;
+
 use panoptes_optics::nalgebra::{Point2, Vector3};
 use panoptes_optics::{CameraModel, Intrinsics, Projection};
 
@@ -137,6 +139,27 @@ pub fn sim_model(width: u32, height: u32) -> Result<CameraModel, BevError> {
     )
     .and_then(|m| m.with_fov_deg(190.0))
     .map_err(|e| BevError::Argument(e.to_string()))
+}
+
+/// The `rig` setting (of the daemon's `bev` plugin and `sim-surround` source) that names the
+/// simulator's rig rather than a file.
+pub const SIM_RIG: &str = "sim";
+
+/// The rig a `rig` setting names: [`SIM_RIG`], the simulator's rig at its default size (four
+/// 1280x800 cameras, the BEV at 1 cm per pixel), or a rig file (taken from `base` when
+/// relative and `base` is given).
+///
+/// # Errors
+/// The file cannot be read or is not a valid rig.
+pub fn load_rig(rig: &str, base: Option<&Path>) -> Result<Rig, BevError> {
+    if rig == SIM_RIG {
+        return Ok(sim_rig(1280, 800, 0.01));
+    }
+    let path = match base {
+        Some(b) if Path::new(rig).is_relative() => b.join(rig),
+        _ => Path::new(rig).to_path_buf(),
+    };
+    Rig::load(&path)
 }
 
 /// The simulator's rig: a 2.0 x 1.0 m vehicle with cameras front, left, rear, right, BEV
@@ -302,6 +325,23 @@ pub fn truth_bev(rig: &Rig, texture: &GroundTexture, t_us: i64) -> Vec<[f32; 3]>
 #[allow(clippy::unwrap_used, reason = "tests fail loudly")]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_rig_setting_names_the_sim_rig_or_a_file_relative_to_base() {
+        let sim = load_rig(SIM_RIG, None).unwrap();
+        assert_eq!(sim.cameras.len(), 4);
+        let size = |r: &Rig| (r.cameras[0].model.width(), r.cameras[0].model.height());
+        assert_eq!(size(&sim), (1280, 800));
+        let dir = std::env::temp_dir().join(format!("bev-load-rig-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let small = sim_rig(160, 100, 0.1);
+        std::fs::write(dir.join("rig.toml"), small.to_toml().unwrap()).unwrap();
+        let loaded = load_rig("rig.toml", Some(&dir)).unwrap();
+        assert_eq!(loaded.cameras.len(), 4);
+        assert_eq!(size(&loaded), (160, 100));
+        assert_eq!(loaded.grid, small.grid);
+        std::fs::remove_dir_all(&dir).ok();
+    }
 
     #[test]
     fn texture_is_smooth_and_periodic() {
