@@ -31,14 +31,8 @@ use crate::descriptor::{self, Codec, dtype, guid, vc, vs};
 use crate::payload::{PayloadHeader, Scr, bits};
 use crate::probe::{self, StreamControl, control_len, request};
 
-/// RICOH's USB vendor id.
-pub const RICOH_VID: u16 = 0x05CA;
-/// THETA V.
-pub const THETA_V_PID: u16 = 0x2712;
-/// THETA Z1.
-pub const THETA_Z1_PID: u16 = 0x2715;
-/// THETA X.
-pub const THETA_X_PID: u16 = 0x2717;
+pub use crate::ids::{RICOH_VID, THETA_V_PID, THETA_X_PID, THETA_Z1_PID};
+
 /// 29.97 fps in 100 ns units.
 pub const INTERVAL_29_97: u32 = 333_667;
 

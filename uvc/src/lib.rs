@@ -9,6 +9,7 @@
 //!   counted, never handed out.
 //! - [`device`]: the user-space driver over any [`panoptes_usb::Transport`]: descriptors,
 //!   negotiation, bulk streaming (the RICOH THETA's H.264).
+//! - [`ids`]: the USB ids of the models panoptes knows (RICOH THETA V / Z1 / X).
 //! - [`emulator`]: a UVC device emulator (a THETA Z1, or an MJPEG camera) filming the
 //!   simulated scene, for tests and `emulate = true`.
 //! - [`codec`]: MJPEG (zune-jpeg) and H.264 (openh264, bundled source) decoders writing into a
@@ -55,6 +56,7 @@ pub mod convert;
 pub mod descriptor;
 pub mod device;
 pub mod emulator;
+pub mod ids;
 pub mod payload;
 pub mod probe;
 pub mod v4l2;

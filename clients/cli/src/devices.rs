@@ -1,11 +1,15 @@
 //! `panoptes devices`: the cameras attached to this machine.
 //!
-//! USB devices are matched by vendor and product id against the cameras panoptes drives;
+//! USB devices are matched by vendor and product id against the cameras panoptes drives (the
+//! ids the drivers export: `panoptes-drivers` for the event cameras, `panoptes-uvc` for UVC);
 //! video4linux devices are read from sysfs (`/sys/class/video4linux/*/name`). A machine with no
 //! USB (no `/dev/bus/usb`, as in containers) or no camera gives an empty list and exit 0.
 
 use std::io::Write;
 
+use panoptes_drivers::davis346::regs as davis;
+use panoptes_drivers::evk4::registers as evk4;
+use panoptes_uvc::ids as uvc;
 use serde_json::{Value, json};
 
 /// A camera model panoptes knows by its USB ids.
@@ -19,50 +23,50 @@ struct Known {
 
 const KNOWN: &[Known] = &[
     Known {
-        vendor_id: 0x152a,
-        product_id: Some(0x841a),
+        vendor_id: davis::VID,
+        product_id: Some(davis::PID_FX3),
         kind: "davis",
         model: "iniVation DAVIS (FX3)",
     },
     Known {
-        vendor_id: 0x152a,
-        product_id: Some(0x841b),
+        vendor_id: davis::VID,
+        product_id: Some(davis::PID_FX2),
         kind: "davis",
         model: "iniVation DAVIS (FX2)",
     },
     Known {
-        vendor_id: 0x152a,
+        vendor_id: davis::VID,
         product_id: None,
         kind: "inivation",
         model: "iniVation camera",
     },
     Known {
-        vendor_id: 0x04b4,
-        product_id: Some(0x00f4),
+        vendor_id: evk4::VID,
+        product_id: Some(evk4::PID_EVK3),
         kind: "evk4",
         model: "Prophesee EVK4",
     },
     Known {
-        vendor_id: 0x04b4,
-        product_id: Some(0x00f5),
+        vendor_id: evk4::VID,
+        product_id: Some(evk4::PID_EVK4),
         kind: "evk4",
         model: "Prophesee EVK4",
     },
     Known {
-        vendor_id: 0x05ca,
-        product_id: Some(0x2712),
+        vendor_id: uvc::RICOH_VID,
+        product_id: Some(uvc::THETA_V_PID),
         kind: "theta",
         model: "RICOH THETA V",
     },
     Known {
-        vendor_id: 0x05ca,
-        product_id: Some(0x2715),
+        vendor_id: uvc::RICOH_VID,
+        product_id: Some(uvc::THETA_Z1_PID),
         kind: "theta",
         model: "RICOH THETA Z1",
     },
     Known {
-        vendor_id: 0x05ca,
-        product_id: Some(0x2717),
+        vendor_id: uvc::RICOH_VID,
+        product_id: Some(uvc::THETA_X_PID),
         kind: "theta",
         model: "RICOH THETA X",
     },
