@@ -2,7 +2,7 @@
 
 use serde::Deserialize;
 
-use crate::parse::Check;
+use crate::table::Check;
 
 /// The `[daemon]` table.
 #[derive(Debug, Clone, PartialEq, Eq, Deserialize)]

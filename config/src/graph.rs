@@ -5,7 +5,8 @@ use std::collections::HashMap;
 use panoptes_proto::DAEMON_NODE;
 
 use crate::error::ErrorKind;
-use crate::parse::{KindMeta, Parser, join};
+use crate::kind::KindMeta;
+use crate::table::{Parser, join};
 
 /// What the cross-node checks know of one `[[source]]` / `[[plugin]]` table.
 #[derive(Debug)]

@@ -50,10 +50,12 @@
 mod daemon;
 mod error;
 mod graph;
+mod kind;
 mod parse;
 mod plugin;
 mod qos;
 mod source;
+mod table;
 
 #[cfg(test)]
 mod tests;
@@ -62,23 +64,10 @@ use std::path::Path;
 
 pub use daemon::DaemonConfig;
 pub use error::{ConfigError, ErrorKind};
-pub use plugin::BevConfig;
-pub use plugin::FaultInjectConfig;
-pub use plugin::{
-    AccumulatorConfig, ActivityConfig, BafConfig, DecayConfig, DewarpConfig, DownscaleConfig,
-    DualFisheyeConfig, EquirectConfig, EventFrameConfig, EventRemapConfig, Half, HistogramConfig,
-    PluginConfig, PluginKind, SIM_CALIB, Schedule, TimeSurfaceConfig, ViewSpec, ViewTable,
-    VoxelConfig, VoxelNormConfig,
-};
+// Every kind's parameter struct (re-exported by the kind tables) and the types they use.
+pub use plugin::*;
 pub use qos::{Overflow, Qos, QosConfig, QosTable};
-pub use source::{DAVIS346_BIASES, check_davis346_bias};
-pub use source::{
-    Davis346Config, Evk4Config, Pattern, ReplayConfig, SimEventsConfig, SimLens,
-    SimPanoramicConfig, SourceConfig, SourceKind, TestFrameFormat, TestFramesConfig,
-};
-pub use source::{SIM_RIG, SimSurroundConfig};
-pub use source::{UvcCodec, UvcConfig, UvcEmulatedScene, UvcModel, UvcOutput};
-pub use source::{V4l2Config, V4l2Exposure, V4l2Format};
+pub use source::*;
 
 /// The built-in default configuration, commented as the reference of every key
 /// (`panoptesd --print-config` prints this text).
@@ -144,7 +133,26 @@ impl Config {
     /// # Errors
     /// At least one [`ConfigError`] when `text` is invalid.
     pub fn from_str_all(text: &str, origin: &str) -> Result<Config, Vec<ConfigError>> {
-        parse::parse(text, origin)
+        let parse::Document {
+            daemon,
+            sources,
+            mut plugins,
+        } = parse::parse(text, origin)?;
+        // Relative file names in plugin tables (calibrations, rigs) are taken from the file's
+        // directory.
+        if origin != BUILTIN_ORIGIN
+            && let Some(base) = Path::new(origin).parent()
+        {
+            for plugin in &mut plugins {
+                plugin.kind.resolve_paths(base);
+            }
+        }
+        Ok(Config {
+            daemon,
+            sources,
+            plugins,
+            origin: origin.to_owned(),
+        })
     }
 
     /// The built-in default configuration ([`DEFAULT_TOML`]): a simulated panoramic camera

@@ -6,7 +6,7 @@
 use panoptes_proto::Stream;
 use serde::Deserialize;
 
-use crate::parse::Check;
+use crate::table::Check;
 
 /// What a full subscriber queue does with a new sample.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Deserialize)]

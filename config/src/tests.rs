@@ -772,8 +772,8 @@ fn default_toml_documents_every_key() {
         })
     };
     let mut keys: Vec<&str> = vec!["name", "kind", "enabled", "input"];
-    keys.extend(crate::parse::fields_of::<DaemonConfig>());
-    keys.extend(crate::parse::fields_of::<QosConfig>());
+    keys.extend(crate::table::fields_of::<DaemonConfig>());
+    keys.extend(crate::table::fields_of::<QosConfig>());
     for registered in crate::source::SOURCE_KINDS {
         keys.extend((registered.fields)());
         assert!(
@@ -828,39 +828,8 @@ fn registries_are_consistent() {
         count,
         "kind names must be unique across sources and plugins"
     );
-    assert_eq!(
-        SourceKind::known_kinds().collect::<Vec<_>>(),
-        [
-            "sim-panoramic",
-            "sim-events",
-            "test-frames",
-            "replay",
-            "davis346",
-            "evk4",
-            "uvc",
-            "v4l2",
-            "sim-surround"
-        ]
-    );
-    assert_eq!(
-        PluginKind::known_kinds().collect::<Vec<_>>(),
-        [
-            "downscale",
-            "event-frame",
-            "histogram",
-            "voxel",
-            "timesurface",
-            "accumulator",
-            "baf",
-            "activity",
-            "dewarp",
-            "equirect",
-            "dual-fisheye",
-            "event-remap",
-            "fault-inject",
-            "bev"
-        ]
-    );
+    // The lists and their order are the kind tables' (`source_kinds!`, `plugin_kinds!`); the
+    // messages of `INVALID` that list the known kinds pin them.
 }
 
 #[test]

@@ -4,8 +4,8 @@
 use panoptes_proto::Stream;
 use serde::Deserialize;
 
-use super::PluginKind;
-use crate::parse::{Check, KindParams};
+use crate::kind::KindParams;
+use crate::table::Check;
 
 /// Settings of a `bev` plugin. Its `input` is the array of the camera nodes, in the order of
 /// the rig file's cameras (`input = ["front", "left", "rear", "right"]`).
@@ -33,12 +33,6 @@ impl Default for BevConfig {
     }
 }
 
-impl From<BevConfig> for PluginKind {
-    fn from(config: BevConfig) -> PluginKind {
-        PluginKind::Bev(config)
-    }
-}
-
 impl KindParams for BevConfig {
     const KIND: &'static str = "bev";
     const PRODUCES: &'static [Stream] = &[Stream::Frames];
@@ -51,5 +45,9 @@ impl KindParams for BevConfig {
         if self.rig.is_empty() {
             check.fail("rig", "must name a rig file or \"sim\"");
         }
+    }
+
+    fn resolve_paths(&mut self, base: &std::path::Path) {
+        super::lens::resolve(&mut self.rig, base);
     }
 }

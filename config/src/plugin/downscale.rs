@@ -3,8 +3,8 @@
 use panoptes_proto::Stream;
 use serde::Deserialize;
 
-use super::PluginKind;
-use crate::parse::{Check, KindParams};
+use crate::kind::KindParams;
+use crate::table::Check;
 
 /// Settings of a `downscale` plugin.
 #[derive(Debug, Clone, PartialEq, Eq, Deserialize)]
@@ -18,12 +18,6 @@ pub struct DownscaleConfig {
 impl Default for DownscaleConfig {
     fn default() -> DownscaleConfig {
         DownscaleConfig { factor: 2 }
-    }
-}
-
-impl From<DownscaleConfig> for PluginKind {
-    fn from(config: DownscaleConfig) -> PluginKind {
-        PluginKind::Downscale(config)
     }
 }
 

@@ -3,8 +3,8 @@
 use panoptes_proto::Stream;
 use serde::Deserialize;
 
-use super::PluginKind;
-use crate::parse::{Check, KindParams};
+use crate::kind::KindParams;
+use crate::table::Check;
 
 /// Settings of an `event-frame` plugin.
 #[derive(Debug, Clone, PartialEq, Eq, Deserialize)]
@@ -18,12 +18,6 @@ pub struct EventFrameConfig {
 impl Default for EventFrameConfig {
     fn default() -> EventFrameConfig {
         EventFrameConfig { period_us: 33_333 }
-    }
-}
-
-impl From<EventFrameConfig> for PluginKind {
-    fn from(config: EventFrameConfig) -> PluginKind {
-        PluginKind::EventFrame(config)
     }
 }
 

@@ -4,9 +4,9 @@
 use panoptes_proto::Stream;
 use serde::Deserialize;
 
-use super::PluginKind;
 use super::lens::{ViewSpec, ViewTable};
-use crate::parse::{Check, KindParams};
+use crate::kind::KindParams;
+use crate::table::Check;
 
 /// Settings of an `event-remap` plugin.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
@@ -37,19 +37,13 @@ impl Default for EventRemapConfig {
     }
 }
 
-impl From<EventRemapConfig> for PluginKind {
-    fn from(config: EventRemapConfig) -> PluginKind {
-        PluginKind::EventRemap(config)
-    }
-}
-
 impl KindParams for EventRemapConfig {
     const KIND: &'static str = "event-remap";
     const PRODUCES: &'static [Stream] = &[Stream::Events, Stream::Frames];
     const CONSUMES: Option<Stream> = Some(Stream::Events);
 
     fn validate(&self, check: &mut Check<'_>) {
-        if self.calib.trim().is_empty() || self.calib == crate::SIM_CALIB {
+        if self.calib.trim().is_empty() || self.calib == super::lens::SIM_CALIB {
             check.fail("calib", "must name the event camera's calibration file");
         }
         if let Some(fov) = self.fov_deg {
@@ -68,5 +62,9 @@ impl KindParams for EventRemapConfig {
             }
             Err(e) => check.fail("view", e),
         }
+    }
+
+    fn resolve_paths(&mut self, base: &std::path::Path) {
+        super::lens::resolve(&mut self.calib, base);
     }
 }

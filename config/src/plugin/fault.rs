@@ -8,8 +8,8 @@
 use panoptes_proto::Stream;
 use serde::Deserialize;
 
-use super::PluginKind;
-use crate::parse::{Check, KindParams};
+use crate::kind::KindParams;
+use crate::table::Check;
 
 /// Settings of a `fault-inject` plugin.
 #[derive(Debug, Clone, PartialEq, Eq, Deserialize)]
@@ -36,12 +36,6 @@ impl Default for FaultInjectConfig {
             stall_ms: 60_000,
             delay_ms: 0,
         }
-    }
-}
-
-impl From<FaultInjectConfig> for PluginKind {
-    fn from(config: FaultInjectConfig) -> PluginKind {
-        PluginKind::FaultInject(config)
     }
 }
 

@@ -15,8 +15,8 @@ use panoptes_proto::Stream;
 use serde::de::{self, MapAccess, Visitor};
 use serde::{Deserialize, Deserializer};
 
-use super::PluginKind;
-use crate::parse::{Check, KindParams};
+use crate::kind::KindParams;
+use crate::table::Check;
 
 /// The built-in calibration name: the `sim-panoramic` lenses.
 pub const SIM_CALIB: &str = "sim";
@@ -308,15 +308,10 @@ impl Default for DualFisheyeConfig {
 }
 
 macro_rules! kind {
-    ($ty:ident, $variant:ident, $name:literal) => {
-        kind!($ty, $variant, $name, 1);
+    ($ty:ident, $name:literal) => {
+        kind!($ty, $name, 1);
     };
-    ($ty:ident, $variant:ident, $name:literal, $max_inputs:literal) => {
-        impl From<$ty> for PluginKind {
-            fn from(config: $ty) -> PluginKind {
-                PluginKind::$variant(config)
-            }
-        }
+    ($ty:ident, $name:literal, $max_inputs:literal) => {
         impl KindParams for $ty {
             const KIND: &'static str = $name;
             const PRODUCES: &'static [Stream] = &[Stream::Frames];
@@ -326,14 +321,18 @@ macro_rules! kind {
             fn validate(&self, check: &mut Check<'_>) {
                 self.check(check);
             }
+
+            fn resolve_paths(&mut self, base: &std::path::Path) {
+                resolve(&mut self.calib, base);
+            }
         }
     };
 }
 
-kind!(DewarpConfig, Dewarp, "dewarp");
-kind!(EquirectConfig, Equirect, "equirect");
+kind!(DewarpConfig, "dewarp");
+kind!(EquirectConfig, "equirect");
 // One side-by-side input, or two inputs of one lens each (`input = ["front", "back"]`).
-kind!(DualFisheyeConfig, DualFisheye, "dual-fisheye", 2);
+kind!(DualFisheyeConfig, "dual-fisheye", 2);
 
 fn check_lens(check: &mut Check<'_>, calib: &str, fov_deg: Option<f64>, threads: u32) {
     if calib.trim().is_empty() {

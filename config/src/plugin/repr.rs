@@ -11,8 +11,8 @@
 use panoptes_proto::Stream;
 use serde::Deserialize;
 
-use super::PluginKind;
-use crate::parse::{Check, KindParams};
+use crate::kind::KindParams;
+use crate::table::Check;
 
 /// When a representation publishes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -265,12 +265,7 @@ impl Default for ActivityConfig {
 }
 
 macro_rules! kind {
-    ($ty:ident, $variant:ident, $name:literal, $produces:expr) => {
-        impl From<$ty> for PluginKind {
-            fn from(config: $ty) -> PluginKind {
-                PluginKind::$variant(config)
-            }
-        }
+    ($ty:ident, $name:literal, $produces:expr) => {
         impl KindParams for $ty {
             const KIND: &'static str = $name;
             const PRODUCES: &'static [Stream] = $produces;
@@ -283,22 +278,12 @@ macro_rules! kind {
     };
 }
 
-kind!(HistogramConfig, Histogram, "histogram", &[Stream::Frames]);
-kind!(VoxelConfig, Voxel, "voxel", &[Stream::Frames]);
-kind!(
-    TimeSurfaceConfig,
-    TimeSurface,
-    "timesurface",
-    &[Stream::Frames]
-);
-kind!(
-    AccumulatorConfig,
-    Accumulator,
-    "accumulator",
-    &[Stream::Frames]
-);
-kind!(BafConfig, Baf, "baf", &[Stream::Events]);
-kind!(ActivityConfig, Activity, "activity", &[Stream::Frames]);
+kind!(HistogramConfig, "histogram", &[Stream::Frames]);
+kind!(VoxelConfig, "voxel", &[Stream::Frames]);
+kind!(TimeSurfaceConfig, "timesurface", &[Stream::Frames]);
+kind!(AccumulatorConfig, "accumulator", &[Stream::Frames]);
+kind!(BafConfig, "baf", &[Stream::Events]);
+kind!(ActivityConfig, "activity", &[Stream::Frames]);
 
 impl HistogramConfig {
     fn check(&self, check: &mut Check<'_>) {

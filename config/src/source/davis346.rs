@@ -10,8 +10,8 @@ use std::collections::BTreeMap;
 use panoptes_proto::Stream;
 use serde::Deserialize;
 
-use super::SourceKind;
-use crate::parse::{Check, KindParams};
+use crate::kind::KindParams;
+use crate::table::Check;
 
 /// Settings of a `davis346` source.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
@@ -131,12 +131,6 @@ impl Default for Davis346Config {
             max_packet_events: 262_144,
             biases: BTreeMap::new(),
         }
-    }
-}
-
-impl From<Davis346Config> for SourceKind {
-    fn from(config: Davis346Config) -> SourceKind {
-        SourceKind::Davis346(config)
     }
 }
 

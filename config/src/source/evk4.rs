@@ -7,8 +7,8 @@
 use panoptes_proto::Stream;
 use serde::Deserialize;
 
-use super::SourceKind;
-use crate::parse::{Check, KindParams};
+use crate::kind::KindParams;
+use crate::table::Check;
 
 /// Settings of an `evk4` source.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
@@ -140,12 +140,6 @@ impl Evk4Config {
             ("bias_unknown_1", self.bias_unknown_1),
             ("bias_unknown_2", self.bias_unknown_2),
         ]
-    }
-}
-
-impl From<Evk4Config> for SourceKind {
-    fn from(config: Evk4Config) -> SourceKind {
-        SourceKind::Evk4(config)
     }
 }
 

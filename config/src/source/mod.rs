@@ -1,9 +1,10 @@
 //! `[[source]]`: nodes that produce data (cameras, simulators, replays).
 //!
-//! Adding a source kind takes three steps: a module with the kind's struct (deriving
-//! `Deserialize` with `#[serde(default, deny_unknown_fields)]`, implementing `KindParams` and
-//! `From<_> for SourceKind`), a variant of [`SourceKind`] with its arm in
-//! [`SourceKind::meta`], and one line in [`SOURCE_KINDS`].
+//! Adding a source kind: a module with the kind's struct (deriving `Deserialize` with
+//! `#[serde(default, deny_unknown_fields)]` and implementing `KindParams` with
+//! `CONSUMES = None`), its `mod` line below and one line in
+//! [`source_kinds!`](crate::source_kinds). The enum variant, the registry entry, the kind lists
+//! of error messages and the daemon's dispatch all come from that line.
 
 mod davis346;
 mod evk4;
@@ -18,31 +19,60 @@ mod v4l2;
 use panoptes_proto::Stream;
 use serde::Deserialize;
 
-pub use davis346::{DAVIS346_BIASES, Davis346Config, check_davis346_bias};
-pub use evk4::Evk4Config;
-pub use replay::ReplayConfig;
-pub use sim_events::SimEventsConfig;
-pub use sim_panoramic::{SimLens, SimPanoramicConfig};
-pub use sim_surround::{SIM_RIG, SimSurroundConfig};
-pub use test_frames::{TestFrameFormat, TestFramesConfig};
-pub use uvc::{UvcCodec, UvcConfig, UvcEmulatedScene, UvcModel, UvcOutput};
-pub use v4l2::{V4l2Config, V4l2Exposure, V4l2Format};
+pub use davis346::{DAVIS346_BIASES, check_davis346_bias};
+pub use sim_panoramic::SimLens;
+pub use sim_surround::SIM_RIG;
+pub use test_frames::TestFrameFormat;
+pub use uvc::{UvcCodec, UvcEmulatedScene, UvcModel, UvcOutput};
+pub use v4l2::{V4l2Exposure, V4l2Format};
 
-use crate::parse::{KindMeta, Registered, register};
+use crate::kind::define_kinds;
 use crate::qos::{Qos, QosTable};
 
-/// Every source kind, in the order error messages list them.
-pub(crate) const SOURCE_KINDS: &[Registered<SourceKind>] = &[
-    register::<SimPanoramicConfig, SourceKind>(),
-    register::<SimEventsConfig, SourceKind>(),
-    register::<TestFramesConfig, SourceKind>(),
-    register::<ReplayConfig, SourceKind>(),
-    register::<Davis346Config, SourceKind>(),
-    register::<Evk4Config, SourceKind>(),
-    register::<UvcConfig, SourceKind>(),
-    register::<V4l2Config, SourceKind>(),
-    register::<SimSurroundConfig, SourceKind>(),
-];
+/// The source kinds, one line each: the variant of [`SourceKind`] (documented by the line's
+/// doc comment) and the kind's parameter struct, `module::Struct`. The order is the order error
+/// messages list the kinds in.
+///
+/// `source_kinds!(m args...)` expands to `m! { [args...] table }`: this crate makes
+/// [`SourceKind`] and its registry from the table, the daemon its build dispatch.
+#[macro_export]
+macro_rules! source_kinds {
+    ($then:ident $($args:tt)*) => {
+        $then! {
+            [$($args)*]
+            /// `sim-panoramic`: a simulated dual-fisheye panoramic camera.
+            SimPanoramic(sim_panoramic::SimPanoramicConfig),
+            /// `sim-events`: a simulated event camera.
+            SimEvents(sim_events::SimEventsConfig),
+            /// `test-frames`: frames of the deterministic test pattern.
+            TestFrames(test_frames::TestFramesConfig),
+            /// `replay`: an event file played as a live camera.
+            Replay(replay::ReplayConfig),
+            /// `davis346`: an iniVation DAVIS346 event camera over USB (or its emulator).
+            Davis346(davis346::Davis346Config),
+            /// `evk4`: a Prophesee EVK4 event camera over USB (or its emulator).
+            Evk4(evk4::Evk4Config),
+            /// `uvc`: a UVC camera (RICOH THETA, ...) through the user-space UVC driver (or its
+            /// emulator).
+            Uvc(uvc::UvcConfig),
+            /// `v4l2`: a camera the kernel drives, captured through V4L2 (or the fake V4L2
+            /// layer).
+            V4l2(v4l2::V4l2Config),
+            /// `sim-surround`: one camera of a simulated surround rig.
+            SimSurround(sim_surround::SimSurroundConfig),
+        }
+    };
+}
+
+source_kinds!(
+    define_kinds
+    /// The kind of a source and its kind-specific settings.
+    ///
+    /// Deliberately exhaustive: a new kind is a compile error wherever kinds are matched, so
+    /// the daemon cannot silently ignore it.
+    SourceKind,
+    SOURCE_KINDS
+);
 
 /// One `[[source]]` table.
 #[derive(Debug, Clone, PartialEq)]
@@ -77,66 +107,6 @@ impl SourceConfig {
     }
 }
 
-/// The kind of a source and its kind-specific settings.
-///
-/// Deliberately exhaustive: a new kind is a compile error wherever kinds are matched, so the
-/// daemon cannot silently ignore it.
-#[derive(Debug, Clone, PartialEq)]
-pub enum SourceKind {
-    /// `sim-panoramic`: a simulated dual-fisheye panoramic camera.
-    SimPanoramic(SimPanoramicConfig),
-    /// `sim-events`: a simulated event camera.
-    SimEvents(SimEventsConfig),
-    /// `test-frames`: frames of the deterministic test pattern.
-    TestFrames(TestFramesConfig),
-    /// `replay`: an event file played as a live camera.
-    Replay(ReplayConfig),
-    /// `davis346`: an iniVation DAVIS346 event camera over USB (or its emulator).
-    Davis346(Davis346Config),
-    /// `sim-surround`: one camera of a simulated surround rig.
-    SimSurround(SimSurroundConfig),
-    /// `evk4`: a Prophesee EVK4 event camera over USB (or its emulator).
-    Evk4(Evk4Config),
-    /// `uvc`: a UVC camera (RICOH THETA, ...) through the user-space UVC driver (or its
-    /// emulator).
-    Uvc(UvcConfig),
-    /// `v4l2`: a camera the kernel drives, captured through V4L2 (or the fake V4L2 layer).
-    V4l2(V4l2Config),
-}
-
-impl SourceKind {
-    /// The `kind = "..."` value (`"sim-panoramic"`).
-    #[must_use]
-    pub fn kind_name(&self) -> &'static str {
-        self.meta().kind
-    }
-
-    /// The streams a source of this kind publishes.
-    #[must_use]
-    pub fn streams(&self) -> &'static [Stream] {
-        self.meta().produces
-    }
-
-    /// Every known source kind name.
-    pub fn known_kinds() -> impl Iterator<Item = &'static str> {
-        SOURCE_KINDS.iter().map(|r| r.meta.kind)
-    }
-
-    fn meta(&self) -> KindMeta {
-        match self {
-            SourceKind::SimPanoramic(_) => KindMeta::of::<SimPanoramicConfig>(),
-            SourceKind::SimEvents(_) => KindMeta::of::<SimEventsConfig>(),
-            SourceKind::TestFrames(_) => KindMeta::of::<TestFramesConfig>(),
-            SourceKind::Replay(_) => KindMeta::of::<ReplayConfig>(),
-            SourceKind::Davis346(_) => KindMeta::of::<Davis346Config>(),
-            SourceKind::SimSurround(_) => KindMeta::of::<SimSurroundConfig>(),
-            SourceKind::Evk4(_) => KindMeta::of::<Evk4Config>(),
-            SourceKind::Uvc(_) => KindMeta::of::<UvcConfig>(),
-            SourceKind::V4l2(_) => KindMeta::of::<V4l2Config>(),
-        }
-    }
-}
-
 /// What a simulated sensor shows.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Hash, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -149,7 +119,7 @@ pub enum Pattern {
 }
 
 /// `serial` of a USB camera: at most 64 printable ASCII characters without spaces.
-pub(crate) fn check_usb_serial(check: &mut crate::parse::Check<'_>, serial: &str) {
+pub(crate) fn check_usb_serial(check: &mut crate::table::Check<'_>, serial: &str) {
     if serial.len() > 64 || !serial.bytes().all(|b| b.is_ascii_graphic()) {
         check.fail(
             "serial",
@@ -163,7 +133,7 @@ pub(crate) fn check_usb_serial(check: &mut crate::parse::Check<'_>, serial: &str
 /// The emulated cable's schedule of a USB camera: `emulate_unplug_every_ms` (0 = never, else
 /// 10..=3600000) and `emulate_unplugged_ms` (1..=60000, less than half the period).
 pub(crate) fn check_unplug_schedule(
-    check: &mut crate::parse::Check<'_>,
+    check: &mut crate::table::Check<'_>,
     every_ms: u32,
     unplugged_ms: u32,
 ) {

@@ -8,8 +8,8 @@
 use panoptes_proto::Stream;
 use serde::Deserialize;
 
-use super::SourceKind;
-use crate::parse::{Check, KindParams};
+use crate::kind::KindParams;
+use crate::table::Check;
 
 /// Settings of a `replay` source.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
@@ -62,12 +62,6 @@ impl Default for ReplayConfig {
             wait_subscribers: 0,
             wait_streams: Vec::new(),
         }
-    }
-}
-
-impl From<ReplayConfig> for SourceKind {
-    fn from(config: ReplayConfig) -> SourceKind {
-        SourceKind::Replay(config)
     }
 }
 

@@ -3,8 +3,9 @@
 use panoptes_proto::Stream;
 use serde::Deserialize;
 
-use super::{Pattern, SourceKind};
-use crate::parse::{Check, KindParams};
+use super::Pattern;
+use crate::kind::KindParams;
+use crate::table::Check;
 
 /// Settings of a `sim-events` source.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
@@ -57,12 +58,6 @@ impl Default for SimEventsConfig {
             seed: 2,
             pattern: Pattern::Scene,
         }
-    }
-}
-
-impl From<SimEventsConfig> for SourceKind {
-    fn from(config: SimEventsConfig) -> SourceKind {
-        SourceKind::SimEvents(config)
     }
 }
 

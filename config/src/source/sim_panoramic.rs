@@ -3,8 +3,9 @@
 use panoptes_proto::Stream;
 use serde::Deserialize;
 
-use super::{Pattern, SourceKind};
-use crate::parse::{Check, KindParams};
+use super::Pattern;
+use crate::kind::KindParams;
+use crate::table::Check;
 
 /// Settings of a `sim-panoramic` source: two fisheye images side by side in one frame.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
@@ -52,12 +53,6 @@ impl Default for SimPanoramicConfig {
             pattern: Pattern::Scene,
             lens: SimLens::Both,
         }
-    }
-}
-
-impl From<SimPanoramicConfig> for SourceKind {
-    fn from(config: SimPanoramicConfig) -> SourceKind {
-        SourceKind::SimPanoramic(config)
     }
 }
 

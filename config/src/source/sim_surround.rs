@@ -5,8 +5,8 @@
 use panoptes_proto::Stream;
 use serde::Deserialize;
 
-use super::SourceKind;
-use crate::parse::{Check, KindParams};
+use crate::kind::KindParams;
+use crate::table::Check;
 
 /// The built-in rig name: `panoptes_bev::sim::sim_rig(1280, 800, 0.01)`.
 pub const SIM_RIG: &str = "sim";
@@ -36,12 +36,6 @@ impl Default for SimSurroundConfig {
             fps: 30.0,
             gain: 1.0,
         }
-    }
-}
-
-impl From<SimSurroundConfig> for SourceKind {
-    fn from(config: SimSurroundConfig) -> SourceKind {
-        SourceKind::SimSurround(config)
     }
 }
 

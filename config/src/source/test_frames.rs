@@ -4,8 +4,8 @@
 use panoptes_proto::Stream;
 use serde::Deserialize;
 
-use super::SourceKind;
-use crate::parse::{Check, KindParams};
+use crate::kind::KindParams;
+use crate::table::Check;
 
 /// Pixel format of a `test-frames` source.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Hash, Deserialize)]
@@ -52,12 +52,6 @@ impl TestFramesConfig {
             TestFrameFormat::Rgb8 => 3,
         };
         u64::from(self.width) * u64::from(self.height) * bpp
-    }
-}
-
-impl From<TestFramesConfig> for SourceKind {
-    fn from(config: TestFramesConfig) -> SourceKind {
-        SourceKind::TestFrames(config)
     }
 }
 

@@ -10,8 +10,8 @@
 use panoptes_proto::Stream;
 use serde::Deserialize;
 
-use super::SourceKind;
-use crate::parse::{Check, KindParams};
+use crate::kind::KindParams;
+use crate::table::Check;
 
 /// Which camera.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Hash, Deserialize)]
@@ -160,12 +160,6 @@ impl Default for UvcConfig {
             emulate_iso_payload: 0,
             emulate_lost_packet_every: 0,
         }
-    }
-}
-
-impl From<UvcConfig> for SourceKind {
-    fn from(config: UvcConfig) -> SourceKind {
-        SourceKind::Uvc(config)
     }
 }
 

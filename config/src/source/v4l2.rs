@@ -13,9 +13,9 @@ use panoptes_proto::Stream;
 use serde::Deserialize;
 use serde::de::{self, Visitor};
 
-use super::SourceKind;
 use super::uvc::{UvcEmulatedScene, UvcOutput};
-use crate::parse::{Check, KindParams};
+use crate::kind::KindParams;
+use crate::table::Check;
 
 /// The pixel format to capture in.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Hash, Deserialize)]
@@ -168,12 +168,6 @@ impl V4l2Config {
     #[must_use]
     pub fn publishes_raw(&self) -> bool {
         self.raw && self.format.is_compressed()
-    }
-}
-
-impl From<V4l2Config> for SourceKind {
-    fn from(config: V4l2Config) -> SourceKind {
-        SourceKind::V4l2(config)
     }
 }
 
