@@ -24,8 +24,9 @@ use panoptes_client::iceoryx2::prelude::SignalHandlingMode;
 use panoptes_client::{SubscribeOptions, ipc, monotonic_ns};
 use panoptes_codec::evt::Evt3Decoder;
 use panoptes_config::{Config, SourceKind};
+use panoptes_daemon::publish::Outputs;
 use panoptes_daemon::source::evk4::Evk4Source;
-use panoptes_daemon::source::{Outputs, Source, SourceContext};
+use panoptes_daemon::source::{Source, SourceContext};
 use panoptes_drivers::evk4::emulator::Recording;
 
 fn percentile(sorted: &[f64], p: f64) -> f64 {

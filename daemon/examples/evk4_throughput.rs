@@ -26,8 +26,9 @@ use anyhow::Context as _;
 use panoptes_client::iceoryx2::prelude::SignalHandlingMode;
 use panoptes_client::{SubscribeOptions, ipc};
 use panoptes_config::{Config, SourceKind};
+use panoptes_daemon::publish::Outputs;
 use panoptes_daemon::source::evk4::Evk4Source;
-use panoptes_daemon::source::{Outputs, Source, SourceContext};
+use panoptes_daemon::source::{Source, SourceContext};
 
 fn percentile(sorted: &[f64], p: f64) -> f64 {
     if sorted.is_empty() {

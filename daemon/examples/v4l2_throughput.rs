@@ -19,8 +19,9 @@ use anyhow::Context as _;
 use panoptes_client::iceoryx2::prelude::SignalHandlingMode;
 use panoptes_client::{SubscribeOptions, ipc};
 use panoptes_config::{Config, SourceKind};
+use panoptes_daemon::publish::Outputs;
 use panoptes_daemon::source::v4l2::V4l2Source;
-use panoptes_daemon::source::{Outputs, Source, SourceContext};
+use panoptes_daemon::source::{Source, SourceContext};
 
 fn cpu_s() -> f64 {
     let t = std::fs::read_to_string("/proc/self/stat").unwrap_or_default();

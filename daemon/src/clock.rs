@@ -24,7 +24,7 @@ pub fn instant_ns(at: std::time::Instant) -> u64 {
 
 /// An exact map from a source's sensor time to host time, for sources whose timestamps are
 /// made from the host clock (simulations, paced replays): `host_ns = origin_ns + (t_us - t0_us)
-/// * ns_per_us`. Set on a source's publishers ([`crate::source::Outputs::set_time_map`]), it
+/// * ns_per_us`. Set on a source's publishers ([`crate::publish::Outputs::set_time_map`]), it
 /// fills the `t_host_ns` of every header the source left at 0.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TimeMap {

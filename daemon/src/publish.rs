@@ -26,6 +26,10 @@ use panoptes_proto::{
 
 use crate::clock::monotonic_ns;
 
+mod outputs;
+
+pub use outputs::Outputs;
+
 /// Plain-old-data payload elements: every bit pattern is a valid value.
 ///
 /// This is what makes it sound to hand shared memory to writers as initialised `T`: the bytes

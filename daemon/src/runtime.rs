@@ -20,8 +20,8 @@ use tracing::{error, info, warn};
 use crate::plugin::{self, Input};
 
 mod multi_input;
-use crate::publish::{StatusPublisher, StreamSpec, StreamStats};
-use crate::source::{self, Outputs, SourceContext};
+use crate::publish::{Outputs, StatusPublisher, StreamSpec, StreamStats};
+use crate::source::{self, SourceContext};
 
 /// Failure to start the pipeline.
 #[derive(Debug, thiserror::Error)]
@@ -1206,8 +1206,8 @@ pub fn status_publisher(node: &Node<ipc::Service>) -> Result<StatusPublisher, St
 mod tests {
     use super::{InputPort, drain};
     use crate::plugin::Input;
+    use crate::publish::Outputs;
     use crate::publish::StreamSpec;
-    use crate::source::Outputs;
     use iceoryx2::prelude::SignalHandlingMode;
     use panoptes_client::ipc;
     use panoptes_proto::{Event, Stream};

@@ -23,7 +23,8 @@ use panoptes_client::iceoryx2::prelude::SignalHandlingMode;
 use panoptes_client::{EventSubscriber, FrameSubscriber, SubscribeOptions, ipc};
 use panoptes_config::Config;
 use panoptes_daemon::plugin::{self, Input, Plugin};
-use panoptes_daemon::source::{self, Outputs, Source, SourceContext};
+use panoptes_daemon::publish::Outputs;
+use panoptes_daemon::source::{self, Source, SourceContext};
 use panoptes_proto::Stream;
 
 thread_local! {
@@ -566,7 +567,7 @@ fn bev_on_four_cameras_allocates_nothing_of_its_own() {
         cams.push((src, outputs, sub));
     }
     let pc = &config.plugins[0];
-    let mut bev = plugin::bev::build(&pc.name, &pc.kind, &specs).expect("bev");
+    let mut bev = plugin::build_multi(&pc.name, &pc.kind, &specs).expect("bev");
     let mut bev_out = Outputs::create(&node, &pc.name, &bev.outputs(), &pc.qos).expect("outputs");
     let per_loan = bare_iceoryx2_allocations_per_sample(&format!("{domain}b"));
     let (mut ours, mut sets) = (0u64, 0u64);

@@ -10,9 +10,8 @@ use panoptes_config::BafConfig;
 use panoptes_proto::{Stream, flags};
 use panoptes_repr::{BackgroundActivityFilter, Sensor};
 
-use super::{Input, Plugin, PluginError};
-use crate::publish::StreamSpec;
-use crate::source::Outputs;
+use super::{BuildPlugin, Input, Plugin, PluginError};
+use crate::publish::{Outputs, StreamSpec};
 
 /// The filter plugin.
 #[derive(Debug)]
@@ -42,6 +41,12 @@ impl Baf {
             last_t: i64::MIN,
             input_lost: false,
         })
+    }
+}
+
+impl BuildPlugin for BafConfig {
+    fn build(&self, _name: &str, input: &StreamSpec) -> Result<Box<dyn Plugin>, PluginError> {
+        Ok(Box::new(Baf::new(self, input)?))
     }
 }
 

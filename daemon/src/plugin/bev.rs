@@ -14,42 +14,18 @@ use std::sync::{Arc, Condvar, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, SystemTime};
 
+use panoptes_bev::sim::{SIM_RIG, load_rig};
 use panoptes_bev::{BlendParams, Compositor, Rig, Tables};
-use panoptes_config::{BevConfig, SIM_RIG};
+use panoptes_config::BevConfig;
 use panoptes_proto::{FrameHeader, Stream, pixel_format};
 use tracing::{info, warn};
 
 use super::lens::Formats;
-use super::{Input, PluginError};
-use crate::publish::StreamSpec;
-use crate::source::Outputs;
-use crate::source::sim_surround::load_rig;
+use super::{BuildPlugin, Input, MAX_INPUTS, MultiPlugin, Plugin, PluginError};
+use crate::publish::{Outputs, StreamSpec};
 
-/// A plugin that reads several inputs at once (a set of samples with matching timestamps).
-pub trait MultiPlugin: Send {
-    /// The streams this plugin publishes.
-    fn outputs(&self) -> Vec<StreamSpec>;
-
-    /// Processes one set: `inputs[i]` is the sample of input `i` (all present). Must not
-    /// allocate.
-    fn process_set(
-        &mut self,
-        inputs: &[Option<Input<'_>>],
-        out: &mut Outputs,
-    ) -> Result<(), PluginError>;
-
-    /// Changes a runtime parameter (`panoptes set`), called on the plugin's thread between two
-    /// sets; see [`crate::plugin::Plugin::set`].
-    ///
-    /// # Errors
-    /// Unknown key, bad value.
-    fn set(&mut self, key: &str, _value: &str) -> Result<String, crate::control::SetError> {
-        Err(crate::control::SetError::unknown(key, &[]))
-    }
-}
-
-/// Most inputs of a multi-input plugin.
-pub const MAX_INPUTS: usize = panoptes_bev::MAX_CAMERAS;
+// Every camera of a rig is one input of the runtime's per-set array.
+const _: () = assert!(panoptes_bev::MAX_CAMERAS <= MAX_INPUTS);
 
 /// New tables, their input sizes and blend settings.
 type Ready = (Tables, Vec<(u32, u32)>, BlendParams);
@@ -83,6 +59,8 @@ pub struct BevPlugin {
     requested: Vec<(u32, u32)>,
     out_w: u32,
     out_h: u32,
+    /// `tolerance_us`: how far apart the frames of one set may be.
+    tolerance_us: i64,
     shared: Arc<Shared>,
     thread: Option<JoinHandle<()>>,
 }
@@ -165,6 +143,7 @@ impl BevPlugin {
             sizes,
             out_w,
             out_h,
+            tolerance_us: c.tolerance_us,
             shared,
             thread: Some(thread),
         })
@@ -361,6 +340,10 @@ impl MultiPlugin for BevPlugin {
         }]
     }
 
+    fn tolerance_us(&self) -> i64 {
+        self.tolerance_us
+    }
+
     fn process_set(
         &mut self,
         inputs: &[Option<Input<'_>>],
@@ -405,21 +388,19 @@ impl MultiPlugin for BevPlugin {
     }
 }
 
-/// Builds the multi-input plugin a config entry describes.
-pub fn build(
-    name: &str,
-    kind: &panoptes_config::PluginKind,
-    inputs: &[StreamSpec],
-) -> Result<Box<dyn MultiPlugin>, PluginError> {
-    match kind {
-        panoptes_config::PluginKind::Bev(c) => Ok(Box::new(BevPlugin::new(name, c, inputs)?)),
-        panoptes_config::PluginKind::DualFisheye(c) => Ok(Box::new(
-            super::dual_fisheye::Stitcher::build(name, c, inputs)?,
-        )),
-        other => Err(PluginError::Input(format!(
-            "{} reads one input",
-            other.kind_name()
-        ))),
+impl BuildPlugin for BevConfig {
+    fn build(&self, _name: &str, _input: &StreamSpec) -> Result<Box<dyn Plugin>, PluginError> {
+        Err(PluginError::Input(
+            "bev reads several inputs (one per rig camera)".into(),
+        ))
+    }
+
+    fn build_multi(
+        &self,
+        name: &str,
+        inputs: &[StreamSpec],
+    ) -> Result<Box<dyn MultiPlugin>, PluginError> {
+        Ok(Box::new(BevPlugin::new(name, self, inputs)?))
     }
 }
 
@@ -453,6 +434,11 @@ mod tests {
 
     fn set(f: &[(FrameHeader, Vec<u8>)]) -> Vec<Option<(&FrameHeader, &[u8])>> {
         f.iter().map(|(h, d)| Some((h, d.as_slice()))).collect()
+    }
+
+    #[test]
+    fn the_config_names_the_sim_rig_as_the_bev_crate_does() {
+        assert_eq!(panoptes_config::SIM_RIG, SIM_RIG);
     }
 
     #[test]

@@ -17,10 +17,9 @@ use panoptes_remap::{Lut, Remapper};
 use tracing::info;
 
 use super::lens::{self, Formats, Lens, Rebuilder};
-use super::{Input, Plugin, PluginError};
+use super::{BuildPlugin, Input, Plugin, PluginError};
 use crate::control::{self, SetError};
-use crate::publish::StreamSpec;
-use crate::source::Outputs;
+use crate::publish::{Outputs, StreamSpec};
 
 /// What the tables of a [`LensRemap`] depend on.
 #[derive(Debug, Clone, PartialEq)]
@@ -307,6 +306,18 @@ impl LensRemap {
             "{key} = {}; new lookup table building",
             value.trim()
         ))
+    }
+}
+
+impl BuildPlugin for DewarpConfig {
+    fn build(&self, _name: &str, input: &StreamSpec) -> Result<Box<dyn Plugin>, PluginError> {
+        Ok(Box::new(LensRemap::dewarp(self, input)?))
+    }
+}
+
+impl BuildPlugin for EquirectConfig {
+    fn build(&self, _name: &str, input: &StreamSpec) -> Result<Box<dyn Plugin>, PluginError> {
+        Ok(Box::new(LensRemap::equirect(self, input)?))
     }
 }
 

@@ -4,9 +4,8 @@
 use panoptes_config::DownscaleConfig;
 use panoptes_proto::{FrameHeader, Stream, pixel_format};
 
-use super::{Input, Plugin, PluginError};
-use crate::publish::StreamSpec;
-use crate::source::Outputs;
+use super::{BuildPlugin, Input, Plugin, PluginError};
+use crate::publish::{Outputs, StreamSpec};
 
 /// The downscaler.
 #[derive(Debug)]
@@ -50,6 +49,12 @@ impl Downscale {
             pixel_format: input.pixel_format,
             sums: vec![0; (out_w * c.factor * bpp) as usize],
         })
+    }
+}
+
+impl BuildPlugin for DownscaleConfig {
+    fn build(&self, _name: &str, input: &StreamSpec) -> Result<Box<dyn Plugin>, PluginError> {
+        Ok(Box::new(Downscale::new(self, input)?))
     }
 }
 

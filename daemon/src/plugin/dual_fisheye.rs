@@ -28,12 +28,10 @@ use panoptes_proto::{FrameHeader, Stream, pixel_format};
 use panoptes_remap::{Remapper, STATS_EVERY, SeamStats, SeamTable};
 use tracing::info;
 
-use super::bev::MultiPlugin;
 use super::lens::{self, Formats, Lens, Rebuilder};
-use super::{Input, Plugin, PluginError};
+use super::{BuildPlugin, Input, MultiPlugin, Plugin, PluginError};
 use crate::control::{self, SetError};
-use crate::publish::StreamSpec;
-use crate::source::Outputs;
+use crate::publish::{Outputs, StreamSpec};
 
 /// Fewest sampled overlap pixels an estimate needs.
 const MIN_GAIN_SAMPLES: u64 = 256 / STATS_EVERY as u64;
@@ -467,6 +465,20 @@ impl Stitcher {
         self.stitch_pair(frames, loan.payload_mut())?;
         loan.send()?;
         Ok(())
+    }
+}
+
+impl BuildPlugin for DualFisheyeConfig {
+    fn build(&self, _name: &str, input: &StreamSpec) -> Result<Box<dyn Plugin>, PluginError> {
+        Ok(Box::new(Stitcher::new(self, input)?))
+    }
+
+    fn build_multi(
+        &self,
+        name: &str,
+        inputs: &[StreamSpec],
+    ) -> Result<Box<dyn MultiPlugin>, PluginError> {
+        Ok(Box::new(Stitcher::build(name, self, inputs)?))
     }
 }
 

@@ -4,9 +4,8 @@
 use panoptes_config::EventFrameConfig;
 use panoptes_proto::{Stream, pixel_format};
 
-use super::{Input, Plugin, PluginError};
-use crate::publish::StreamSpec;
-use crate::source::Outputs;
+use super::{BuildPlugin, Input, Plugin, PluginError};
+use crate::publish::{Outputs, StreamSpec};
 
 const NEUTRAL: u8 = 128;
 
@@ -53,6 +52,12 @@ impl EventFrame {
         loan.send()?;
         self.image.fill(NEUTRAL);
         Ok(())
+    }
+}
+
+impl BuildPlugin for EventFrameConfig {
+    fn build(&self, _name: &str, input: &StreamSpec) -> Result<Box<dyn Plugin>, PluginError> {
+        Ok(Box::new(EventFrame::new(self, input)?))
     }
 }
 

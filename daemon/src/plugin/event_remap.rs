@@ -15,9 +15,8 @@ use panoptes_optics::nalgebra::{Point2, Rotation3, Vector3};
 use panoptes_proto::{Stream, flags, pixel_format};
 
 use super::lens::calibration;
-use super::{Input, Plugin, PluginError};
-use crate::publish::StreamSpec;
-use crate::source::Outputs;
+use super::{BuildPlugin, Input, Plugin, PluginError};
+use crate::publish::{Outputs, StreamSpec};
 
 /// "Not in the view".
 const NONE: u32 = u32::MAX;
@@ -166,6 +165,12 @@ impl EventRemap {
         loan.send()?;
         self.bearings_sent = true;
         Ok(())
+    }
+}
+
+impl BuildPlugin for EventRemapConfig {
+    fn build(&self, _name: &str, input: &StreamSpec) -> Result<Box<dyn Plugin>, PluginError> {
+        Ok(Box::new(EventRemap::new(self, input)?))
     }
 }
 

@@ -7,9 +7,8 @@
 use panoptes_config::FaultInjectConfig;
 use panoptes_proto::Stream;
 
-use super::{Input, Plugin, PluginError};
-use crate::publish::StreamSpec;
-use crate::source::Outputs;
+use super::{BuildPlugin, Input, Plugin, PluginError};
+use crate::publish::{Outputs, StreamSpec};
 
 /// The misbehaving pass-through.
 #[derive(Debug)]
@@ -31,6 +30,12 @@ impl FaultInject {
             },
             seen: 0,
         })
+    }
+}
+
+impl BuildPlugin for FaultInjectConfig {
+    fn build(&self, _name: &str, input: &StreamSpec) -> Result<Box<dyn Plugin>, PluginError> {
+        Ok(Box::new(FaultInject::new(self, input)?))
     }
 }
 

@@ -1,7 +1,10 @@
 //! Plugins: in-process consumers of one stream that publish streams of their own.
 //!
 //! A plugin is built once from its config and the description of its input stream
-//! ([`build`]; all allocation happens here). The runtime then subscribes to the input on the
+//! ([`build`]; all allocation happens here). Each kind's module implements [`BuildPlugin`] for
+//! the kind's config struct; [`build`] and [`build_multi`] dispatch over [`PluginKind`] from
+//! the config crate's kind table ([`panoptes_config::plugin_kinds!`]), so a new kind is its
+//! module and its `mod` line here. The runtime then subscribes to the input on the
 //! plugin's own thread and calls [`Plugin::process`] with each borrowed input sample; the
 //! plugin writes its results straight into loaned output samples. Stopping a plugin is dropping
 //! it. A plugin that panics is contained and rebuilt by the runtime's supervisor.
@@ -15,13 +18,15 @@ pub mod event_frame;
 pub mod event_remap;
 pub mod fault;
 pub mod lens;
+pub mod multi;
 pub mod repr;
 
 use panoptes_config::{PluginConfig, PluginKind};
 use panoptes_proto::{Event, EventPacketHeader, FrameHeader, Stream};
 
-use crate::publish::{PublishError, StreamSpec};
-use crate::source::Outputs;
+pub use multi::{MAX_INPUTS, MultiPlugin};
+
+use crate::publish::{Outputs, PublishError, StreamSpec};
 
 /// A plugin failed.
 #[derive(Debug, thiserror::Error)]
@@ -88,26 +93,60 @@ pub fn input_stream(kind: &PluginKind) -> Stream {
     kind.input_stream()
 }
 
-/// Builds the plugin a config entry describes, for an input described by `input`.
-pub fn build(config: &PluginConfig, input: &StreamSpec) -> Result<Box<dyn Plugin>, PluginError> {
-    Ok(match &config.kind {
-        PluginKind::Downscale(c) => Box::new(downscale::Downscale::new(c, input)?),
-        PluginKind::EventFrame(c) => Box::new(event_frame::EventFrame::new(c, input)?),
-        PluginKind::Histogram(c) => repr::histogram(c, input)?,
-        PluginKind::Voxel(c) => repr::voxel(c, input)?,
-        PluginKind::TimeSurface(c) => repr::timesurface(c, input)?,
-        PluginKind::Accumulator(c) => repr::accumulator(c, input)?,
-        PluginKind::Activity(c) => repr::activity(c, input)?,
-        PluginKind::Baf(c) => Box::new(baf::Baf::new(c, input)?),
-        PluginKind::Dewarp(c) => Box::new(dewarp::LensRemap::dewarp(c, input)?),
-        PluginKind::Equirect(c) => Box::new(dewarp::LensRemap::equirect(c, input)?),
-        PluginKind::DualFisheye(c) => Box::new(dual_fisheye::Stitcher::new(c, input)?),
-        PluginKind::EventRemap(c) => Box::new(event_remap::EventRemap::new(c, input)?),
-        PluginKind::FaultInject(c) => Box::new(fault::FaultInject::new(c, input)?),
-        PluginKind::Bev(_) => {
-            return Err(PluginError::Input(
-                "bev reads several inputs (the runtime starts it with bev::build)".into(),
-            ));
-        }
-    })
+/// What the daemon builds from a plugin kind's settings: implemented for the kind's config
+/// struct in the kind's module.
+pub trait BuildPlugin {
+    /// The plugin named `name`, reading one input described by `input`.
+    ///
+    /// # Errors
+    /// The input does not suit the kind, or the settings cannot be realised.
+    fn build(&self, name: &str, input: &StreamSpec) -> Result<Box<dyn Plugin>, PluginError>;
+
+    /// The plugin named `name`, reading several inputs, `inputs[i]` describing its `i`-th
+    /// (kinds whose config declares `MULTI_INPUT`, or `MAX_INPUTS` above 1).
+    ///
+    /// # Errors
+    /// As [`BuildPlugin::build`]; by default, that the kind reads one input.
+    fn build_multi(
+        &self,
+        name: &str,
+        inputs: &[StreamSpec],
+    ) -> Result<Box<dyn MultiPlugin>, PluginError> {
+        let _ = (name, inputs);
+        Err(PluginError::Input("the kind reads one input".into()))
+    }
 }
+
+/// [`build`] and [`build_multi`], one arm per line of the kind table.
+macro_rules! dispatch {
+    ([] $( $(#[doc = $doc:literal])* $Variant:ident($module:ident :: $Params:ident), )+) => {
+        /// Builds the plugin a config entry describes, for an input described by `input`.
+        ///
+        /// # Errors
+        /// See [`BuildPlugin::build`].
+        pub fn build(
+            config: &PluginConfig,
+            input: &StreamSpec,
+        ) -> Result<Box<dyn Plugin>, PluginError> {
+            match &config.kind {
+                $( PluginKind::$Variant(params) => params.build(&config.name, input), )+
+            }
+        }
+
+        /// Builds the multi-input plugin `name` of kind `kind`, for inputs described by
+        /// `inputs` (in `input = [...]` order).
+        ///
+        /// # Errors
+        /// See [`BuildPlugin::build_multi`].
+        pub fn build_multi(
+            name: &str,
+            kind: &PluginKind,
+            inputs: &[StreamSpec],
+        ) -> Result<Box<dyn MultiPlugin>, PluginError> {
+            match kind {
+                $( PluginKind::$Variant(params) => params.build_multi(name, inputs), )+
+            }
+        }
+    };
+}
+panoptes_config::plugin_kinds!(dispatch);

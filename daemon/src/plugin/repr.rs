@@ -22,10 +22,9 @@ use panoptes_repr::{
     Accumulator, AccumulatorParams, Activity, Histogram, Sensor, TimeSurface, VoxelGrid, VoxelNorm,
 };
 
-use super::{Input, Plugin, PluginError};
+use super::{BuildPlugin, Input, Plugin, PluginError};
 use crate::control::{self, SetError};
-use crate::publish::StreamSpec;
-use crate::source::Outputs;
+use crate::publish::{Outputs, StreamSpec};
 
 /// Sensor time going back by more than this is a source restart; less is a late event,
 /// counted in the current window.
@@ -634,6 +633,31 @@ pub fn activity(c: &ActivityConfig, input: &StreamSpec) -> Result<Box<dyn Plugin
         sensor,
     )))
 }
+
+/// The kinds of this module, each built by its function above.
+macro_rules! build_with {
+    ($($config:ident => $build:ident),+ $(,)?) => {
+        $(
+            impl BuildPlugin for $config {
+                fn build(
+                    &self,
+                    _name: &str,
+                    input: &StreamSpec,
+                ) -> Result<Box<dyn Plugin>, PluginError> {
+                    $build(self, input)
+                }
+            }
+        )+
+    };
+}
+
+build_with!(
+    HistogramConfig => histogram,
+    VoxelConfig => voxel,
+    TimeSurfaceConfig => timesurface,
+    AccumulatorConfig => accumulator,
+    ActivityConfig => activity,
+);
 
 #[cfg(test)]
 mod tests {

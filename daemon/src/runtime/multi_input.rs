@@ -1,5 +1,10 @@
-//! Plugins with several inputs (`input = ["a", "b", ...]`, e.g. `bev`): one subscriber per
-//! input on the plugin's thread, samples paired by sensor timestamp.
+//! Plugins with several inputs (`input = ["a", "b", ...]`): one subscriber per input on the
+//! plugin's thread, samples paired by sensor timestamp.
+//!
+//! Which kinds read several inputs the config says
+//! ([`panoptes_config::PluginKind::multi_input`], `max_inputs`); the plugin is built by
+//! [`plugin::build_multi`] and says how far apart the samples of a set may be
+//! ([`MultiPlugin::tolerance_us`]). No kind is named here.
 //!
 //! Each input holds at most its latest sample. The thread waits (up to the idle tick) on the
 //! first input that holds none, then takes whatever the others have (the latest). A sample
@@ -12,7 +17,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::mpsc;
 
 use panoptes_client::FrameRef;
-use panoptes_config::{PluginConfig, PluginKind};
+use panoptes_config::PluginConfig;
 use panoptes_proto::Stream;
 use tracing::info;
 
@@ -20,18 +25,9 @@ use super::{
     Exit, InputError, MAX_DRAIN, NodeDef, NodeShared, Pipeline, StartError, TransientLog,
     node_outputs, supervise,
 };
-use crate::plugin::bev::{self, MAX_INPUTS, MultiPlugin};
-use crate::plugin::{self, Input};
-use crate::publish::StreamSpec;
+use crate::plugin::{self, Input, MAX_INPUTS, MultiPlugin};
+use crate::publish::{Outputs, StreamSpec};
 use crate::source;
-
-/// The pairing tolerance of a multi-input kind, microseconds.
-fn tolerance_us(kind: &PluginKind) -> i64 {
-    match kind {
-        PluginKind::Bev(c) => c.tolerance_us,
-        _ => 0,
-    }
-}
 
 impl Pipeline {
     /// Starts a multi-input plugin once all its inputs exist (`specs`: every started node's
@@ -61,7 +57,8 @@ impl Pipeline {
             })
             .collect::<Result<Vec<_>, _>>()?;
         let before = panoptes_client::sched::thread_ids();
-        let plugin = bev::build(&pc.name, &pc.kind, &inputs).map_err(|e| err(e.to_string()))?;
+        let plugin =
+            plugin::build_multi(&pc.name, &pc.kind, &inputs).map_err(|e| err(e.to_string()))?;
         let helpers = crate::sched::new_threads(&before);
         let out_specs = plugin.outputs();
         let (config, thread_specs) = (pc.clone(), out_specs.clone());
@@ -114,7 +111,7 @@ fn run_multi_plugin(
     shared.set_state("running", None);
     let _ = started.send(Ok(()));
     info!(plugin = %config.name, kind = config.kind.kind_name(), inputs = ?config.inputs, "multi-input plugin started");
-    let tol = tolerance_us(&config.kind);
+    let tol = plugin.tolerance_us();
     let mut transient = TransientLog::default();
     supervise(
         shared,
@@ -122,7 +119,8 @@ fn run_multi_plugin(
         plugin,
         || {
             shared.rebuilding(|| {
-                bev::build(&config.name, &config.kind, input_specs).map_err(|e| e.to_string())
+                plugin::build_multi(&config.name, &config.kind, input_specs)
+                    .map_err(|e| e.to_string())
             })
         },
         |plugin| {
@@ -162,7 +160,7 @@ fn pair_and_process(
     missed: &mut [u64],
     tol: i64,
     plugin: &mut dyn MultiPlugin,
-    outputs: &mut source::Outputs,
+    outputs: &mut Outputs,
     note: &mut dyn FnMut(&dyn core::fmt::Display),
     input_lost: &AtomicU64,
 ) -> Result<(), InputError> {

@@ -40,7 +40,7 @@ use panoptes_usb::{
     BulkStream, EmulatedTransport, StreamError, StreamStats, TransferError, Transport,
 };
 
-use super::{Outputs, Source, SourceContext, SourceError};
+use super::{BuildSource, Outputs, Source, SourceContext, SourceError};
 use crate::clock::ClockFit;
 use crate::control::{self, SetError};
 use crate::publish::{PublishError, StreamSpec};
@@ -552,6 +552,12 @@ fn send_frame(
     hdr.pixel_format = pixel_format::GRAY16;
     hdr.flags |= flag;
     loan.send().map(drop)
+}
+
+impl BuildSource for Params {
+    fn build(&self, _base: Option<&std::path::Path>) -> Result<Box<dyn Source>, SourceError> {
+        Ok(Box::new(Davis346Source::new(self)?))
+    }
 }
 
 impl Source for Davis346Source {

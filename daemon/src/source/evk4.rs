@@ -50,7 +50,7 @@ use panoptes_usb::{
     BulkStream, EmulatedTransport, MAX_LENT, StreamError, StreamStats, TransferError, Transport,
 };
 
-use super::{Outputs, Source, SourceContext, SourceError};
+use super::{BuildSource, Outputs, Source, SourceContext, SourceError};
 use crate::clock::ClockFit;
 use crate::control::{self, SetError};
 use crate::publish::{PublishError, StreamSpec};
@@ -623,6 +623,12 @@ fn send_lent(
     hdr.height = u32::from(HEIGHT);
     hdr.flags |= flag;
     loan.send().map(drop)
+}
+
+impl BuildSource for Params {
+    fn build(&self, base: Option<&Path>) -> Result<Box<dyn Source>, SourceError> {
+        Ok(Box::new(Evk4Source::new(self, base)?))
+    }
 }
 
 impl Source for Evk4Source {

@@ -4,6 +4,10 @@
 //! publisher per stream ([`Outputs`]) and then calls [`Source::step`] in a loop on the source's
 //! own named thread. A step waits until data is due (a simulated sensor paces itself by the
 //! wall clock; a USB driver waits for transfers), then writes it straight into loaned samples.
+//!
+//! Each kind's module implements [`BuildSource`] for the kind's config struct; [`build`]
+//! dispatches over [`SourceKind`] from the config crate's kind table
+//! ([`panoptes_config::source_kinds!`]), so a new kind is its module and its `mod` line here.
 
 pub mod davis346;
 pub mod evk4;
@@ -16,19 +20,14 @@ pub mod uvc;
 pub mod v4l2;
 pub mod video;
 
+use std::path::Path;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
-use iceoryx2::node::Node;
-use iceoryx2::prelude::ipc;
-use panoptes_config::{QosTable, SourceConfig, SourceKind};
-use panoptes_proto::Stream;
+use panoptes_config::{SourceConfig, SourceKind};
 
-use crate::publish::{
-    CreateError, EventPublisher, FramePublisher, ImuPublisher, PublishError, RawPublisher,
-    StreamSpec, StreamStats, TriggerPublisher,
-};
+use crate::publish::{Outputs, PublishError, StreamSpec};
 
 /// How often an idle node refreshes its publishers' connections.
 pub const IDLE_TICK: Duration = Duration::from_millis(10);
@@ -83,24 +82,36 @@ fn stream_feeder(stream: Option<&panoptes_usb::BulkStream>) -> Vec<panoptes_clie
         .collect()
 }
 
-/// Builds the source a config entry describes; relative paths in it are taken from `base`
-/// (the configuration file's directory).
-pub fn build(
-    config: &SourceConfig,
-    base: Option<&std::path::Path>,
-) -> Result<Box<dyn Source>, SourceError> {
-    Ok(match &config.kind {
-        SourceKind::SimPanoramic(c) => Box::new(sim_panoramic::SimPanoramic::new(c)?),
-        SourceKind::SimEvents(c) => Box::new(sim_events::SimEvents::new(c)?),
-        SourceKind::TestFrames(c) => Box::new(test_frames::TestFrames::new(c)),
-        SourceKind::Replay(c) => Box::new(replay::Replay::new(c, base)?),
-        SourceKind::Davis346(c) => Box::new(davis346::Davis346Source::new(c)?),
-        SourceKind::Evk4(c) => Box::new(evk4::Evk4Source::new(c, base)?),
-        SourceKind::Uvc(c) => Box::new(uvc::UvcSource::new(c)?),
-        SourceKind::V4l2(c) => Box::new(v4l2::V4l2Source::new(c)?),
-        SourceKind::SimSurround(c) => Box::new(sim_surround::SimSurround::new(c, base)?),
-    })
+/// What the daemon builds from a source kind's settings: implemented for the kind's config
+/// struct in the kind's module.
+pub trait BuildSource {
+    /// The source these settings describe; relative paths in them are taken from `base` (the
+    /// configuration file's directory).
+    ///
+    /// # Errors
+    /// The settings cannot be realised (a missing file, no such device, ...).
+    fn build(&self, base: Option<&Path>) -> Result<Box<dyn Source>, SourceError>;
 }
+
+/// [`build`], one arm per line of the kind table.
+macro_rules! dispatch {
+    ([] $( $(#[doc = $doc:literal])* $Variant:ident($module:ident :: $Params:ident), )+) => {
+        /// Builds the source a config entry describes; relative paths in it are taken from
+        /// `base` (the configuration file's directory).
+        ///
+        /// # Errors
+        /// See [`BuildSource::build`].
+        pub fn build(
+            config: &SourceConfig,
+            base: Option<&Path>,
+        ) -> Result<Box<dyn Source>, SourceError> {
+            match &config.kind {
+                $( SourceKind::$Variant(params) => params.build(base), )+
+            }
+        }
+    };
+}
+panoptes_config::source_kinds!(dispatch);
 
 /// What a running source (or plugin) sees of the runtime: shutdown and liveness.
 #[derive(Debug, Clone)]
@@ -152,107 +163,9 @@ impl SourceContext {
     }
 }
 
-/// The publishers of one node, one per declared stream.
-#[derive(Debug, Default)]
-pub struct Outputs {
-    frames: Option<FramePublisher>,
-    events: Option<EventPublisher>,
-    raw: Option<RawPublisher>,
-    imu: Option<ImuPublisher>,
-    triggers: Option<TriggerPublisher>,
-}
-
+/// Pacing of a source through its publishers (the rest of [`Outputs`] is
+/// [`crate::publish`]'s).
 impl Outputs {
-    /// Creates the services and publishers of `node_name`'s streams.
-    pub fn create(
-        node: &Node<ipc::Service>,
-        node_name: &str,
-        specs: &[StreamSpec],
-        qos: &QosTable,
-    ) -> Result<Outputs, CreateError> {
-        let mut out = Outputs::default();
-        for spec in specs {
-            let name = panoptes_proto::service_name(node_name, spec.stream);
-            let q = qos.resolved(spec.stream);
-            match spec.stream {
-                Stream::Frames => {
-                    out.frames = Some(FramePublisher::create(node, &name, &q, spec.max_len)?);
-                }
-                Stream::Events => {
-                    out.events = Some(EventPublisher::create(node, &name, &q, spec.max_len)?);
-                }
-                Stream::Raw => out.raw = Some(RawPublisher::create(node, &name, &q, spec.max_len)?),
-                Stream::Imu => out.imu = Some(ImuPublisher::create(node, &name, &q, spec.max_len)?),
-                Stream::Triggers => {
-                    out.triggers = Some(TriggerPublisher::create(node, &name, &q, spec.max_len)?);
-                }
-            }
-        }
-        Ok(out)
-    }
-
-    /// Counters of every stream, with their service names.
-    #[must_use]
-    pub fn stats(&self) -> Vec<(String, Stream, Arc<StreamStats>)> {
-        let mut v = Vec::new();
-        if let Some(p) = &self.frames {
-            v.push((p.service_name().to_owned(), Stream::Frames, p.stats()));
-        }
-        if let Some(p) = &self.events {
-            v.push((p.service_name().to_owned(), Stream::Events, p.stats()));
-        }
-        if let Some(p) = &self.raw {
-            v.push((p.service_name().to_owned(), Stream::Raw, p.stats()));
-        }
-        if let Some(p) = &self.imu {
-            v.push((p.service_name().to_owned(), Stream::Imu, p.stats()));
-        }
-        if let Some(p) = &self.triggers {
-            v.push((p.service_name().to_owned(), Stream::Triggers, p.stats()));
-        }
-        v
-    }
-
-    /// Sets the exact sensor-to-host map of every stream (simulated and replayed sources):
-    /// headers the source leaves with `t_host_ns` 0 get it from the map.
-    pub fn set_time_map(&mut self, map: crate::clock::TimeMap) {
-        let m = Some(map);
-        if let Some(p) = &mut self.frames {
-            p.set_time_map(m);
-        }
-        if let Some(p) = &mut self.events {
-            p.set_time_map(m);
-        }
-        if let Some(p) = &mut self.raw {
-            p.set_time_map(m);
-        }
-        if let Some(p) = &mut self.imu {
-            p.set_time_map(m);
-        }
-        if let Some(p) = &mut self.triggers {
-            p.set_time_map(m);
-        }
-    }
-
-    /// Connects new subscribers of every stream (and hands them the history).
-    pub fn update_connections(&self) {
-        if let Some(p) = &self.frames {
-            p.update_connections();
-        }
-        if let Some(p) = &self.events {
-            p.update_connections();
-        }
-        if let Some(p) = &self.raw {
-            p.update_connections();
-        }
-        if let Some(p) = &self.imu {
-            p.update_connections();
-        }
-        if let Some(p) = &self.triggers {
-            p.update_connections();
-        }
-    }
-
     /// Sleeps until `deadline` while keeping connections fresh: a subscriber that joins while
     /// the source waits (a slow camera, a 0.2 fps stream) gets the latest sample within
     /// [`IDLE_TICK`], not at the next frame. Returns false when the daemon is stopping.
@@ -287,57 +200,10 @@ impl Outputs {
         if now > due + period {
             let behind = ((now - due).as_secs_f64() / period.as_secs_f64()) as u64;
             *frame += behind;
-            if let Some(p) = self.frames.as_mut() {
-                p.note_dropped(behind);
-            }
+            self.note_frames_skipped(behind);
             return start + period.mul_f64(*frame as f64);
         }
         due
-    }
-
-    /// Records `n` frames this node will not publish (a plugin skipped input frames it could
-    /// not keep up with): counted in the frames stream's `source_drops` and reported in the
-    /// next frame's `dropped_before`. Nothing when the node publishes no frames.
-    pub fn note_frames_skipped(&mut self, n: u64) {
-        if let Some(p) = self.frames.as_mut() {
-            p.note_dropped(n);
-        }
-    }
-
-    /// The frames publisher. Panics if the node did not declare a frames stream (a bug in the
-    /// node, contained by the runtime's supervisor).
-    pub fn frames(&mut self) -> &mut FramePublisher {
-        self.frames
-            .as_mut()
-            .expect("node publishes frames without declaring the stream")
-    }
-
-    /// The events publisher (see [`Outputs::frames`]).
-    pub fn events(&mut self) -> &mut EventPublisher {
-        self.events
-            .as_mut()
-            .expect("node publishes events without declaring the stream")
-    }
-
-    /// The raw publisher (see [`Outputs::frames`]).
-    pub fn raw(&mut self) -> &mut RawPublisher {
-        self.raw
-            .as_mut()
-            .expect("node publishes raw without declaring the stream")
-    }
-
-    /// The IMU publisher (see [`Outputs::frames`]).
-    pub fn imu(&mut self) -> &mut ImuPublisher {
-        self.imu
-            .as_mut()
-            .expect("node publishes imu without declaring the stream")
-    }
-
-    /// The triggers publisher (see [`Outputs::frames`]).
-    pub fn triggers(&mut self) -> &mut TriggerPublisher {
-        self.triggers
-            .as_mut()
-            .expect("node publishes triggers without declaring the stream")
     }
 }
 
@@ -450,4 +316,19 @@ pub fn reopen_watched(
         }
     }
     Err(last)
+}
+
+#[cfg(test)]
+mod tests {
+    use panoptes_config::UvcModel;
+    use panoptes_uvc::ids;
+
+    #[test]
+    fn the_config_knows_the_uvc_models_by_the_uvc_crate_ids() {
+        let theta = |pid| Some((ids::RICOH_VID, pid));
+        assert_eq!(UvcModel::ThetaV.usb_id(), theta(ids::THETA_V_PID));
+        assert_eq!(UvcModel::ThetaZ1.usb_id(), theta(ids::THETA_Z1_PID));
+        assert_eq!(UvcModel::ThetaX.usb_id(), theta(ids::THETA_X_PID));
+        assert_eq!(UvcModel::Generic.usb_id(), None);
+    }
 }

@@ -37,7 +37,7 @@ use panoptes_codec::{CodecError, Event, EventReader, Geometry};
 use panoptes_config::ReplayConfig;
 use panoptes_proto::{EventPacketHeader, ImuSample, Stream, Trigger, pixel_format, raw_format};
 
-use super::{Outputs, Source, SourceContext, SourceError};
+use super::{BuildSource, Outputs, Source, SourceContext, SourceError};
 use crate::publish::{
     FramePublisher, Pod, PublishError, RawPublisher, StreamPublisher, StreamSpec,
 };
@@ -936,6 +936,12 @@ impl Replay {
         }
         self.speed = v;
         Ok(format!("playing at {v}x from the next packet (was {old}x)"))
+    }
+}
+
+impl BuildSource for ReplayConfig {
+    fn build(&self, base: Option<&Path>) -> Result<Box<dyn Source>, SourceError> {
+        Ok(Box::new(Replay::new(self, base)?))
     }
 }
 

@@ -8,8 +8,8 @@ use panoptes_config::{Pattern, SimEventsConfig};
 use panoptes_proto::{Event, Stream, flags, pattern};
 use panoptes_sim::events::{EventSim, EventSimParams};
 
-use super::{Outputs, Source, SourceContext, SourceError};
-use crate::publish::StreamSpec;
+use super::{BuildSource, Source, SourceContext, SourceError};
+use crate::publish::{Outputs, StreamSpec};
 
 /// The simulated event camera.
 #[derive(Debug)]
@@ -81,6 +81,12 @@ impl SimEvents {
         hdr.flags = flags::TEST_PATTERN;
         loan.send()?;
         Ok(())
+    }
+}
+
+impl BuildSource for SimEventsConfig {
+    fn build(&self, _base: Option<&std::path::Path>) -> Result<Box<dyn Source>, SourceError> {
+        Ok(Box::new(SimEvents::new(self)?))
     }
 }
 

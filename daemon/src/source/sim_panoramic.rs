@@ -8,8 +8,8 @@ use panoptes_proto::{Stream, flags, pattern, pixel_format};
 use panoptes_sim::fisheye::{DualFisheyeParams, DualFisheyeRenderer};
 use panoptes_sim::scene::PanoramaScene;
 
-use super::{Outputs, Source, SourceContext, SourceError};
-use crate::publish::StreamSpec;
+use super::{BuildSource, Source, SourceContext, SourceError};
+use crate::publish::{Outputs, StreamSpec};
 
 /// The simulated dual-fisheye camera.
 #[derive(Debug)]
@@ -66,6 +66,12 @@ impl SimPanoramic {
             start: None,
             frame: 0,
         })
+    }
+}
+
+impl BuildSource for SimPanoramicConfig {
+    fn build(&self, _base: Option<&std::path::Path>) -> Result<Box<dyn Source>, SourceError> {
+        Ok(Box::new(SimPanoramic::new(self)?))
     }
 }
 

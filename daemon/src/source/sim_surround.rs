@@ -10,25 +10,12 @@
 use std::path::Path;
 use std::time::{Duration, Instant};
 
-use panoptes_bev::Rig;
-use panoptes_bev::sim::{SurroundRenderer, sim_rig};
-use panoptes_config::{SIM_RIG, SimSurroundConfig};
+use panoptes_bev::sim::{SurroundRenderer, load_rig};
+use panoptes_config::SimSurroundConfig;
 use panoptes_proto::{Stream, pixel_format};
 
-use super::{Outputs, Source, SourceContext, SourceError};
-use crate::publish::StreamSpec;
-
-/// The rig a `rig` key names (`"sim"` or a file, relative to `base`).
-pub fn load_rig(rig: &str, base: Option<&Path>) -> Result<Rig, String> {
-    if rig == SIM_RIG {
-        return Ok(sim_rig(1280, 800, 0.01));
-    }
-    let path = match base {
-        Some(b) if Path::new(rig).is_relative() => b.join(rig),
-        _ => Path::new(rig).to_path_buf(),
-    };
-    Rig::load(&path).map_err(|e| e.to_string())
-}
+use super::{BuildSource, Source, SourceContext, SourceError};
+use crate::publish::{Outputs, StreamSpec};
 
 /// One simulated camera of a surround rig.
 #[derive(Debug)]
@@ -42,7 +29,7 @@ pub struct SimSurround {
 impl SimSurround {
     /// Loads the rig and builds the camera's per-pixel ground points (once).
     pub fn new(c: &SimSurroundConfig, base: Option<&Path>) -> Result<Self, SourceError> {
-        let rig = load_rig(&c.rig, base).map_err(SourceError::Params)?;
+        let rig = load_rig(&c.rig, base).map_err(|e| SourceError::Params(e.to_string()))?;
         let cam = rig.camera(&c.camera).ok_or_else(|| {
             SourceError::Params(format!(
                 "rig {} has no camera {:?} (cameras: {})",
@@ -61,6 +48,12 @@ impl SimSurround {
             gain: c.gain as f32,
             last_k: None,
         })
+    }
+}
+
+impl BuildSource for SimSurroundConfig {
+    fn build(&self, base: Option<&Path>) -> Result<Box<dyn Source>, SourceError> {
+        Ok(Box::new(SimSurround::new(self, base)?))
     }
 }
 

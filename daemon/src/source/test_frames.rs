@@ -6,8 +6,8 @@ use std::time::{Duration, Instant};
 use panoptes_config::{TestFrameFormat, TestFramesConfig};
 use panoptes_proto::{Stream, flags, pattern, pixel_format};
 
-use super::{Outputs, Source, SourceContext, SourceError};
-use crate::publish::StreamSpec;
+use super::{BuildSource, Source, SourceContext, SourceError};
+use crate::publish::{Outputs, StreamSpec};
 
 /// The test-pattern frame source.
 #[derive(Debug)]
@@ -38,6 +38,12 @@ impl TestFrames {
             start: None,
             frame: 0,
         }
+    }
+}
+
+impl BuildSource for TestFramesConfig {
+    fn build(&self, _base: Option<&std::path::Path>) -> Result<Box<dyn Source>, SourceError> {
+        Ok(Box::new(TestFrames::new(self)))
     }
 }
 

@@ -30,7 +30,7 @@ use panoptes_uvc::device::{StreamRequest, UvcCamera, UvcStream};
 use panoptes_uvc::emulator::{CameraModel, Faults, ModelFormat, ModelFrame, SimScene, UvcEmulator};
 
 use super::video::{FramePublisher, Incoming};
-use super::{Outputs, Source, SourceContext, SourceError};
+use super::{BuildSource, Outputs, Source, SourceContext, SourceError};
 use crate::control::{self, SetError};
 use crate::publish::StreamSpec;
 
@@ -220,6 +220,12 @@ impl UvcSource {
             stream: Some(stream),
         });
         Ok(())
+    }
+}
+
+impl BuildSource for Params {
+    fn build(&self, _base: Option<&std::path::Path>) -> Result<Box<dyn Source>, SourceError> {
+        Ok(Box::new(UvcSource::new(self)?))
     }
 }
 

@@ -34,7 +34,7 @@ use panoptes_uvc::v4l2::{
 };
 
 use super::video::{FramePublisher, Incoming};
-use super::{Outputs, Source, SourceContext, SourceError};
+use super::{BuildSource, Outputs, Source, SourceContext, SourceError};
 use crate::control::{self, SetError};
 use crate::publish::StreamSpec;
 
@@ -286,6 +286,12 @@ impl Pipeline {
                 (V4l2Format::Mjpeg | V4l2Format::H264, _) => d.decode(data, w, h, output, payload),
             }
         });
+    }
+}
+
+impl BuildSource for Params {
+    fn build(&self, _base: Option<&std::path::Path>) -> Result<Box<dyn Source>, SourceError> {
+        Ok(Box::new(V4l2Source::new(self)?))
     }
 }
 
