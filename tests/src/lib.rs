@@ -70,8 +70,14 @@ impl Scratch {
     /// Writes a file and returns its path.
     #[must_use]
     pub fn write(&self, name: &str, text: &str) -> PathBuf {
+        self.write_bytes(name, text.as_bytes())
+    }
+
+    /// Writes a binary file and returns its path.
+    #[must_use]
+    pub fn write_bytes(&self, name: &str, bytes: &[u8]) -> PathBuf {
         let p = self.path(name);
-        std::fs::write(&p, text).expect("write scratch file");
+        std::fs::write(&p, bytes).expect("write scratch file");
         p
     }
 }

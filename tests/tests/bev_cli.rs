@@ -267,15 +267,17 @@ fn calibrate_with(noise_px: f64, dir: &Scratch, tag: &str) -> Vec<(f64, f64, f64
 #[test]
 fn calibrate_recovers_the_simulated_poses() {
     let dir = Scratch::new("bev-cal");
+    // The bounds README.md gives: exact poses from exact points, within 3 mm and 0.05 degrees
+    // with 0.5 px of (seeded) noise; measured 0.7-2.1 mm and 0.034-0.042 degrees.
     for (dt, dr, rms) in calibrate_with(0.0, &dir, "exact") {
         assert!(
-            dt < 0.01 && dr < 0.2 && rms < 1e-3,
+            dt < 1e-6 && dr < 1e-4 && rms < 1e-3,
             "{dt} m {dr} deg {rms} px"
         );
     }
     for (dt, dr, rms) in calibrate_with(0.5, &dir, "noisy") {
         assert!(
-            dt < 0.03 && dr < 0.5 && rms < 1.0,
+            dt < 0.003 && dr < 0.05 && rms < 1.0,
             "{dt} m {dr} deg {rms} px"
         );
     }

@@ -211,3 +211,55 @@ fn the_daemon_replays_damaged_recordings_without_falling_over() {
     );
     assert!(!log.contains("panicked"), "a node panicked:\n{log}");
 }
+
+/// "Clear errors with the byte position" (README): a RAW file cut inside its last word names
+/// the byte where that word starts, from `info` and from `convert`, for EVT 3.0 (2-byte
+/// words) and EVT 2.0 (4-byte words).
+#[test]
+fn a_cut_word_is_reported_at_its_byte_position() {
+    let dir = Scratch::new("corrupt-position");
+    for (name, keep, word) in [
+        ("moving_edges_evt3.raw", 1001, 2),
+        ("moving_edges_evt2.raw", 1003, 4),
+    ] {
+        let Some(src) = fixture(&format!("events/{name}")) else {
+            return;
+        };
+        let bytes = std::fs::read(&src).expect("read fixture");
+        // The header: the leading lines that start with '%'.
+        let mut header = 0;
+        while bytes.get(header) == Some(&b'%') {
+            header += bytes[header..]
+                .iter()
+                .position(|&b| b == b'\n')
+                .expect("header line end")
+                + 1;
+        }
+        let cut = dir.write_bytes(&format!("cut-{name}"), &bytes[..header + keep]);
+        let at = header + keep / word * word;
+        let want = format!(
+            "corrupt input at byte {at}: truncated final word: {} of {word} bytes",
+            keep % word
+        );
+        for args in [
+            vec!["events", "info", cut.to_str().expect("utf-8")],
+            vec![
+                "events",
+                "convert",
+                cut.to_str().expect("utf-8"),
+                dir.path("out.csv").to_str().expect("utf-8"),
+            ],
+        ] {
+            let out = Command::new(bin("panoptes"))
+                .args(&args)
+                .output()
+                .expect("run panoptes");
+            let err = String::from_utf8_lossy(&out.stderr);
+            assert_eq!(out.status.code(), Some(1), "{args:?}: {err}");
+            assert!(
+                err.contains(&want) && err.contains(cut.to_str().expect("utf-8")),
+                "{args:?}: {err:?} does not say {want:?} with the file"
+            );
+        }
+    }
+}

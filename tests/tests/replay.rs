@@ -41,8 +41,9 @@ fn replay_of_an_aedat4_recording_delivers_every_event() {
 }
 
 /// Replays a recording into the daemon, records it with `panoptes record` (stopped by
-/// `--duration-s` or by SIGINT) and checks the recording's summary equals the original's.
-fn record_round_trip(out_name: &str, stop_with_sigint: bool) {
+/// `--duration-s` or by the signal `stop_with`, e.g. `INT` for Ctrl-C or `TERM`) and checks
+/// the recording's summary equals the original's.
+fn record_round_trip(out_name: &str, stop_with: Option<&str>) {
     let name = "davis346.aedat4";
     let (Some(path), Some(want)) = (fixture(&format!("events/{name}")), expected(name)) else {
         return;
@@ -55,15 +56,15 @@ fn record_round_trip(out_name: &str, stop_with_sigint: bool) {
     let out = d.scratch_path(out_name);
     let out_s = out.to_string_lossy().to_string();
     let mut args = vec!["record", "panoptes/rec/events", out_s.as_str(), "--json"];
-    if !stop_with_sigint {
+    if stop_with.is_none() {
         args.extend(["--duration-s", "3"]);
     }
     let child = d.spawn_in_domain(&bin("panoptes"), &args);
-    if stop_with_sigint {
+    if let Some(signal) = stop_with {
         // The 2.4 s recording plays in 1.2 s at speed 2.
         std::thread::sleep(Duration::from_secs(3));
         let ok = std::process::Command::new("kill")
-            .args(["-INT", &child.id().to_string()])
+            .args([&format!("-{signal}"), &child.id().to_string()])
             .status()
             .expect("kill")
             .success();
@@ -100,12 +101,18 @@ fn record_round_trip(out_name: &str, stop_with_sigint: bool) {
 
 #[test]
 fn record_to_evt3_for_a_duration() {
-    record_round_trip("recorded.raw", false);
+    record_round_trip("recorded.raw", None);
 }
 
 #[test]
 fn record_to_aedat4_until_sigint() {
-    record_round_trip("recorded.aedat4", true);
+    record_round_trip("recorded.aedat4", Some("INT"));
+}
+
+#[test]
+fn record_to_aedat4_until_sigterm() {
+    // What systemd or a supervisor sends: the file is finished as cleanly as on Ctrl-C.
+    record_round_trip("recorded-term.aedat4", Some("TERM"));
 }
 
 /// The length of a RAW file's `% ` header lines.

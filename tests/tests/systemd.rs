@@ -331,3 +331,93 @@ fn refuses_to_run_with_segments_open_to_other_users() {
         "{err}"
     );
 }
+
+#[test]
+fn a_reload_whose_new_nodes_cannot_start_restores_the_previous_configuration() {
+    let config = format!(
+        "{HEAD}{}{}",
+        frames_source("steady", 100.0),
+        frames_source("changing", 50.0)
+    );
+    let d = Daemon::start(&config);
+    let probe = d.spawn_in_domain(
+        &bin("panoptes-probe"),
+        &[
+            "panoptes/steady/frames",
+            "--count",
+            "300",
+            "--verify-pattern",
+            "--timeout-s",
+            "30",
+        ],
+    );
+    std::thread::sleep(Duration::from_millis(500));
+    // Valid as a file, but one of its new nodes fails to start: an EVK4 emulated from a file
+    // that is no RAW recording (found only when the source is built).
+    let path = d.config_path().expect("config path").to_path_buf();
+    let not_raw = path.with_file_name("not-a-recording.raw");
+    std::fs::write(&not_raw, "hello\n").expect("write");
+    let broken = format!(
+        "{HEAD}{}{}[[source]]\nname = \"broken\"\nkind = \"evk4\"\nemulate = {:?}\n",
+        frames_source("steady", 100.0),
+        frames_source("changing", 25.0),
+        not_raw.display().to_string()
+    );
+    std::fs::write(&path, &broken).expect("rewrite config");
+    d.signal("HUP");
+    let deadline = Instant::now() + Duration::from_secs(20);
+    let mut log = d.log();
+    while !log.contains("restoring the previous one") && Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(50));
+        log = d.log();
+    }
+    assert!(
+        log.contains("SIGHUP: the new configuration did not start"),
+        "no failed reload in the log:\n{log}"
+    );
+    assert!(
+        !log.contains("restoring the previous configuration failed"),
+        "{log}"
+    );
+    // The previous configuration runs again: `changing` at its old 50 fps, no `broken`.
+    let deadline = Instant::now() + Duration::from_secs(10);
+    let listed = loop {
+        let out = d.cli(&["list", "--json"]);
+        let listed = String::from_utf8_lossy(&out.stdout).to_string();
+        if listed.contains("panoptes/changing/frames") || Instant::now() > deadline {
+            break listed;
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    assert!(
+        listed.contains("panoptes/changing/frames") && !listed.contains("panoptes/broken/"),
+        "{listed}\n{}",
+        d.log()
+    );
+    let changing = d.spawn_in_domain(
+        &bin("panoptes-probe"),
+        &["panoptes/changing/frames", "--duration-s", "2"],
+    );
+    let (ok, stdout, stderr) = finish(changing, Duration::from_secs(30));
+    assert!(ok, "{stderr}");
+    let got = json_lines(&stdout)[0]["received"]
+        .as_u64()
+        .expect("received");
+    assert!(
+        (80..=120).contains(&got),
+        "{got} frames in 2 s: not the previous 50 fps"
+    );
+    // The unchanged source was never interrupted.
+    let (ok, stdout, stderr) = finish(probe, Duration::from_secs(30));
+    assert!(ok, "probe failed: {stderr}");
+    let s = &json_lines(&stdout)[0];
+    assert_eq!(
+        (
+            s["received"].as_u64(),
+            s["lost"].as_u64(),
+            s["restarts"].as_u64()
+        ),
+        (Some(300), Some(0), Some(0)),
+        "{s}"
+    );
+}
