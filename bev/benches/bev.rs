@@ -1,6 +1,6 @@
 //! 4 x 1280x800 RGB fisheye frames to a 1000x1000 BEV on one core (sized down in debug builds).
 
-use criterion::{Criterion, criterion_group, criterion_main};
+use criterion::{Criterion, criterion_main};
 use panoptes_bev::{Compositor, Tables, sim};
 use panoptes_remap::{PixelFormat, SrcImage};
 
@@ -51,5 +51,8 @@ fn bench(c: &mut Criterion) {
     });
 }
 
-criterion_group!(benches, bench);
-criterion_main!(benches);
+// `criterion_group!` makes a `pub fn` without documentation: kept in a private module.
+mod group {
+    criterion::criterion_group!(benches, super::bench);
+}
+criterion_main!(group::benches);

@@ -12,7 +12,7 @@
 
 use std::io::Cursor;
 
-use criterion::{Criterion, Throughput, criterion_group, criterion_main};
+use criterion::{Criterion, Throughput, criterion_main};
 use panoptes_codec::aedat::{Aedat4Reader, Aedat4Writer, StreamKind};
 use panoptes_codec::evt::{Evt2Decoder, Evt2Encoder, Evt3Decoder, Evt3Encoder};
 use panoptes_codec::{Event, EventReader, EventWriter, Geometry};
@@ -209,5 +209,8 @@ fn bench(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, bench);
-criterion_main!(benches);
+// `criterion_group!` makes a `pub fn` without documentation: kept in a private module.
+mod group {
+    criterion::criterion_group!(benches, super::bench);
+}
+criterion_main!(group::benches);

@@ -12,7 +12,7 @@
 //! - [`aedat`]: iniVation AEDAT 4.0 (events, frames, IMU, triggers; LZ4 and zstd);
 //! - [`dat`]: Prophesee DAT (CD events);
 //! - [`text`]: CSV (`t,x,y,p`) and numpy `.npy` structured arrays;
-//! - [`file`]: [`open`] and [`create`] by file name;
+//! - [`file`](mod@file): [`open`] and [`create`] by file name;
 //! - [`summary`]: the exact summary (`count`, `t_first`, `t_last`, `sum_dt`, ...) tests and
 //!   `panoptes events info` compare against peers.
 

@@ -223,7 +223,7 @@ pub fn decode_block(
 #[allow(unsafe_code)]
 #[inline(always)]
 unsafe fn copy_match(base: *mut u8, op: usize, offset: usize, len: usize) {
-    // SAFETY (for the whole body): every chunk read `[s + i, s + i + k)` with chunk size
+    // SAFETY: (for the whole body) every chunk read `[s + i, s + i + k)` with chunk size
     // `k <= offset` (the distance from source to destination) ends at or before its write
     // `[d + i, ..)` starts, so the chunks do not overlap, and it reads bytes already written
     // (the match's earlier bytes or output before `op`). Writes end before

@@ -41,12 +41,12 @@ fn note_allocation() {
     });
 }
 
-// SAFETY: every method forwards to the system allocator with the caller's arguments unchanged;
-// counting touches only const-initialised thread-locals, which never allocate.
 #[expect(
     unsafe_code,
     reason = "a counting GlobalAlloc must implement an unsafe trait"
 )]
+// SAFETY: every method forwards to the system allocator with the caller's arguments unchanged;
+// counting touches only const-initialised thread-locals, which never allocate.
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
         note_allocation();

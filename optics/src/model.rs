@@ -11,16 +11,24 @@
 use nalgebra::{Point2, Vector3};
 use std::f64::consts::{FRAC_PI_2, PI};
 
-/// Focal lengths and principal point, in pixels.
+/// Focal lengths and principal point, in pixels: a model's normalised (and distorted)
+/// coordinates `(mx, my)` land on pixel `(fx * mx + cx, fy * my + cy)`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Intrinsics {
+    /// Focal length along x (image columns, to the right), pixels; > 0.
     pub fx: f64,
+    /// Focal length along y (image rows, downwards), pixels; > 0. Equal to `fx` for square
+    /// pixels.
     pub fy: f64,
+    /// Principal point x: the column the optical axis meets, pixels, with pixel centres at
+    /// integers (so `(width - 1) / 2` is the image's centre).
     pub cx: f64,
+    /// Principal point y: the row the optical axis meets, pixels, pixel centres at integers.
     pub cy: f64,
 }
 
 impl Intrinsics {
+    /// Intrinsics from focal lengths `fx`, `fy` and principal point `cx`, `cy`, all in pixels.
     pub fn new(fx: f64, fy: f64, cx: f64, cy: f64) -> Self {
         Self { fx, fy, cx, cy }
     }
@@ -42,18 +50,28 @@ impl Intrinsics {
 /// coordinates. All zero = no distortion.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct RadTan {
+    /// Radial coefficient of `r^2` (`r` the undistorted normalised radius, dimensionless):
+    /// the radial factor is `1 + k1 r^2 + k2 r^4 + k3 r^6`. Negative for barrel distortion.
     pub k1: f64,
+    /// Radial coefficient of `r^4`.
     pub k2: f64,
+    /// First tangential (decentering) coefficient: adds `p1 (r^2 + 2 y^2)` to y and
+    /// `2 p1 x y` to x.
     pub p1: f64,
+    /// Second tangential coefficient: adds `p2 (r^2 + 2 x^2)` to x and `2 p2 x y` to y.
     pub p2: f64,
+    /// Radial coefficient of `r^6` (OpenCV's fifth coefficient, after `p2`).
     pub k3: f64,
 }
 
 impl RadTan {
+    /// Distortion from coefficients in OpenCV's order `(k1, k2, p1, p2, k3)`.
     pub fn new(k1: f64, k2: f64, p1: f64, p2: f64, k3: f64) -> Self {
         Self { k1, k2, p1, p2, k3 }
     }
 
+    /// Whether every coefficient is zero: no distortion, [`RadTan::distort`] and
+    /// [`RadTan::undistort`] are the identity.
     pub fn is_zero(&self) -> bool {
         self.k1 == 0.0 && self.k2 == 0.0 && self.p1 == 0.0 && self.p2 == 0.0 && self.k3 == 0.0
     }
@@ -198,9 +216,13 @@ pub struct Ocam {
     pub center_row: f64,
     /// Distortion centre, column (x), 0-based.
     pub center_col: f64,
-    /// Affine parameters: `[row, col] = [[c, d], [e, 1]] [x, y] + centre`.
+    /// Affine parameters, mapping OCamCalib sensor coordinates `(x, y)` to pixels:
+    /// `[row, col] = [[c, d], [e, 1]] [x, y] + centre`. `c` scales x into the row (1 for square
+    /// pixels and no misalignment).
     pub c: f64,
+    /// Affine `d`: how much y adds to the row (0 without misalignment).
     pub d: f64,
+    /// Affine `e`: how much x adds to the column (0 without misalignment).
     pub e: f64,
 }
 
@@ -232,50 +254,108 @@ impl Ocam {
 }
 
 /// The projection function and its parameters.
+///
+/// Every `k` is the model's [`Intrinsics`]: focal lengths and principal point in pixels,
+/// applied last to the model's normalised coordinates. Angles are in radians, `theta` being a
+/// ray's angle from the optical axis (+z).
 #[derive(Debug, Clone, PartialEq)]
 pub enum Projection {
     /// Perspective with radial-tangential distortion (OpenCV `calibrateCamera`, Kalibr
     /// `pinhole-radtan`). Valid for z > 0 within the monotonic part of the radial distortion.
-    Pinhole { k: Intrinsics, radtan: RadTan },
+    Pinhole {
+        /// Focal lengths and principal point, pixels.
+        k: Intrinsics,
+        /// Distortion of the normalised coordinates `(x/z, y/z)`.
+        radtan: RadTan,
+    },
     /// Perspective with the FOV (Devernay-Faugeras) distortion `w` (Kalibr `fov`, Basalt `fov`).
-    Fov { k: Intrinsics, w: f64 },
+    Fov {
+        /// Focal lengths and principal point, pixels.
+        k: Intrinsics,
+        /// Field-of-view parameter, radians in (0, pi): the normalised radius `r` becomes
+        /// `atan(2 r tan(w / 2)) / w`.
+        w: f64,
+    },
     /// OpenCV fisheye / Kannala-Brandt with four coefficients (Kalibr `equidistant`, Basalt
     /// `kb4`). `theta = atan2(|(x, y)|, z)`, so valid beyond 180 degrees as long as
     /// `theta_d(theta)` increases. `alpha` is OpenCV's skew (`u = fx (x' + alpha y') + cx`).
     Kb4 {
+        /// Focal lengths and principal point, pixels.
         k: Intrinsics,
+        /// Coefficient of `theta^3` in
+        /// `theta_d = theta + k1 theta^3 + k2 theta^5 + k3 theta^7 + k4 theta^9`.
         k1: f64,
+        /// Coefficient of `theta^5` in `theta_d`.
         k2: f64,
+        /// Coefficient of `theta^7` in `theta_d`.
         k3: f64,
+        /// Coefficient of `theta^9` in `theta_d`.
         k4: f64,
+        /// Skew (OpenCV fisheye's `alpha`): x shifts by `alpha` times y before `fx`; 0 for
+        /// rectangular pixels.
         alpha: f64,
     },
     /// Ideal equidistant fisheye, `r = f theta` (valid up to 180 degrees from the axis).
-    Equidistant { k: Intrinsics },
+    Equidistant {
+        /// Focal lengths (pixels per radian of `theta`) and principal point, pixels.
+        k: Intrinsics,
+    },
     /// Ideal equisolid-angle fisheye, `r = 2 f sin(theta / 2)`.
-    Equisolid { k: Intrinsics },
+    Equisolid {
+        /// Focal lengths and principal point, pixels.
+        k: Intrinsics,
+    },
     /// Ideal stereographic fisheye, `r = 2 f tan(theta / 2)`.
-    Stereographic { k: Intrinsics },
+    Stereographic {
+        /// Focal lengths and principal point, pixels.
+        k: Intrinsics,
+    },
     /// Ideal orthographic fisheye, `r = f sin(theta)` (valid up to 90 degrees).
-    Orthographic { k: Intrinsics },
+    Orthographic {
+        /// Focal lengths and principal point, pixels.
+        k: Intrinsics,
+    },
     /// Mei unified model (Kalibr `omni`, OpenCV `omnidir`): unit sphere, `z += xi`, perspective
     /// divide, radial-tangential distortion (`k3` is normally 0), then K.
     Mei {
+        /// Focal lengths (Mei's generalised ones, of the sphere model) and principal point,
+        /// pixels.
         k: Intrinsics,
+        /// Distance from the unit sphere's centre to the projection centre, in sphere radii;
+        /// >= 0 (0 is a pinhole, 1 a parabolic mirror).
         xi: f64,
+        /// Distortion of the normalised coordinates after the perspective divide.
         radtan: RadTan,
     },
     /// Double sphere (Usenko et al. 2018; Kalibr and Basalt `ds`).
-    DoubleSphere { k: Intrinsics, xi: f64, alpha: f64 },
+    DoubleSphere {
+        /// Focal lengths and principal point, pixels.
+        k: Intrinsics,
+        /// Shift along z between the two unit spheres' centres, in sphere radii; > -1.
+        xi: f64,
+        /// Blend in [0, 1] between the second sphere's point and the pinhole: the
+        /// denominator is `alpha d2 + (1 - alpha) (xi d1 + z)`.
+        alpha: f64,
+    },
     /// Extended unified model (Khomutenko et al.; Kalibr and Basalt `eucm`).
     Eucm {
+        /// Focal lengths and principal point, pixels.
         k: Intrinsics,
+        /// Blend in [0, 1]: the denominator is `alpha d + (1 - alpha) z`, with
+        /// `d = sqrt(beta (x^2 + y^2) + z^2)`.
         alpha: f64,
+        /// Shape of the projection ellipsoid, > 0 (1 is the sphere: the UCM).
         beta: f64,
     },
     /// Unified camera model in Basalt's `alpha` form (`ucm`); Mei without distortion with
     /// `xi = alpha / (1 - alpha)` and focal lengths divided by `1 - alpha`.
-    Ucm { k: Intrinsics, alpha: f64 },
+    Ucm {
+        /// Focal lengths and principal point as Basalt gives them, pixels (the equivalent Mei
+        /// model's focal lengths are these divided by `1 - alpha`).
+        k: Intrinsics,
+        /// Blend in [0, 1): the denominator is `alpha |p| + (1 - alpha) z`.
+        alpha: f64,
+    },
     /// Scaramuzza OCamCalib.
     Ocam(Ocam),
 }
@@ -324,6 +404,7 @@ impl Projection {
 pub struct ModelError {
     /// The parameter's name (`fx`, `xi`, `width`, ...).
     pub param: &'static str,
+    /// What is wrong with it (`must be > 0 (got -1)`).
     pub reason: String,
 }
 
@@ -685,14 +766,17 @@ impl CameraModel {
         Ok(self)
     }
 
+    /// Image width, pixels.
     pub fn width(&self) -> u32 {
         self.width
     }
 
+    /// Image height, pixels.
     pub fn height(&self) -> u32 {
         self.height
     }
 
+    /// The projection function and its parameters.
     pub fn projection(&self) -> &Projection {
         &self.projection
     }

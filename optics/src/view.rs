@@ -37,20 +37,38 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 /// What a remap table maps to.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum View {
-    /// A virtual perspective camera (angles in degrees, see the module doc).
+    /// A virtual perspective camera (angles in degrees, see the module doc). Output pixel
+    /// `(u, v)` looks along `R * ((u - cx) / fx, (v - cy) / fy, 1)`, with `R` =
+    /// [`view_rotation`]`(yaw, pitch, roll)`.
     Pinhole {
+        /// Focal length along x (output columns), pixels; > 0.
         fx: f64,
+        /// Focal length along y (output rows), pixels; > 0.
         fy: f64,
+        /// Principal point x: the output column of the view's axis, pixels, pixel centres at
+        /// integers (`(width - 1) / 2` is centred).
         cx: f64,
+        /// Principal point y: the output row of the view's axis, pixels, pixel centres at
+        /// integers.
         cy: f64,
+        /// Output width, pixels.
         width: u32,
+        /// Output height, pixels.
         height: u32,
+        /// Turn about the reference frame's vertical (y) axis, degrees; > 0 looks right.
         yaw: f64,
+        /// Tilt about the turned x axis, degrees; > 0 looks up.
         pitch: f64,
+        /// Rotation about the viewing axis, degrees; > 0 tilts the view's right side down.
         roll: f64,
     },
     /// A full 360 x 180 degree equirectangular panorama (see the module doc).
-    Equirect { width: u32, height: u32 },
+    Equirect {
+        /// Output width, pixels, spanning longitudes -180 to +180 degrees.
+        width: u32,
+        /// Output height, pixels, spanning latitudes +90 (top) to -90 degrees.
+        height: u32,
+    },
 }
 
 /// Rotation taking view-frame rays to the reference frame for yaw, pitch, roll in degrees.
@@ -80,12 +98,14 @@ impl View {
         }
     }
 
+    /// Output width, pixels.
     pub fn width(&self) -> u32 {
         match *self {
             View::Pinhole { width, .. } | View::Equirect { width, .. } => width,
         }
     }
 
+    /// Output height, pixels.
     pub fn height(&self) -> u32 {
         match *self {
             View::Pinhole { height, .. } | View::Equirect { height, .. } => height,
@@ -160,28 +180,55 @@ impl fmt::Display for View {
 /// Why a view specification does not parse. Each names the offending key.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 pub enum ViewParseError {
+    /// The text before `:` is neither `pinhole` nor `equirect` (nor `equirectangular`); holds
+    /// it, lowercased.
     #[error("unknown view kind `{0}` (expected `pinhole:...` or `equirect:...`)")]
     UnknownKind(String),
+    /// A key the view kind does not have.
     #[error("{kind}: unknown key `{key}` (expected one of: {expected})")]
     UnknownKey {
+        /// The view kind (`pinhole`, `equirect`).
         kind: &'static str,
+        /// The key as written.
         key: String,
+        /// The kind's keys, comma-separated.
         expected: &'static str,
     },
+    /// A key without a default is absent (`width`, `height`, and `fx` for pinhole).
     #[error("{kind}: missing key `{key}`")]
     MissingKey {
+        /// The view kind (`pinhole`, `equirect`).
         kind: &'static str,
+        /// The missing key.
         key: &'static str,
     },
+    /// The same key appears twice.
     #[error("{kind}: key `{key}` given twice")]
-    DuplicateKey { kind: &'static str, key: String },
+    DuplicateKey {
+        /// The view kind (`pinhole`, `equirect`).
+        kind: &'static str,
+        /// The repeated key.
+        key: String,
+    },
+    /// A comma-separated item has no `=`.
     #[error("{kind}: `{item}` is not key=value")]
-    NotKeyValue { kind: &'static str, item: String },
+    NotKeyValue {
+        /// The view kind (`pinhole`, `equirect`).
+        kind: &'static str,
+        /// The item as written.
+        item: String,
+    },
+    /// A value does not parse or is out of range (sizes must be integers > 0, focal lengths
+    /// > 0, every number finite).
     #[error("{kind}: {key}: bad value `{value}`: {reason}")]
     BadValue {
+        /// The view kind (`pinhole`, `equirect`).
         kind: &'static str,
+        /// The key whose value is bad.
         key: String,
+        /// The value as written.
         value: String,
+        /// Why it is refused (the number parser's message, `must be > 0`, `must be finite`).
         reason: String,
     },
 }
@@ -314,12 +361,18 @@ impl FromStr for View {
 /// where nothing maps.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Map {
+    /// Output width, pixels (the view's).
     pub width: u32,
+    /// Output height, pixels (the view's).
     pub height: u32,
+    /// `width * height` source positions `[x, y]` in camera pixels (pixel centres at integers),
+    /// row-major; `[NaN, NaN]` where no source maps.
     pub data: Vec<[f32; 2]>,
 }
 
 impl Map {
+    /// Source `[x, y]` (camera pixels) of output pixel `(u, v)`; NaN where nothing maps.
+    /// Panics when `(u, v)` is outside the map.
     #[inline]
     pub fn get(&self, u: u32, v: u32) -> [f32; 2] {
         self.data[v as usize * self.width as usize + u as usize]

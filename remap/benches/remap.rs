@@ -3,7 +3,7 @@
 
 use std::f64::consts::PI;
 
-use criterion::{Criterion, Throughput, criterion_group, criterion_main};
+use criterion::{Criterion, Throughput, criterion_main};
 use panoptes_remap::{Lut, PixelFormat, RemapOptions, Remapper, SrcImage};
 
 const OW: usize = 3840;
@@ -84,5 +84,8 @@ fn bench(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, bench);
-criterion_main!(benches);
+// `criterion_group!` makes a `pub fn` without documentation: kept in a private module.
+mod group {
+    criterion::criterion_group!(benches, super::bench);
+}
+criterion_main!(group::benches);

@@ -4,7 +4,7 @@
 //! `cargo bench -p panoptes-repr` (kernels at the level `PANOPTES_SIMD` selects, e.g.
 //! `PANOPTES_SIMD=avx2 cargo bench -p panoptes-repr`; default: the best this CPU has).
 
-use criterion::{Criterion, Throughput, criterion_group, criterion_main};
+use criterion::{Criterion, Throughput, criterion_main};
 use panoptes_repr::{
     Accumulator, AccumulatorParams, BackgroundActivityFilter, Event, Histogram, Sensor,
     TimeSurface, VoxelGrid, VoxelNorm,
@@ -84,5 +84,8 @@ fn bench(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, bench);
-criterion_main!(benches);
+// `criterion_group!` makes a `pub fn` without documentation: kept in a private module.
+mod group {
+    criterion::criterion_group!(benches, super::bench);
+}
+criterion_main!(group::benches);

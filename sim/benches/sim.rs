@@ -5,7 +5,7 @@
 use core::mem::MaybeUninit;
 use std::time::Duration;
 
-use criterion::{Criterion, Throughput, criterion_group, criterion_main};
+use criterion::{Criterion, Throughput, criterion_main};
 use panoptes_proto::Event;
 use panoptes_sim::{
     DualFisheyeParams, DualFisheyeRenderer, EventSim, EventSimParams, PanoramaScene,
@@ -90,9 +90,12 @@ fn config() -> Criterion {
     }
 }
 
-criterion_group! {
-    name = benches;
-    config = config();
-    targets = fisheye, events
+// `criterion_group!` makes a `pub fn` without documentation: kept in a private module.
+mod group {
+    criterion::criterion_group! {
+        name = benches;
+        config = super::config();
+        targets = super::fisheye, super::events
+    }
 }
-criterion_main!(benches);
+criterion_main!(group::benches);

@@ -7,7 +7,7 @@
 //!    `packet_len` bytes (`libusb_fill_iso_transfer`, `libusb_set_iso_packet_lengths`), each
 //!    with its own buffer, and submits them all;
 //! 2. it loops in `handle_events` (100 ms); for each completed transfer libusb calls
-//!    [`on_complete`], which copies every packet (its `actual_length` bytes, or its error
+//!    `on_complete`, which copies every packet (its `actual_length` bytes, or its error
 //!    status) into the ring and resubmits the transfer at once;
 //! 3. on stop, or when the device is gone, it cancels the transfers in flight and keeps
 //!    handling events until each has called back; only then are they freed and the ring

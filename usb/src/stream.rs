@@ -144,13 +144,13 @@ pub(crate) struct Region {
     token: u64,
 }
 
-// SAFETY: a region is an exclusive loan of plain bytes: `BulkStream::lend`'s contract hands the
-// stream sole access to them until the region comes back, so moving the pointer to the
-// producer's thread cannot create shared mutable access.
 #[expect(
     unsafe_code,
     reason = "a lent region is a raw pointer handed between threads"
 )]
+// SAFETY: a region is an exclusive loan of plain bytes: `BulkStream::lend`'s contract hands the
+// stream sole access to them until the region comes back, so moving the pointer to the
+// producer's thread cannot create shared mutable access.
 unsafe impl Send for Region {}
 
 /// What a transfer fills: a buffer of the ring, a lent region, or the throw-away sink.

@@ -5,7 +5,7 @@
 //!
 //! The streams are made here from the simulated scene, as the device emulator makes them.
 
-use criterion::{Criterion, Throughput, criterion_group, criterion_main};
+use criterion::{Criterion, Throughput, criterion_main};
 use panoptes_uvc::codec::{
     H264Decoder, H264Encoder, MjpegDecoder, OutputFormat, encode_jpeg, rgb_to_i420,
 };
@@ -98,5 +98,8 @@ fn bench(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, bench);
-criterion_main!(benches);
+// `criterion_group!` makes a `pub fn` without documentation: kept in a private module.
+mod group {
+    criterion::criterion_group!(benches, super::bench);
+}
+criterion_main!(group::benches);

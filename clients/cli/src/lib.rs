@@ -79,6 +79,7 @@ pub enum Command {
         /// Packet period of the event test pattern, microseconds.
         #[arg(long, default_value_t = 1000)]
         period_us: u64,
+        /// Scheduling and CPUs of the receiving thread (`--sched`, `--cpus`).
         #[command(flatten)]
         sched: SchedArgs,
     },
@@ -90,6 +91,7 @@ pub enum Command {
         /// How many samples to measure.
         #[arg(long, short = 'n', default_value_t = 100)]
         count: u64,
+        /// Scheduling and CPUs of the receiving thread (`--sched`, `--cpus`).
         #[command(flatten)]
         sched: SchedArgs,
     },
@@ -117,6 +119,7 @@ pub enum Command {
         /// Word format of a `.raw` output.
         #[arg(long, value_enum, default_value_t = RawFormat::Evt3)]
         format: RawFormat,
+        /// Scheduling and CPUs of the receiving thread (`--sched`, `--cpus`).
         #[command(flatten)]
         sched: SchedArgs,
     },

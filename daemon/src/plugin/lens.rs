@@ -204,7 +204,6 @@ pub struct Formats {
 }
 
 impl Formats {
-    /// The formats for input pixel format `code`.
     /// Fills the header of an output frame of `width` x `height` (`planes` planes) made from
     /// the input frame `input`: its times, exposure and losses carry over.
     pub fn stamp(
@@ -228,6 +227,12 @@ impl Formats {
         hdr.dropped_before = input.dropped_before;
     }
 
+    /// The formats for input pixel format `code` (a `pixel_format` code); `kind` names the
+    /// plugin kind in the error.
+    ///
+    /// # Errors
+    /// [`PluginError::Input`] for a format the remap cannot read (not gray8, rgb8, bgr8,
+    /// rgba8, yuyv or nv12).
     pub fn of(code: u32, kind: &str) -> Result<Formats, PluginError> {
         let (src, output) = match code {
             pixel_format::GRAY8 => (PixelFormat::Gray8, pixel_format::GRAY8),

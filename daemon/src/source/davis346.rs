@@ -1,5 +1,5 @@
 //! `davis346`: an iniVation DAVIS346 event camera through `panoptes-drivers`, on USB
-//! ([`RusbTransport`]) or, with `emulate = true`, on its device emulator
+//! ([`RusbTransport`](panoptes_usb::RusbTransport)) or, with `emulate = true`, on its device emulator
 //! ([`EmulatedTransport`] over [`Davis346Emulator`]); everything above the transport is the
 //! same code.
 //!

@@ -25,12 +25,13 @@
 //!
 //! Clocks: every header carries `arrival_ns`, when the USB transfer of its buffer completed
 //! (stamped by the ring's producer), and `t_host_ns`, the host time of its first sensor time from the source's
-//! [`ClockFit`](crate::clock::ClockFit), fed (last event time of each slice, the buffer's
+//! [`ClockFit`], fed (last event time of each slice, the buffer's
 //! arrival); the fit restarts with each stream and is shown in `panoptes status`.
 //!
 //! Unplugging: when the device goes away (`NoDevice`), the step reopens it by itself (every
-//! [`REOPEN_POLL_EMULATED`] for the emulator, [`REOPEN_POLL_USB`] for USB) for up to
-//! [`REOPEN_WINDOW`], without a daemon or node restart; each recovery is logged with its count
+//! [`REOPEN_POLL_EMULATED`](super::REOPEN_POLL_EMULATED) for the emulator,
+//! [`REOPEN_POLL_USB`](super::REOPEN_POLL_USB) for USB) for up to
+//! [`REOPEN_WINDOW`](super::REOPEN_WINDOW), without a daemon or node restart; each recovery is logged with its count
 //! ("evk4 reconnected"). A camera that is missing when the source starts, or does not come back
 //! within the window, is reported as a [`SourceError::Device`] naming what was looked for; the
 //! runtime then rebuilds the source with back-off until it appears.

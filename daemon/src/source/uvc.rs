@@ -1,8 +1,8 @@
 //! `uvc`: a UVC camera (RICOH THETA V / Z1 / X, or any bulk-streaming UVC camera by VID/PID)
-//! through the user-space UVC driver of `panoptes-uvc`, on USB ([`RusbTransport`]) or, with
-//! `emulate = true`, on the UVC device emulator filming the simulated scene
-//! ([`EmulatedTransport`] over [`UvcEmulator`]); everything above the transport is the same
-//! code.
+//! through the user-space UVC driver of `panoptes-uvc`, on USB
+//! ([`RusbTransport`](panoptes_usb::RusbTransport)) or, with `emulate = true`, on the UVC
+//! device emulator filming the simulated scene ([`EmulatedTransport`] over [`UvcEmulator`]);
+//! everything above the transport is the same code.
 //!
 //! Each step takes the payloads the USB ring has filled (waiting at most [`WAIT`] for the
 //! first), assembles them into frames in the driver's reusable frame buffer and for each frame:

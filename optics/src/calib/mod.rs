@@ -30,7 +30,10 @@ pub use own::to_toml;
 /// One calibrated camera.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Camera {
+    /// The camera's name in the file (Kalibr's `cam0`, `cam1`, ...; Basalt's index as `camN`;
+    /// the own TOML's `name`, default `camN`; the file stem for single-camera formats).
     pub name: String,
+    /// Image size, projection and lens field of view.
     pub model: CameraModel,
     /// Reference frame to camera frame (`p_cam = t_cam_ref * p_ref`).
     pub t_cam_ref: Isometry3<f64>,
@@ -41,10 +44,12 @@ pub struct Camera {
 pub struct Calibration {
     /// Name of the frame the `t_cam_ref` refer to (`cam0`, `imu`, `rig`, ...).
     pub reference: String,
+    /// The cameras in file order.
     pub cameras: Vec<Camera>,
 }
 
 impl Calibration {
+    /// The camera called `name`, if any (the first one if names repeat).
     pub fn camera(&self, name: &str) -> Option<&Camera> {
         self.cameras.iter().find(|c| c.name == name)
     }
@@ -135,28 +140,42 @@ impl Format {
 /// Why a calibration could not be read.
 #[derive(Debug, thiserror::Error)]
 pub enum CalibError {
+    /// The file cannot be read.
     #[error("{}: {source}", path.display())]
     Io {
+        /// The file.
         path: PathBuf,
+        /// The operating system's error.
         source: std::io::Error,
     },
     /// The file does not parse as its format.
     #[error("{}{}: {message}", path.display(), at(*line))]
     Syntax {
+        /// The file.
         path: PathBuf,
+        /// 1-based line of the error, when the parser gives one.
         line: Option<usize>,
+        /// The parser's message.
         message: String,
     },
     /// A key is missing, has the wrong type or an impossible value.
     #[error("{}{}: {key}: {message}", path.display(), at(*line))]
     Key {
+        /// The file.
         path: PathBuf,
+        /// 1-based line of the key (or of its table when the key is missing), when found.
         line: Option<usize>,
+        /// Dotted path of the key (`cam1.intrinsics`, `value0.intrinsics[0].camera_type`).
         key: String,
+        /// What is wrong with it.
         message: String,
     },
+    /// [`Format::detect`] recognises neither the extension nor the content.
     #[error("{}: cannot tell the calibration format (expected .toml, Kalibr or OpenCV .yaml, Basalt or OpenCV .json, OCamCalib .txt)", path.display())]
-    UnknownFormat { path: PathBuf },
+    UnknownFormat {
+        /// The file.
+        path: PathBuf,
+    },
 }
 
 fn at(line: Option<usize>) -> String {
@@ -181,6 +200,7 @@ impl CalibError {
     }
 }
 
+/// The result of calibration import: errors are [`CalibError`]s.
 pub type Result<T, E = CalibError> = std::result::Result<T, E>;
 
 /// Reads a calibration file, picking the format by extension and content.
