@@ -6,6 +6,9 @@ Usage: bench_repr.py EVENTS.npy|EVENTS.csv WIDTH HEIGHT [EVENTS.aedat4] [BURSTS 
 
 dv-processing is measured as `repr_speed` measures ours: round-robin over the measurements,
 BURSTS (default 20) bursts of BURST (default 3) passes in a row each, the best pass counts.
+Each pass gets a fresh object (TimeSurface, Accumulator, BackgroundActivityNoiseFilter) built
+before its timer starts, as ours are built outside the timed region; the filter's pass
+includes generateEvents(), the kept events, as ours writes them.
 tonic (tens of milliseconds to seconds per pass, where interference does not matter) takes the
 best of 5 passes.
 
@@ -22,14 +25,16 @@ import numpy as np
 
 
 def round_robin(bursts, burst, measures):
-    """Best seconds of each of `measures` ((name, f) pairs): burst k of every one, then burst
-    k + 1."""
-    out = {name: float("inf") for name, _ in measures}
+    """Best seconds of each of `measures` ((name, setup, f) triples): burst k of every one,
+    then burst k + 1. `setup()` builds a fresh object outside the timed region (as our
+    benchmarks build theirs), `f(obj)` is timed."""
+    out = {name: float("inf") for name, _, _ in measures}
     for _ in range(bursts):
-        for name, f in measures:
+        for name, setup, f in measures:
             for _ in range(burst):
+                obj = setup()
                 t = time.perf_counter()
-                f()
+                f(obj)
                 out[name] = min(out[name], time.perf_counter() - t)
     return out
 
@@ -76,27 +81,26 @@ def main():
                           "events": count, "seconds": secs,
                           "mev_s": count / secs / 1e6}), flush=True)
 
-    def ts():
-        s = dv.TimeSurface(res)
-        s.accept(store)
-
-    def acc():
-        a = dv.Accumulator(res)
-        a.accept(store)
-
-    def acc_frame():
-        a = dv.Accumulator(res)
-        a.accept(store)
-        a.generateFrame()
-
-    def baf():
-        f = dv.noise.BackgroundActivityNoiseFilter(
+    def new_baf():
+        return dv.noise.BackgroundActivityNoiseFilter(
             res, backgroundActivityDuration=datetime.timedelta(microseconds=2000))
+
+    def accept(obj):
+        obj.accept(store)
+
+    def accept_frame(obj):
+        obj.accept(store)
+        obj.generateFrame()
+
+    def baf(f):
+        # The kept events, as our filter writes them.
         f.accept(store)
         f.generateEvents()
 
-    measures = [("timesurface_update", ts), ("accumulator", acc),
-                ("accumulator_with_frame", acc_frame), ("baf", baf)]
+    measures = [("timesurface_update", lambda: dv.TimeSurface(res), accept),
+                ("accumulator", lambda: dv.Accumulator(res), accept),
+                ("accumulator_with_frame", lambda: dv.Accumulator(res), accept_frame),
+                ("baf", new_baf, baf)]
     for what, secs in round_robin(bursts, burst, measures).items():
         report("dv-processing", what, secs)
 
