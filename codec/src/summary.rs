@@ -6,8 +6,9 @@
 //! partial sums that vectorise: the timestamp is split into its low 32 bits (summed unsigned)
 //! and its high 32 bits (summed with a bias that makes them unsigned), so 64-bit lanes cannot
 //! overflow within a block of 2^30 events; `sum_dt` is then `sum(t) - count * t_first`, equal
-//! to the sum of `t - t_first` exactly. The AVX2 and AVX-512 kernels give the same integers as
-//! the scalar reference [`Summary::add_scalar`] (integer sums; the order does not matter).
+//! to the sum of `t - t_first` exactly. The AVX2, AVX-512 and NEON kernels give the same
+//! integers as the scalar reference [`Summary::add_scalar`] (integer sums; the order does not
+//! matter).
 
 use panoptes_proto::Event;
 use panoptes_simd::Level;
@@ -64,6 +65,8 @@ pub fn summary_level() -> Level {
         Level::Avx512
     } else if panoptes_simd::allows(Level::Avx2) {
         Level::Avx2
+    } else if panoptes_simd::allows(Level::Neon) {
+        Level::Neon
     } else {
         Level::Scalar
     }
@@ -141,6 +144,12 @@ fn sums_at(level: Level, events: &[Event]) -> Sums {
             return unsafe { x86::sums_avx2(events) };
         }
     }
+    #[cfg(target_arch = "aarch64")]
+    if level == Level::Neon && Level::Neon.on_cpu() {
+        #[allow(unsafe_code)]
+        // SAFETY: the CPU has Advanced SIMD (checked just above; baseline on aarch64).
+        return unsafe { arm::sums_neon(events) };
+    }
     let _ = level;
     sums_scalar(events)
 }
@@ -165,17 +174,39 @@ fn add_one(s: &mut Sums, e: &Event) {
     s.on += u64::from(e.p != 0);
 }
 
+/// The fields from the sums of the timestamp qwords and of the rest qwords: `a` of the
+/// qwords, `b` shifted by 16, `c` by 32, over `n` events; then `rest` one by one.
+#[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
+fn combine(n: u64, a: [u64; 2], b: [u64; 2], c: [u64; 2], rest: &[Event]) -> Sums {
+    // Timestamps: t = hi * 2^32 + lo with hi < 2^31; the sum of hi is exact, the sum of
+    // t is known modulo 2^64, and the sum of lo (below 2^56) is their difference.
+    let (sum_t, sum_hi) = (a[0], c[0]);
+    let (sum_w, sum_w16, sum_w32) = (a[1], b[1], c[1]);
+    let mut s = Sums {
+        t_lo: sum_t.wrapping_sub(sum_hi << 32),
+        t_hi: sum_hi + (n << 31),
+        x: sum_w - (sum_w16 << 16),
+        y: sum_w16 - (sum_w32 << 16),
+        on: sum_w32,
+    };
+    for e in rest {
+        add_one(&mut s, e);
+    }
+    s
+}
+
+/// Events per block of the vector kernels: their sums of whole qwords stay below 2^64.
+#[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
+const VECTOR_BLOCK: usize = 1 << 24;
+
 #[cfg(target_arch = "x86_64")]
 mod x86 {
     //! An [`Event`] is 16 bytes: qword 0 is `t`, qword 1 is `x | y << 16 | p << 32 | pad << 40`.
     //! Each vector holds whole events, so its even qwords are timestamps and its odd ones the
     //! rest.
 
-    use super::{Event, Sums, add_one};
+    use super::{Event, Sums, VECTOR_BLOCK, combine};
     use std::arch::x86_64::*;
-
-    /// Events per block of the AVX2 kernel: its sums of whole qwords stay below 2^64.
-    const AVX2_BLOCK: usize = 1 << 24;
 
     /// Six operations per two events: the sums of the qwords, of the qwords shifted right by 16
     /// and by 32, and their OR. When no timestamp is negative and every `p` is 0 or 1 with zero
@@ -186,7 +217,7 @@ mod x86 {
     #[target_feature(enable = "avx2")]
     pub(super) fn sums_avx2(events: &[Event]) -> Sums {
         let mut total = Sums::default();
-        for block in events.chunks(AVX2_BLOCK) {
+        for block in events.chunks(VECTOR_BLOCK) {
             let s = block_avx2(block).unwrap_or_else(|| super::sums_scalar(block));
             total += s;
         }
@@ -235,7 +266,7 @@ mod x86 {
     #[target_feature(enable = "avx512f,avx512bw,avx512dq,avx512vl")]
     pub(super) fn sums_avx512(events: &[Event]) -> Sums {
         let mut total = Sums::default();
-        for block in events.chunks(AVX2_BLOCK) {
+        for block in events.chunks(VECTOR_BLOCK) {
             let s = block_avx512(block).unwrap_or_else(|| super::sums_scalar(block));
             total += s;
         }
@@ -289,25 +320,90 @@ mod x86 {
             rest,
         ))
     }
+}
 
-    /// The fields from the sums of the timestamp qwords and of the rest qwords: `a` of the
-    /// qwords, `b` shifted by 16, `c` by 32, over `n` events; then `rest` one by one.
-    fn combine(n: u64, a: [u64; 2], b: [u64; 2], c: [u64; 2], rest: &[Event]) -> Sums {
-        // Timestamps: t = hi * 2^32 + lo with hi < 2^31; the sum of hi is exact, the sum of
-        // t is known modulo 2^64, and the sum of lo (below 2^56) is their difference.
-        let (sum_t, sum_hi) = (a[0], c[0]);
-        let (sum_w, sum_w16, sum_w32) = (a[1], b[1], c[1]);
-        let mut s = Sums {
-            t_lo: sum_t.wrapping_sub(sum_hi << 32),
-            t_hi: sum_hi + (n << 31),
-            x: sum_w - (sum_w16 << 16),
-            y: sum_w16 - (sum_w32 << 16),
-            on: sum_w32,
-        };
-        for e in rest {
-            add_one(&mut s, e);
+#[cfg(target_arch = "aarch64")]
+mod arm {
+    //! The AVX2 kernel's rule on 128-bit registers: one [`Event`] per register (lane 0 its
+    //! timestamp, lane 1 `x | y << 16 | p << 32 | pad << 40`), two register sets in turn for
+    //! independent additions.
+
+    use super::{Event, Sums, VECTOR_BLOCK, combine};
+    use std::arch::aarch64::{
+        uint64x2_t, vaddq_u64, vdupq_n_u64, vgetq_lane_u64, vld1q_u64, vorrq_u64, vshrq_n_u64,
+    };
+
+    #[allow(unsafe_code)]
+    #[target_feature(enable = "neon")]
+    pub(super) fn sums_neon(events: &[Event]) -> Sums {
+        let mut total = Sums::default();
+        for block in events.chunks(VECTOR_BLOCK) {
+            let s = block_neon(block).unwrap_or_else(|| super::sums_scalar(block));
+            total += s;
         }
-        s
+        total
+    }
+
+    /// Sums of the qwords, of the qwords shifted right by 16 and by 32, and their OR.
+    #[derive(Clone, Copy)]
+    struct Acc {
+        a: uint64x2_t,
+        b: uint64x2_t,
+        c: uint64x2_t,
+        o: uint64x2_t,
+    }
+
+    #[allow(unsafe_code)]
+    #[target_feature(enable = "neon")]
+    fn acc_zero() -> Acc {
+        Acc {
+            a: vdupq_n_u64(0),
+            b: vdupq_n_u64(0),
+            c: vdupq_n_u64(0),
+            o: vdupq_n_u64(0),
+        }
+    }
+
+    #[allow(unsafe_code)]
+    #[target_feature(enable = "neon")]
+    fn acc_add(acc: &mut Acc, e: &Event) {
+        // SAFETY: `e` is a whole event, 16 readable bytes (any alignment for `ld1`).
+        let v = unsafe { vld1q_u64(core::ptr::from_ref(e).cast()) };
+        acc.a = vaddq_u64(acc.a, v);
+        acc.b = vaddq_u64(acc.b, vshrq_n_u64::<16>(v));
+        acc.c = vaddq_u64(acc.c, vshrq_n_u64::<32>(v));
+        acc.o = vorrq_u64(acc.o, v);
+    }
+
+    #[allow(unsafe_code)]
+    #[target_feature(enable = "neon")]
+    fn block_neon(events: &[Event]) -> Option<Sums> {
+        let (pairs, rest) = events.as_chunks::<2>();
+        let (mut p, mut q) = (acc_zero(), acc_zero());
+        for [e0, e1] in pairs {
+            acc_add(&mut p, e0);
+            acc_add(&mut q, e1);
+        }
+        let lanes = |v: uint64x2_t, w: uint64x2_t| {
+            [
+                vgetq_lane_u64::<0>(v).wrapping_add(vgetq_lane_u64::<0>(w)),
+                vgetq_lane_u64::<1>(v).wrapping_add(vgetq_lane_u64::<1>(w)),
+            ]
+        };
+        let o = [
+            vgetq_lane_u64::<0>(p.o) | vgetq_lane_u64::<0>(q.o),
+            vgetq_lane_u64::<1>(p.o) | vgetq_lane_u64::<1>(q.o),
+        ];
+        if o[0] >> 63 != 0 || o[1] >> 33 != 0 {
+            return None;
+        }
+        Some(combine(
+            (pairs.len() * 2) as u64,
+            lanes(p.a, q.a),
+            lanes(p.b, q.b),
+            lanes(p.c, q.c),
+            rest,
+        ))
     }
 }
 
