@@ -56,7 +56,21 @@ echo "aarch64: ${RUNNER:+$RUNNER }$ARM ($(file -b "$ARM" | cut -d, -f1-2))"
 echo "fixtures: $FIX"
 echo "x86 simd:     $("$X86" --json simd 2>/dev/null || echo '(no simd command)')"
 # shellcheck disable=SC2086 # RUNNER may hold options
-echo "aarch64 simd: $($RUNNER "$ARM" --json simd 2>/dev/null || echo '(no simd command)')"
+ARM_SIMD=$($RUNNER "$ARM" --json simd 2>/dev/null || echo '{}')
+echo "aarch64 simd: $ARM_SIMD"
+# Every kernel with a NEON path must run it there (repr.baf and repr.histogram are scalar on
+# every architecture).
+if ! printf '%s' "$ARM_SIMD" | python3 -c '
+import json, sys
+k = json.load(sys.stdin).get("kernels", {})
+scalar_only = {"repr.baf", "repr.histogram"}
+bad = {n: l for n, l in k.items() if n not in scalar_only and l != "neon"}
+if not k or bad:
+    sys.exit("not neon on aarch64: %s" % (bad or "no kernels listed"))
+'; then
+    echo "FAIL aarch64 simd --json"
+    exit 1
+fi
 
 FAILED=0
 SAME=0
