@@ -122,7 +122,7 @@ fps = 1000.0
 [[source]]
 name = "evk4"
 kind = "evk4"
-emulate = "../../shared/fixtures/events/moving_edges_evt3.raw"
+emulate = "@FIXTURES@/events/moving_edges_evt3.raw"
 speed = 1.0
 loop = true
 transfer_kib = 16
@@ -333,7 +333,12 @@ fn published(outputs: &Outputs) -> u64 {
 #[test]
 fn steady_state_publishing_allocates_nothing_of_its_own() {
     let domain = format!("noalloc{}", std::process::id());
-    let config = Config::from_str(CONFIG, "<no-alloc test>").expect("valid config");
+    // `$PANOPTES_FIXTURES`, default `../shared/fixtures` from the project root.
+    let fixtures = std::env::var("PANOPTES_FIXTURES").unwrap_or_else(|_| {
+        concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/fixtures").to_owned()
+    });
+    let text = CONFIG.replace("@FIXTURES@", &fixtures);
+    let config = Config::from_str(&text, "<no-alloc test>").expect("valid config");
     let iox = ipc::iceoryx_config_for(Some(&domain)).expect("domain config");
     let node =
         ipc::node_with_signals("no-alloc", &iox, SignalHandlingMode::Disabled).expect("node");
