@@ -33,7 +33,7 @@ use panoptes_codec::{CodecError, Geometry};
 use panoptes_config::ReplayConfig;
 use panoptes_proto::{EventPacketHeader, Stream, pixel_format};
 
-use super::{Outputs, Source, SourceContext, SourceError};
+use super::{BuildSource, Outputs, Source, SourceContext, SourceError};
 use crate::publish::{
     FramePublisher, Pod, PublishError, RawPublisher, StreamPublisher, StreamSpec,
 };
@@ -453,6 +453,12 @@ impl Replay {
         }
         self.speed = v;
         Ok(format!("playing at {v}x from the next packet (was {old}x)"))
+    }
+}
+
+impl BuildSource for ReplayConfig {
+    fn build(&self, base: Option<&Path>) -> Result<Box<dyn Source>, SourceError> {
+        Ok(Box::new(Replay::new(self, base)?))
     }
 }
 
