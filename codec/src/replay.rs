@@ -23,7 +23,7 @@ use std::path::Path;
 use panoptes_proto::{ImuSample, Trigger, raw_format};
 
 use crate::aedat::{Aedat4Reader, Frame, Packet, StreamKind};
-use crate::evt::{EvtFormat, RawDecoder, RawHeader, T_OFFSET_KEY};
+use crate::evt::{EvtFormat, RawDecoder, RawHeader};
 use crate::{CodecError, Event, EventReader, Geometry};
 
 /// Events decoded per read (formats read through an [`EventReader`]).
@@ -482,13 +482,7 @@ impl ReplayReader {
         let (header, leftover) = RawHeader::read_from(&mut file)?;
         let format = header.format()?;
         let geometry = header.geometry();
-        let t_offset_us = match header.get(T_OFFSET_KEY) {
-            None => 0,
-            Some(v) => v.trim().parse::<i64>().map_err(|_| CodecError::Corrupt {
-                offset: 0,
-                reason: format!("header key {T_OFFSET_KEY} is not an integer: {v:?}"),
-            })?,
-        };
+        let t_offset_us = crate::evt::t_offset_of(&header)?;
         let (code, word) = match format {
             EvtFormat::Evt3 => (raw_format::EVT3, 2),
             EvtFormat::Evt2 => (raw_format::EVT2, 4),

@@ -43,6 +43,20 @@ pub struct RawReader<R: Read> {
 /// Header key holding the offset a [`RawWriter`] subtracted from every timestamp.
 pub const T_OFFSET_KEY: &str = "t_offset_us";
 
+/// The header's [`T_OFFSET_KEY`] (0 when absent), as [`RawReader`] and the replay reader add it.
+///
+/// # Errors
+/// [`CodecError::Corrupt`] when the value is not an integer.
+pub(crate) fn t_offset_of(header: &RawHeader) -> Result<i64, CodecError> {
+    match header.get(T_OFFSET_KEY) {
+        None => Ok(0),
+        Some(v) => v.trim().parse::<i64>().map_err(|_| CodecError::Corrupt {
+            offset: 0,
+            reason: format!("header key {T_OFFSET_KEY} is not an integer: {v:?}"),
+        }),
+    }
+}
+
 /// First timestamps at or above this are written relative to an offset: RAW time words start at
 /// 0, and reaching Unix-epoch microseconds (AEDAT4) would take ~10^8 time-high words.
 const OFFSET_THRESHOLD_US: i64 = 1 << 32;
@@ -101,13 +115,7 @@ impl<R: Read> RawReader<R> {
         let mut chunk = buf.split_off(header_len);
         let len = chunk.len();
         chunk.resize(len.max(CHUNK_BYTES), 0);
-        let t_offset_us = match header.get(T_OFFSET_KEY) {
-            None => 0,
-            Some(v) => v.trim().parse::<i64>().map_err(|_| CodecError::Corrupt {
-                offset: 0,
-                reason: format!("header key {T_OFFSET_KEY} is not an integer: {v:?}"),
-            })?,
-        };
+        let t_offset_us = t_offset_of(&header)?;
         Ok(RawReader {
             inner,
             decoder: RawDecoder::new(format, geometry),

@@ -48,6 +48,7 @@ pub use evt2::{
 };
 pub use evt3::{Evt3Decoder, Evt3Encoder, Evt3State, evt3_level};
 pub use header::{EvtFormat, RawHeader};
+pub(crate) use io::t_offset_of;
 pub use io::{RawReader, RawWriter, T_OFFSET_KEY};
 pub use stream::{OutOfSpace, StreamDecoder, WordFormat};
 
