@@ -426,6 +426,97 @@ pub struct StatusHeader {
     pub len: u64,
 }
 
+/// `panoptes/<node>/camera_info`: the calibration of a lens plugin's images (`dewarp`), a
+/// publish-subscribe service with history 1 (a late subscriber gets the current one at once):
+/// [`CameraInfoHeader`] + `[CameraCalibration]`, published when the plugin starts and after
+/// each change (a new view orientation through `panoptes set`). Not a data stream: `panoptes
+/// list` does not show it; `panoptes record ... OUT.mcap` records it beside the node's frames
+/// as `sensor_msgs/msg/CameraInfo`.
+#[must_use]
+pub fn camera_info_service_name(node: &str) -> String {
+    format!("{SERVICE_PREFIX}/{node}/camera_info")
+}
+
+/// [`CameraCalibration::role`] codes.
+pub mod calibration_role {
+    /// The node's own output frames, plane [`crate::CameraCalibration::plane`]: an ideal
+    /// pinhole view (no distortion, `r` the identity).
+    pub const VIEW: u32 = 1;
+    /// The lens of the node's input frames, as ROS's rectification of that view sees it: the
+    /// lens's `k` and distortion, `r` the rotation from the lens's frame to the view's, `p` the
+    /// view's projection, so rectifying the raw input image gives plane `plane` of the output.
+    pub const LENS: u32 = 2;
+}
+
+/// [`CameraCalibration::distortion_model`] codes (ROS's `sensor_msgs/distortion_models`).
+pub mod distortion_model {
+    /// `plumb_bob`: `d` = k1, k2, p1, p2, k3 (all 0 for an ideal pinhole).
+    pub const PLUMB_BOB: u32 = 1;
+    /// `equidistant`: `d` = the Kannala-Brandt k1..k4 (OpenCV fisheye; all 0 for an ideal
+    /// equidistant lens).
+    pub const EQUIDISTANT: u32 = 2;
+
+    /// ROS's name of a code (`"plumb_bob"`, `"equidistant"`), `"unknown"` otherwise.
+    #[must_use]
+    pub const fn name(code: u32) -> &'static str {
+        match code {
+            PLUMB_BOB => "plumb_bob",
+            EQUIDISTANT => "equidistant",
+            _ => "unknown",
+        }
+    }
+}
+
+/// The user header of a `camera_info` service; the payload is `count` [`CameraCalibration`]s.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
+#[type_name("panoptes::CameraInfoHeader.v1")]
+pub struct CameraInfoHeader {
+    /// Sequence number of this sample, starting at 0.
+    pub seq: u64,
+    /// Host `CLOCK_MONOTONIC` at publish, nanoseconds.
+    pub host_ns: u64,
+    /// Calibrations in the payload.
+    pub count: u64,
+    /// Changes of the calibration since the plugin started (0: the initial one).
+    pub revision: u64,
+}
+
+/// One camera calibration in ROS's `CameraInfo` terms (row-major matrices, pixels).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("panoptes::CameraCalibration.v1")]
+pub struct CameraCalibration {
+    /// A [`calibration_role`] code.
+    pub role: u32,
+    /// The output plane (view index) it belongs to.
+    pub plane: u32,
+    /// Width of the whole image the calibration refers to, pixels.
+    pub width: u32,
+    /// Height of the whole image, pixels (stacked planes: all of them).
+    pub height: u32,
+    /// Window of the image this camera covers: left column.
+    pub roi_x: u32,
+    /// Top row.
+    pub roi_y: u32,
+    /// Columns.
+    pub roi_width: u32,
+    /// Rows.
+    pub roi_height: u32,
+    /// A [`distortion_model`] code.
+    pub distortion_model: u32,
+    /// Coefficients of `d` in use.
+    pub d_len: u32,
+    /// Distortion coefficients.
+    pub d: [f64; 8],
+    /// Intrinsic matrix (3x3), in the whole image's pixels.
+    pub k: [f64; 9],
+    /// Rectification rotation (3x3).
+    pub r: [f64; 9],
+    /// Projection matrix (3x4), in the whole image's pixels.
+    pub p: [f64; 12],
+}
+
 /// The daemon's control service (`panoptes/daemon/control`, request-response):
 /// [`ControlRequest`] in, [`ControlResponse`] out (`panoptes set`).
 #[must_use]
@@ -585,6 +676,8 @@ const _: () = {
     assert_zero_copy::<StatusHeader>();
     assert_zero_copy::<ControlRequest>();
     assert_zero_copy::<ControlResponse>();
+    assert_zero_copy::<CameraInfoHeader>();
+    assert_zero_copy::<CameraCalibration>();
 };
 
 #[cfg(test)]

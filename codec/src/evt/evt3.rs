@@ -587,6 +587,20 @@ impl Evt3Encoder {
         Ok(())
     }
 
+    /// Makes the words that follow decodable without the earlier ones: repeats the current
+    /// TIME_HIGH and TIME_LOW and forgets the row, so the next event writes its ADDR_Y again (a
+    /// decoder reading the whole stream sees the same time again, which changes nothing). For
+    /// streams cut into packets that are read one by one (ROS 2 `EventPacket`s).
+    pub fn restart(&mut self, out: &mut Vec<u8>) {
+        if let Some(high) = self.high {
+            push(out, TIME_HIGH, (high & 0xFFF) as u16);
+            if let Some(low) = self.low {
+                push(out, TIME_LOW, low as u16);
+            }
+        }
+        self.y = None;
+    }
+
     /// Encodes time-ordered events (continuing previous calls) and appends the words to `out`.
     ///
     /// # Errors
@@ -671,6 +685,26 @@ mod tests {
         let mut v = Vec::new();
         d.decode_to_vec(bytes, &mut v).expect("decode");
         (v, d)
+    }
+
+    #[test]
+    fn restart_makes_packets_decodable_alone_without_changing_the_stream() {
+        let a: Vec<Event> = (0..5u16)
+            .map(|x| Event::new(70_000, 10 + x, 3, 1))
+            .collect();
+        let b = [Event::new(70_001, 4, 3, 1), Event::new(90_000, 5, 6, 0)];
+        let mut enc = Evt3Encoder::new();
+        let mut first = Vec::new();
+        enc.restart(&mut first); // nothing to repeat yet
+        assert!(first.is_empty());
+        enc.encode(&a, &mut first).expect("encodes");
+        let mut second = Vec::new();
+        enc.restart(&mut second);
+        enc.encode(&b, &mut second).expect("encodes");
+        let (alone, _) = decode_all(&second);
+        assert_eq!(alone, b);
+        let (all, _) = decode_all(&[first, second].concat());
+        assert_eq!(all, [a, b.to_vec()].concat());
     }
 
     #[test]

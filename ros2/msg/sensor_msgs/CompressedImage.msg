@@ -1,0 +1,5 @@
+# A compressed image.
+std_msgs/Header header
+# jpeg, png, ...
+string format
+uint8[] data
