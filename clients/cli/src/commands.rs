@@ -17,7 +17,8 @@ use serde_json::{Value, json};
 use crate::image::{frame_to_image, render_events, write_png};
 use crate::{Cli, Command};
 
-type Node = panoptes_client::iceoryx2::prelude::Node<ipc::Service>;
+/// The CLI's iceoryx2 node.
+pub type Node = panoptes_client::iceoryx2::prelude::Node<ipc::Service>;
 
 /// Runs one command; the exit code on success.
 ///
@@ -47,6 +48,12 @@ pub fn run(cli: &Cli) -> anyhow::Result<i32> {
     }
     if matches!(cli.command, Command::Optics { .. } | Command::Dewarp { .. }) {
         return crate::optics::run(&cli.command, cli.json, &mut std::io::stdout().lock());
+    }
+    if let Command::View(args) = &cli.command {
+        // It handles SIGINT / SIGTERM itself, and its threads print their own lines: stdout is
+        // not held here.
+        let node = ipc::node_without_signal_handling("panoptes-cli")?;
+        return crate::view::run(&node, args, cli.json);
     }
     let node = ipc::node("panoptes-cli")?;
     let mut out = std::io::stdout().lock();
@@ -107,7 +114,8 @@ pub fn run(cli: &Cli) -> anyhow::Result<i32> {
                 &mut out,
             )
         }
-        Command::Events { .. }
+        Command::View(_)
+        | Command::Events { .. }
         | Command::Bev(_)
         | Command::Optics { .. }
         | Command::Dewarp { .. }

@@ -16,6 +16,7 @@ pub mod events;
 pub mod image;
 pub mod optics;
 pub mod simd;
+pub mod view;
 
 use std::path::PathBuf;
 
@@ -128,6 +129,10 @@ pub enum Command {
         #[command(flatten)]
         sched: SchedArgs,
     },
+    /// Serve live streams to Foxglove over the Foxglove WebSocket protocol (`--foxglove`), as
+    /// the ROS 2 messages the MCAP recorder writes; prints the ws:// URL to open, stops on
+    /// Ctrl-C / SIGTERM.
+    View(view::ViewArgs),
     /// Work on event files offline (no daemon needed).
     Events {
         /// What to do.
