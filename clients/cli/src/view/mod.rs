@@ -261,7 +261,12 @@ pub fn run(node: &super::commands::Node, args: &ViewArgs, json: bool) -> anyhow:
     };
     start_streams(&services, &mut threads)?;
 
-    let url = format!("ws://{local}");
+    // Bound to every interface: this machine reaches it on loopback (others by its address).
+    let url = if local.ip().is_unspecified() {
+        format!("ws://localhost:{}", local.port())
+    } else {
+        format!("ws://{local}")
+    };
     reporter.line(
         &json!({"event": "listening", "url": url,
             "services": services.iter().map(|s| &s.0).collect::<Vec<_>>()}),
