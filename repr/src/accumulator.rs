@@ -117,20 +117,20 @@ pub struct Accumulator {
 impl Accumulator {
     /// An accumulator for `sensor`.
     pub fn new(sensor: Sensor, params: AccumulatorParams) -> Result<Accumulator, ReprError> {
-        let bad = |name, reason: String| Err(ReprError::Parameter { name, reason });
         if params.min.is_nan() || params.max.is_nan() || params.min > params.max {
-            return bad(
-                "min",
-                format!("must not exceed max ({} > {})", params.min, params.max),
-            );
+            return Err(ReprError::MinAboveMax {
+                min: params.min,
+                max: params.max,
+            });
         }
         if matches!(params.decay, Decay::Exponential | Decay::Linear)
             && !(params.decay_param > 0.0 && params.decay_param.is_finite())
         {
-            return bad(
-                "decay_param",
-                format!("must be a positive number (got {})", params.decay_param),
-            );
+            return Err(ReprError::Parameter {
+                name: "decay_param",
+                value: params.decay_param,
+                expected: "must be a positive number",
+            });
         }
         Ok(Accumulator {
             sensor,
@@ -708,5 +708,36 @@ mod tests {
             ..AccumulatorParams::default()
         };
         assert!(Accumulator::new(Sensor::new(1, 1).expect("sensor"), bad).is_err());
+    }
+
+    #[test]
+    fn bad_params_give_typed_errors_with_the_same_text() {
+        let sensor = Sensor::new(1, 1).expect("sensor");
+        let bad = AccumulatorParams {
+            decay: Decay::Exponential,
+            decay_param: -1.0,
+            ..AccumulatorParams::default()
+        };
+        let err = Accumulator::new(sensor, bad).expect_err("negative decay_param");
+        assert_eq!(
+            err,
+            ReprError::Parameter {
+                name: "decay_param",
+                value: -1.0,
+                expected: "must be a positive number",
+            }
+        );
+        assert_eq!(
+            err.to_string(),
+            "decay_param: must be a positive number (got -1)"
+        );
+        let bad = AccumulatorParams {
+            min: 2.0,
+            max: 1.0,
+            ..AccumulatorParams::default()
+        };
+        let err = Accumulator::new(sensor, bad).expect_err("min above max");
+        assert_eq!(err, ReprError::MinAboveMax { min: 2.0, max: 1.0 });
+        assert_eq!(err.to_string(), "min: must not exceed max (2 > 1)");
     }
 }

@@ -30,7 +30,8 @@ fn check_duration(duration_us: i64) -> Result<(), ReprError> {
     } else {
         Err(ReprError::Parameter {
             name: "duration_us",
-            reason: format!("must be between 1 and 2^40 (got {duration_us})"),
+            value: duration_us as f64,
+            expected: "must be between 1 and 2^40",
         })
     }
 }

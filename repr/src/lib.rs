@@ -69,7 +69,7 @@ pub(crate) fn kernel_level(wanted: Level) -> Level {
 }
 
 /// A representation could not be built or rendered.
-#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum ReprError {
     /// The sensor size is zero or too large.
     #[error("invalid sensor size {width}x{height}")]
@@ -80,12 +80,22 @@ pub enum ReprError {
         height: u32,
     },
     /// A parameter is out of range.
-    #[error("{name}: {reason}")]
+    #[error("{name}: {expected} (got {value})")]
     Parameter {
         /// The parameter.
         name: &'static str,
-        /// Why it is refused.
-        reason: String,
+        /// The value given.
+        value: f64,
+        /// The accepted values ("must be between 1 and 1024", ...).
+        expected: &'static str,
+    },
+    /// The accumulator's lower bound exceeds its upper bound (or one of them is NaN).
+    #[error("min: must not exceed max ({min} > {max})")]
+    MinAboveMax {
+        /// The lower bound given.
+        min: f32,
+        /// The upper bound given.
+        max: f32,
     },
     /// The output slice does not have the representation's size.
     #[error("output has {got} elements, the representation needs {need}")]

@@ -179,7 +179,8 @@ impl TimeSurface {
         if !(tau_us > 0.0 && tau_us.is_finite()) {
             return Err(ReprError::Parameter {
                 name: "tau_us",
-                reason: format!("must be a positive number (got {tau_us})"),
+                value: tau_us,
+                expected: "must be a positive number",
             });
         }
         self.rebase_for(t_ref_us);

@@ -209,7 +209,8 @@ impl VoxelGrid {
         if !(1..=1024).contains(&bins) {
             return Err(ReprError::Parameter {
                 name: "bins",
-                reason: format!("must be between 1 and 1024 (got {bins})"),
+                value: f64::from(bins),
+                expected: "must be between 1 and 1024",
             });
         }
         Ok(VoxelGrid {
