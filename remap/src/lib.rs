@@ -114,7 +114,7 @@ pub enum RemapError {
     },
     /// A dimension is out of the supported range.
     #[error("unsupported dimensions: {0}")]
-    Dimensions(String),
+    Dimensions(DimensionError),
     /// The source image does not match the LUT's source size.
     #[error("source is {got_w}x{got_h}, the LUT was built for {lut_w}x{lut_h}")]
     SourceSize {
@@ -141,6 +141,46 @@ pub enum RemapError {
     /// A worker thread could not be spawned.
     #[error("cannot spawn remap worker thread: {0}")]
     Spawn(String),
+}
+
+/// Which dimension is out of the supported range ([`RemapError::Dimensions`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+#[non_exhaustive]
+pub enum DimensionError {
+    /// `out_width * out_height` overflows `usize`.
+    #[error("output size overflows")]
+    OutputOverflow,
+    /// The output has `u32::MAX` pixels or more.
+    #[error("output too large")]
+    OutputTooLarge,
+    /// A source side is outside 2..=65535.
+    #[error("source {width}x{height}: each side must be in 2..=65535")]
+    SourceSize {
+        /// Source width.
+        width: usize,
+        /// Source height.
+        height: usize,
+    },
+    /// A YUYV image of odd width.
+    #[error("YUYV width {width} is odd")]
+    YuyvOddWidth {
+        /// Image width.
+        width: usize,
+    },
+    /// An NV12 image of odd width or height.
+    #[error("NV12 size {width}x{height} is not even")]
+    Nv12OddSize {
+        /// Image width.
+        width: usize,
+        /// Image height.
+        height: usize,
+    },
+    /// A YUYV source narrower than 4 pixels.
+    #[error("YUYV sources must be at least 4 pixels wide")]
+    YuyvTooNarrow,
+    /// An NV12 source smaller than 4x4.
+    #[error("NV12 sources must be at least 4x4")]
+    Nv12TooSmall,
 }
 
 /// Pixel formats of source images.
@@ -213,7 +253,9 @@ impl<'a> SrcImage<'a> {
             }
         };
         if format == PixelFormat::Yuyv && !width.is_multiple_of(2) {
-            return Err(RemapError::Dimensions(format!("YUYV width {width} is odd")));
+            return Err(RemapError::Dimensions(DimensionError::YuyvOddWidth {
+                width,
+            }));
         }
         check_plane("source", data, width * bpp, height, stride)?;
         Ok(SrcImage {
@@ -237,9 +279,10 @@ impl<'a> SrcImage<'a> {
         height: usize,
     ) -> Result<Self, RemapError> {
         if !width.is_multiple_of(2) || !height.is_multiple_of(2) {
-            return Err(RemapError::Dimensions(format!(
-                "NV12 size {width}x{height} is not even"
-            )));
+            return Err(RemapError::Dimensions(DimensionError::Nv12OddSize {
+                width,
+                height,
+            }));
         }
         check_plane("NV12 luma plane", y, width, height, y_stride)?;
         check_plane("NV12 chroma plane", uv, width, height / 2, uv_stride)?;

@@ -1,6 +1,6 @@
 //! The fixed-point lookup table.
 
-use crate::RemapError;
+use crate::{DimensionError, RemapError};
 
 /// Fractional bits of the bilinear weights stored in a [`Lut`] (weights are `0..=1 << FRAC_BITS`).
 pub const FRAC_BITS: u32 = 14;
@@ -83,7 +83,7 @@ impl Lut {
     ) -> Result<Lut, RemapError> {
         let expected = out_width
             .checked_mul(out_height)
-            .ok_or_else(|| RemapError::Dimensions("output size overflows".into()))?;
+            .ok_or(RemapError::Dimensions(DimensionError::OutputOverflow))?;
         if map.len() != expected {
             return Err(RemapError::MapSize {
                 got: map.len(),
@@ -93,9 +93,10 @@ impl Lut {
             });
         }
         if !(2..=65535).contains(&src_width) || !(2..=65535).contains(&src_height) {
-            return Err(RemapError::Dimensions(format!(
-                "source {src_width}x{src_height}: each side must be in 2..=65535"
-            )));
+            return Err(RemapError::Dimensions(DimensionError::SourceSize {
+                width: src_width,
+                height: src_height,
+            }));
         }
         let mut border_pixels = 0;
         let entries = map

@@ -8,7 +8,7 @@ use crate::kernels::{self, Src};
 use crate::lut::{BORDER, Lut};
 use crate::pool::Pool;
 use crate::yuv::{Coeffs, YuvMatrix};
-use crate::{PixelFormat, RemapError, SrcImage, check_plane};
+use crate::{DimensionError, PixelFormat, RemapError, SrcImage, check_plane};
 
 /// Output tile height (rows) and width (pixels) of the remap traversal.
 const TILE_ROWS: usize = 16;
@@ -505,9 +505,7 @@ pub(crate) fn validate_src<'a>(
         },
         PixelFormat::Yuyv => {
             if src.width < 4 {
-                return Err(RemapError::Dimensions(
-                    "YUYV sources must be at least 4 pixels wide".into(),
-                ));
+                return Err(RemapError::Dimensions(DimensionError::YuyvTooNarrow));
             }
             Src::Yuyv {
                 data: p0,
@@ -517,9 +515,7 @@ pub(crate) fn validate_src<'a>(
         }
         PixelFormat::Nv12 => {
             if src.width < 4 || src.height < 4 {
-                return Err(RemapError::Dimensions(
-                    "NV12 sources must be at least 4x4".into(),
-                ));
+                return Err(RemapError::Dimensions(DimensionError::Nv12TooSmall));
             }
             Src::Nv12 {
                 y: p0,

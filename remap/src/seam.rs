@@ -11,7 +11,7 @@ use crate::kernels::Src;
 use crate::lut::{BORDER, Entry, encode};
 use crate::remapper::{Simd, row_dispatch, run_bands, validate_src};
 use crate::seam_px::{GAIN_BITS, SeamStats, blend, scale};
-use crate::{RemapError, Remapper, SrcImage, WEIGHT_ONE, check_plane};
+use crate::{DimensionError, RemapError, Remapper, SrcImage, WEIGHT_ONE, check_plane};
 
 /// What a run of output pixels is made of.
 const KIND_BORDER: u8 = 0;
@@ -69,7 +69,7 @@ impl SeamTable {
     ) -> Result<SeamTable, RemapError> {
         let expected = out_width
             .checked_mul(out_height)
-            .ok_or_else(|| RemapError::Dimensions("output size overflows".into()))?;
+            .ok_or(RemapError::Dimensions(DimensionError::OutputOverflow))?;
         for m in maps {
             if m.len() != expected {
                 return Err(RemapError::MapSize {
@@ -81,12 +81,13 @@ impl SeamTable {
             }
         }
         if !(2..=65535).contains(&src_width) || !(2..=65535).contains(&src_height) {
-            return Err(RemapError::Dimensions(format!(
-                "source {src_width}x{src_height}: each side must be in 2..=65535"
-            )));
+            return Err(RemapError::Dimensions(DimensionError::SourceSize {
+                width: src_width,
+                height: src_height,
+            }));
         }
         if expected >= u32::MAX as usize {
-            return Err(RemapError::Dimensions("output too large".into()));
+            return Err(RemapError::Dimensions(DimensionError::OutputTooLarge));
         }
         let mut primary = Vec::with_capacity(expected);
         let (mut second, mut w0s) = (Vec::new(), Vec::new());

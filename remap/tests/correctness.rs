@@ -447,7 +447,10 @@ fn argument_errors() {
     ));
     assert!(matches!(
         Lut::from_map(&map, 3, 2, 1, 4),
-        Err(RemapError::Dimensions(_))
+        Err(RemapError::Dimensions(DimensionError::SourceSize {
+            width: 1,
+            height: 4
+        }))
     ));
     let lut = Lut::from_map(&map, 3, 2, 4, 4).unwrap();
     let img = vec![0u8; 4 * 4 * 3];
@@ -464,6 +467,21 @@ fn argument_errors() {
         Err(RemapError::SourceSize { .. })
     ));
     assert!(SrcImage::packed(PixelFormat::Rgb8, &img[1..], 4, 4, 12).is_err());
+    let odd = SrcImage::packed(PixelFormat::Yuyv, &img, 3, 4, 6).unwrap_err();
+    assert_eq!(
+        odd,
+        RemapError::Dimensions(DimensionError::YuyvOddWidth { width: 3 })
+    );
+    assert_eq!(
+        odd.to_string(),
+        "unsupported dimensions: YUYV width 3 is odd"
+    );
+    let yuyv = SrcImage::packed(PixelFormat::Yuyv, &img, 2, 4, 4).unwrap();
+    let narrow = Lut::from_map(&map, 3, 2, 2, 4).unwrap();
+    assert_eq!(
+        r.remap(&narrow, &yuyv, &mut [0u8; 18], 9).unwrap_err(),
+        RemapError::Dimensions(DimensionError::YuyvTooNarrow)
+    );
     assert!(
         Remapper::new(RemapOptions {
             threads: 0,
