@@ -27,6 +27,7 @@ use std::io::{BufRead, BufReader, Read, Write};
 
 use panoptes_proto::Event;
 
+use crate::error::{InvalidArgument, Unsupported};
 use crate::{CodecError, EventReader, EventWriter, Geometry};
 
 /// Event type byte of CD events.
@@ -88,13 +89,10 @@ impl<R: Read> DatReader<R> {
             .read_exact(&mut ts)
             .map_err(|_| corrupt(offset, "truncated DAT header (no event type and size)"))?;
         if ts[0] != EVENT_TYPE_CD && ts[0] != 0 {
-            return Err(CodecError::Unsupported(format!(
-                "DAT event type {} (only CD events, type 12, are read)",
-                ts[0]
-            )));
+            return Err(Unsupported::DatEventType { ty: ts[0] }.into());
         }
         if ts[1] != 8 {
-            return Err(CodecError::Unsupported(format!("DAT event size {}", ts[1])));
+            return Err(Unsupported::DatEventSize { size: ts[1] }.into());
         }
         let geometry = match (width, height) {
             (Some(width), Some(height)) => Some(Geometry { width, height }),
@@ -182,14 +180,10 @@ impl<W: Write> EventWriter for DatWriter<W> {
     fn write(&mut self, events: &[Event]) -> Result<(), CodecError> {
         self.buf.clear();
         for e in events {
-            let t = u32::try_from(e.t).map_err(|_| {
-                CodecError::Invalid(format!("timestamp {} does not fit a DAT file (u32)", e.t))
-            })?;
+            let t = u32::try_from(e.t)
+                .map_err(|_| CodecError::Invalid(InvalidArgument::DatTimestamp { t: e.t }))?;
             if e.x > 0x3FFF || e.y > 0x3FFF {
-                return Err(CodecError::Invalid(format!(
-                    "pixel ({}, {}) does not fit a DAT file (14 bits)",
-                    e.x, e.y
-                )));
+                return Err(InvalidArgument::DatPixel { x: e.x, y: e.y }.into());
             }
             let w = u32::from(e.x) | (u32::from(e.y) << 14) | (u32::from(e.p != 0) << 28);
             self.buf.extend_from_slice(&t.to_le_bytes());

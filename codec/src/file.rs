@@ -10,6 +10,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 
 use crate::aedat::{Aedat4Reader, Aedat4Writer, StreamKind};
 use crate::dat::{DatReader, DatWriter};
+use crate::error::Unsupported;
 use crate::evt::{EvtFormat, RawReader, RawWriter};
 use crate::text::{CsvReader, CsvWriter, NpyReader, NpyWriter};
 use crate::{CodecError, EventReader, EventWriter, Geometry};
@@ -77,10 +78,9 @@ fn extension(path: &Path) -> String {
 }
 
 fn unsupported(path: &Path) -> CodecError {
-    CodecError::Unsupported(format!(
-        "{}: unknown event file extension (use .raw, .aedat4, .dat, .csv or .npy)",
-        path.display()
-    ))
+    CodecError::Unsupported(Unsupported::FileExtension {
+        path: path.to_path_buf(),
+    })
 }
 
 /// Opens `path` for reading, streaming with bounded memory.
@@ -152,4 +152,40 @@ pub fn create(
         "csv" => Box::new(CsvWriter::new(out, Some(geometry))?),
         _ => Box::new(NpyWriter::new(out)?),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn errors_are_typed_and_keep_their_text_and_source() {
+        let path = Path::new("/nonexistent-dir/events.foo");
+        let Err(err) = create(
+            path,
+            OutputFormat::Evt3,
+            Geometry {
+                width: 4,
+                height: 4,
+            },
+        ) else {
+            panic!("an unknown extension is refused");
+        };
+        assert!(
+            matches!(&err, CodecError::Unsupported(Unsupported::FileExtension { path: p }) if p == path),
+            "{err:?}"
+        );
+        assert_eq!(
+            err.to_string(),
+            "unsupported: /nonexistent-dir/events.foo: unknown event file extension (use .raw, .aedat4, .dat, .csv or .npy)"
+        );
+        let Err(err) = open(Path::new("/nonexistent-dir/events.raw")) else {
+            panic!("a missing file is refused");
+        };
+        let source = std::error::Error::source(&err).expect("the i/o error is the source");
+        assert!(
+            source.downcast_ref::<std::io::Error>().is_some(),
+            "{source:?}"
+        );
+    }
 }

@@ -29,7 +29,7 @@ pub mod replay;
 pub mod summary;
 pub mod text;
 
-pub use error::CodecError;
+pub use error::{CodecError, InvalidArgument, Unsupported};
 pub use file::{Opened, OutputFormat, create, open};
 pub use panoptes_proto::Event;
 pub use summary::Summary;

@@ -16,6 +16,7 @@ use std::io::Read;
 use std::path::Path;
 
 use crate::CodecError;
+use crate::error::{InvalidArgument, Unsupported};
 
 /// The magic every npy file starts with.
 pub const MAGIC: &[u8; 6] = b"\x93NUMPY";
@@ -80,7 +81,7 @@ impl Header {
                     .map_err(|_| corrupt(8, "truncated npy header"))?;
                 (u32::from_le_bytes(l) as usize, 12)
             }
-            v => return Err(CodecError::Unsupported(format!("npy format version {v}"))),
+            v => return Err(Unsupported::NpyVersion { major: v }.into()),
         };
         if len > MAX_HEADER {
             return Err(corrupt(8, "npy header implausibly long"));
@@ -230,10 +231,12 @@ impl NpyData {
 pub fn encode(shape: &[usize], data: &NpyData) -> Result<Vec<u8>, CodecError> {
     let n: usize = shape.iter().product();
     if n != data.len() {
-        return Err(CodecError::Invalid(format!(
-            "npy: shape {shape:?} needs {n} values, have {}",
-            data.len()
-        )));
+        return Err(InvalidArgument::NpyShape {
+            shape: shape.to_vec(),
+            need: n,
+            have: data.len(),
+        }
+        .into());
     }
     let mut bytes = header_bytes(data.descr(), shape, 0);
     match data {
@@ -276,10 +279,11 @@ pub fn read_f32(path: &Path) -> Result<(Vec<usize>, Vec<f32>), CodecError> {
     let bytes = std::fs::read(path)?;
     let (h, data, big) = checked_data(&bytes, &[4])?;
     if h.descr.ends_with("f8") {
-        return Err(CodecError::Unsupported(format!(
-            "npy dtype `{}`: expected float32",
-            h.descr
-        )));
+        return Err(Unsupported::NpyDtype {
+            dtype: h.descr,
+            expected: "expected float32",
+        }
+        .into());
     }
     let values = data
         .chunks_exact(4)
@@ -303,11 +307,7 @@ fn checked_data<'a>(
 ) -> Result<(Header, &'a [u8], bool), CodecError> {
     let h = Header::parse(bytes)?;
     if h.fortran_order && h.shape.iter().filter(|&&d| d > 1).count() > 1 {
-        return Err(CodecError::Unsupported(format!(
-            "npy array in Fortran order (shape {:?}); save it in C order \
-             (numpy.ascontiguousarray)",
-            h.shape
-        )));
+        return Err(Unsupported::NpyFortranOrder { shape: h.shape }.into());
     }
     let (size, big) = match h.descr.as_str() {
         "<f4" | "=f4" | "f4" => (4, false),
@@ -315,16 +315,19 @@ fn checked_data<'a>(
         "<f8" | "=f8" | "f8" => (8, false),
         ">f8" => (8, true),
         other => {
-            return Err(CodecError::Unsupported(format!(
-                "npy dtype `{other}`: expected float32 or float64"
-            )));
+            return Err(Unsupported::NpyDtype {
+                dtype: other.to_owned(),
+                expected: "expected float32 or float64",
+            }
+            .into());
         }
     };
     if !sizes.contains(&size) {
-        return Err(CodecError::Unsupported(format!(
-            "npy dtype `{}`: expected float32",
-            h.descr
-        )));
+        return Err(Unsupported::NpyDtype {
+            dtype: h.descr,
+            expected: "expected float32",
+        }
+        .into());
     }
     let need = h
         .elements()?

@@ -42,6 +42,7 @@ use std::io::{BufRead, BufReader, Read, Seek, SeekFrom, Write};
 
 use panoptes_proto::Event;
 
+use crate::error::{InvalidArgument, Unsupported};
 use crate::{CodecError, EventReader, EventWriter, Geometry, npy};
 
 fn corrupt(offset: u64, reason: impl Into<String>) -> CodecError {
@@ -260,13 +261,12 @@ fn parse_descr(s: &str) -> Option<Vec<(String, String)>> {
 }
 
 fn parse_npy_header(header: &npy::Header) -> Result<(NpyLayout, u64), CodecError> {
-    let unsupported = |what: String| CodecError::Unsupported(format!("npy {what}"));
+    let unsupported = CodecError::Unsupported;
     let descr = header.descr.as_str();
     let fields = parse_descr(descr).ok_or_else(|| {
-        unsupported(format!(
-            "dtype {}: expected the structured dtype [('t', '<i8'), ('x', '<u2'), ('y', '<u2'), ('p', 'u1')]",
-            descr.split(']').next().unwrap_or(descr)
-        ))
+        unsupported(Unsupported::NpyEventDtype {
+            dtype: descr.split(']').next().unwrap_or(descr).to_owned(),
+        })
     })?;
     let mut off = 0;
     let (mut t, mut x, mut y, mut p) = (None, None, None, None);
@@ -278,32 +278,33 @@ fn parse_npy_header(header: &npy::Header) -> Result<(NpyLayout, u64), CodecError
             ("y", "<u2") => (&mut y, 2),
             ("p", "|u1" | "u1" | "<u1" | "|b1" | "?") => (&mut p, 1),
             _ => {
-                return Err(unsupported(format!(
-                    "field ({name:?}, {ty:?}): expected t <i8, x <u2, y <u2, p u1"
-                )));
+                return Err(unsupported(Unsupported::NpyEventField {
+                    name: name.clone(),
+                    ty: ty.to_owned(),
+                }));
             }
         };
         if slot.is_some() {
-            return Err(unsupported(format!("duplicate field {name:?}")));
+            return Err(unsupported(Unsupported::NpyDuplicateField {
+                name: name.clone(),
+            }));
         }
         *slot = Some(off);
         off += size;
     }
     let (Some(t), Some(x), Some(y), Some(p)) = (t, x, y, p) else {
-        return Err(unsupported(format!(
-            "dtype with fields {:?}: t, x, y and p are all needed",
-            fields.iter().map(|f| f.0.as_str()).collect::<Vec<_>>()
-        )));
+        return Err(unsupported(Unsupported::NpyMissingFields {
+            fields: fields.into_iter().map(|f| f.0).collect(),
+        }));
     };
     if header.fortran_order {
         // Irrelevant for 1-D arrays, but a 1-D array never says True.
-        return Err(unsupported("Fortran-ordered array".into()));
+        return Err(unsupported(Unsupported::NpyFortranEvents));
     }
     let [n] = header.shape[..] else {
-        return Err(unsupported(format!(
-            "array of shape {:?}: expected 1-D",
-            header.shape
-        )));
+        return Err(unsupported(Unsupported::NpyEventShape {
+            shape: header.shape.clone(),
+        }));
     };
     Ok((NpyLayout { t, x, y, p }, n as u64))
 }
@@ -420,7 +421,7 @@ impl<W: Write + Seek> NpyWriter<W> {
 impl<W: Write + Seek> EventWriter for NpyWriter<W> {
     fn write(&mut self, events: &[Event]) -> Result<(), CodecError> {
         if self.finished {
-            return Err(CodecError::Invalid("the npy writer is finished".into()));
+            return Err(InvalidArgument::NpyWriterFinished.into());
         }
         self.buf.clear();
         for e in events {
@@ -436,7 +437,7 @@ impl<W: Write + Seek> EventWriter for NpyWriter<W> {
 
     fn finish(&mut self) -> Result<(), CodecError> {
         if self.finished {
-            return Err(CodecError::Invalid("the npy writer is finished".into()));
+            return Err(InvalidArgument::NpyWriterFinished.into());
         }
         self.finished = true;
         self.out.seek(SeekFrom::Start(self.base))?;

@@ -3,7 +3,9 @@
 #![allow(clippy::unwrap_used, reason = "tests panic on unexpected errors")]
 
 use panoptes_codec::dat::{DatReader, DatWriter};
-use panoptes_codec::{CodecError, Event, EventReader, EventWriter, Geometry};
+use panoptes_codec::{
+    CodecError, Event, EventReader, EventWriter, Geometry, InvalidArgument, Unsupported,
+};
 
 #[test]
 fn dat_round_trip() {
@@ -50,17 +52,22 @@ fn dat_record_layout_and_errors() {
     let bad = [b'%', b'\n', 14, 8];
     assert!(matches!(
         DatReader::new(&bad[..]),
-        Err(CodecError::Unsupported(_))
+        Err(CodecError::Unsupported(Unsupported::DatEventType {
+            ty: 14
+        }))
     ));
     // Writer limits.
     let mut sink = Vec::new();
     let mut w = DatWriter::new(&mut sink, None).unwrap();
     assert!(matches!(
         w.write(&[Event::new(-1, 0, 0, 0)]),
-        Err(CodecError::Invalid(_))
+        Err(CodecError::Invalid(InvalidArgument::DatTimestamp { t: -1 }))
     ));
     assert!(matches!(
         w.write(&[Event::new(0, 20_000, 0, 0)]),
-        Err(CodecError::Invalid(_))
+        Err(CodecError::Invalid(InvalidArgument::DatPixel {
+            x: 20_000,
+            y: 0
+        }))
     ));
 }

@@ -8,7 +8,7 @@ use std::fs::File;
 use std::io::{BufRead, BufReader, Cursor};
 
 use panoptes_codec::text::{CsvReader, CsvWriter, NpyReader, NpyWriter};
-use panoptes_codec::{CodecError, Event, EventReader, EventWriter, Geometry, Summary};
+use panoptes_codec::{CodecError, Event, EventReader, EventWriter, Geometry, Summary, Unsupported};
 
 fn read_all(r: &mut impl EventReader) -> Vec<Event> {
     let mut out = Vec::new();
@@ -155,17 +155,36 @@ fn npy_round_trip_and_versions() {
     assert_eq!(read_all(&mut r), [Event::new(123, 7, 9, 1)]);
 
     // Other dtypes are rejected clearly.
-    for descr in [
-        "'<f8'",
-        "[('t', '<f8'), ('x', '<u2'), ('y', '<u2'), ('p', '|u1')]",
-        "[('t', '<i8'), ('x', '<u2')]",
+    for (descr, want) in [
+        (
+            "'<f8'",
+            Unsupported::NpyEventDtype {
+                dtype: "<f8".into(),
+            },
+        ),
+        (
+            "[('t', '<f8'), ('x', '<u2'), ('y', '<u2'), ('p', '|u1')]",
+            Unsupported::NpyEventField {
+                name: "t".into(),
+                ty: "<f8".into(),
+            },
+        ),
+        (
+            "[('t', '<i8'), ('x', '<u2')]",
+            Unsupported::NpyMissingFields {
+                fields: vec!["t".into(), "x".into()],
+            },
+        ),
     ] {
         let dict = format!("{{'descr': {descr}, 'fortran_order': False, 'shape': (0,), }}\n");
         let mut f = b"\x93NUMPY\x01\x00".to_vec();
         f.extend_from_slice(&(dict.len() as u16).to_le_bytes());
         f.extend_from_slice(dict.as_bytes());
         let err = NpyReader::new(f.as_slice()).unwrap_err();
-        assert!(matches!(err, CodecError::Unsupported(_)), "{descr}: {err}");
+        assert!(
+            matches!(&err, CodecError::Unsupported(u) if *u == want),
+            "{descr}: {err:?}"
+        );
     }
     // Truncated data.
     let mut r = NpyReader::new(&bytes[..bytes.len() - 5]).unwrap();

@@ -9,6 +9,7 @@ use panoptes_proto::Event;
 
 use super::decode::{convert_events, decompress, event_records, events_view, normalise_in_place};
 use super::{Aedat4Reader, Compression, StreamKind};
+use crate::error::InvalidArgument;
 use crate::{CodecError, EventReader};
 
 impl<R: Read> Aedat4Reader<R> {
@@ -109,7 +110,7 @@ impl<R: Read> Aedat4Reader<R> {
                 let Ok((job, result)) = results[worker].recv() else {
                     // Only when a worker panicked (the scope then re-raises the panic).
                     self.done = true;
-                    return Err(CodecError::Invalid("an AEDAT4 worker thread failed".into()));
+                    return Err(InvalidArgument::Aedat4Worker.into());
                 };
                 collected += 1;
                 if let Err(e) = result {

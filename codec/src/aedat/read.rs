@@ -13,6 +13,7 @@ use super::decode::{
 use super::fb::Table;
 use super::xml::parse_description;
 use super::{Compression, MAGIC, MAX_PACKET_BYTES, Packet, StreamInfo, StreamKind, bad, corrupt};
+use crate::error::Unsupported;
 use crate::{CodecError, EventReader, Geometry};
 
 /// Reads exactly `buf.len()` bytes; `Ok(false)` on a clean end of file before the first byte.
@@ -97,8 +98,9 @@ impl<R: Read> Aedat4Reader<R> {
         read_exact_into(&mut input, &mut header, len, 18, "IOHeader")?;
         let root = Table::root(&header, b"IOHE").map_err(bad(18, "IOHeader"))?;
         let code = root.i32(0, 0).map_err(bad(18, "IOHeader"))?;
-        let compression = Compression::from_code(code)
-            .ok_or_else(|| CodecError::Unsupported(format!("AEDAT4 compression code {code}")))?;
+        let compression = Compression::from_code(code).ok_or(CodecError::Unsupported(
+            Unsupported::Aedat4Compression { code },
+        ))?;
         let dtp = root.i64(1, -1).map_err(bad(18, "IOHeader"))?;
         let description = root
             .string(2)

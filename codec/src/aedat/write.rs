@@ -8,6 +8,7 @@ use panoptes_proto::{Event, ImuSample, Trigger};
 use super::fb::Builder;
 use super::xml::description_xml;
 use super::{Compression, DataTableEntry, Frame, MAGIC, StreamKind};
+use crate::error::InvalidArgument;
 use crate::{CodecError, EventWriter, Geometry};
 
 /// Events per packet the writer buffers before writing a packet.
@@ -62,7 +63,7 @@ impl<W: Write + Seek> Aedat4Writer<W> {
         compression: Compression,
     ) -> Result<Self, CodecError> {
         if streams.is_empty() {
-            return Err(CodecError::Invalid("an AEDAT4 file needs a stream".into()));
+            return Err(InvalidArgument::Aedat4NoStream.into());
         }
         let compression = match compression {
             Compression::Lz4High => Compression::Lz4,
@@ -101,13 +102,15 @@ impl<W: Write + Seek> Aedat4Writer<W> {
             .position(|k| k == kind)
             .and_then(|i| i32::try_from(i).ok())
             .ok_or_else(|| {
-                CodecError::Invalid(format!("the writer has no {} stream", kind.identifier()))
+                CodecError::Invalid(InvalidArgument::Aedat4MissingStream {
+                    stream: kind.clone(),
+                })
             })
     }
 
     fn check_open(&self) -> Result<(), CodecError> {
         if self.finished {
-            return Err(CodecError::Invalid("the AEDAT4 writer is finished".into()));
+            return Err(InvalidArgument::Aedat4WriterFinished.into());
         }
         Ok(())
     }
@@ -132,7 +135,7 @@ impl<W: Write + Seek> Aedat4Writer<W> {
             Compression::ZstdHigh => zstd::bulk::compress(flatbuffer, 15)?,
         };
         let size = i32::try_from(payload.len())
-            .map_err(|_| CodecError::Invalid("packet larger than 2 GiB".into()))?;
+            .map_err(|_| CodecError::Invalid(InvalidArgument::Aedat4PacketSize))?;
         self.out.write_all(&stream.to_le_bytes())?;
         self.out.write_all(&size.to_le_bytes())?;
         self.out.write_all(&payload)?;
@@ -190,14 +193,15 @@ impl<W: Write + Seek> Aedat4Writer<W> {
         self.check_open()?;
         let stream = self.stream_of(&StreamKind::Frames)?;
         let (Ok(w), Ok(h)) = (i16::try_from(frame.width), i16::try_from(frame.height)) else {
-            return Err(CodecError::Invalid("frame larger than 32767 pixels".into()));
+            return Err(InvalidArgument::Aedat4FrameSize.into());
         };
         let want = frame.width as usize * frame.height as usize * frame.format.bytes_per_pixel();
         if frame.pixels.len() != want {
-            return Err(CodecError::Invalid(format!(
-                "frame has {} pixel bytes, {want} expected",
-                frame.pixels.len()
-            )));
+            return Err(InvalidArgument::Aedat4FramePixels {
+                got: frame.pixels.len(),
+                expected: want,
+            }
+            .into());
         }
         self.flush_events()?;
         // Frame table: soffset @0, pixels uoffset @4, t @8, begin @16, end @24, exposure begin

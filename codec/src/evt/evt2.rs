@@ -5,6 +5,7 @@
 use panoptes_proto::{Event, Trigger};
 
 use super::stream::{OutOfSpace, StreamDecoder, WordFormat, limits};
+use crate::error::Unsupported;
 use crate::{CodecError, Geometry};
 
 const CD_OFF: u32 = 0x0;
@@ -261,10 +262,10 @@ fn time_high_steps(
     };
     let target_loop = target >> 28;
     if target_loop - cur_loop > MAX_LOOP_STEPS {
-        return Err(CodecError::Unsupported(format!(
-            "time gap of {} loops of 2^34 us is too large to encode",
-            target_loop - cur_loop
-        )));
+        return Err(Unsupported::Evt2TimeGap {
+            loops: target_loop - cur_loop,
+        }
+        .into());
     }
     while cur_loop < target_loop {
         if cur_th != TH_MASK {

@@ -3,6 +3,7 @@
 use panoptes_proto::{Event, Trigger};
 
 use super::stream::{OutOfSpace, StreamDecoder, WordFormat, limits};
+use crate::error::Unsupported;
 use crate::pairs::{as_pairs, upper};
 use crate::{CodecError, Geometry};
 
@@ -567,10 +568,10 @@ impl Evt3Encoder {
                 }
             };
             if (high - cur) / 2048 > MAX_TIME_STEPS {
-                return Err(CodecError::Unsupported(format!(
-                    "EVT3 time gap of {} us is too large to encode",
-                    (high - cur) << 12
-                )));
+                return Err(Unsupported::Evt3TimeGap {
+                    gap_us: (high - cur) << 12,
+                }
+                .into());
             }
             // Steps of at most 2048 highs keep every loop visible to the decoder's rule.
             while cur < high {

@@ -2,6 +2,7 @@
 
 use std::io::{Read, Write};
 
+use crate::error::Unsupported;
 use crate::{CodecError, Geometry};
 
 /// Headers longer than this are treated as corrupt (real ones are a few hundred bytes).
@@ -239,14 +240,19 @@ impl RawHeader {
         let (name, opts) = match self.format_field() {
             Some((name, opts)) => (name, opts),
             None => {
-                let evt = self.get("evt").ok_or_else(|| {
-                    CodecError::Unsupported("RAW header has neither `format` nor `evt`".into())
-                })?;
+                let evt = self
+                    .get("evt")
+                    .ok_or(CodecError::Unsupported(Unsupported::RawNoFormat))?;
                 let name = match evt.trim() {
                     "2.0" | "2" => "EVT2",
                     "2.1" => "EVT21",
                     "3.0" | "3" => "EVT3",
-                    other => return Err(CodecError::Unsupported(format!("RAW evt {other}"))),
+                    other => {
+                        return Err(Unsupported::RawEvt {
+                            evt: other.to_owned(),
+                        }
+                        .into());
+                    }
                 };
                 (name.to_string(), Vec::new())
             }
@@ -272,7 +278,10 @@ impl RawHeader {
                     EvtFormat::Evt21
                 })
             }
-            other => Err(CodecError::Unsupported(format!("RAW format {other}"))),
+            other => Err(Unsupported::RawFormat {
+                format: other.to_owned(),
+            }
+            .into()),
         }
     }
 

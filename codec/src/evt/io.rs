@@ -6,6 +6,7 @@ use panoptes_proto::{Event, Trigger};
 
 use super::header::{MAX_HEADER_BYTES, Scan};
 use super::{EvtFormat, RawDecoder, RawEncoder, RawHeader};
+use crate::error::InvalidArgument;
 use crate::{BATCH_EVENTS, CodecError, EventReader, EventWriter, Geometry};
 
 /// Bytes read from the input at a time (as large as the [`crate::open`] buffer, so that its
@@ -273,7 +274,7 @@ impl<W: Write> RawWriter<W> {
         let format = header.format()?;
         let geometry = header
             .geometry()
-            .ok_or_else(|| CodecError::Invalid("RAW header without geometry".into()))?;
+            .ok_or(CodecError::Invalid(InvalidArgument::RawNoGeometry))?;
         Ok(RawWriter {
             inner,
             encoder: RawEncoder::new(format),
@@ -315,15 +316,19 @@ impl<W: Write> RawWriter<W> {
 impl<W: Write> EventWriter for RawWriter<W> {
     fn write(&mut self, events: &[Event]) -> Result<(), CodecError> {
         if self.finished {
-            return Err(CodecError::Invalid("write after finish".into()));
+            return Err(InvalidArgument::RawWriterFinished.into());
         }
         if let Some((i, e)) = events.iter().enumerate().find(|(_, e)| {
             u32::from(e.x) >= self.geometry.width || u32::from(e.y) >= self.geometry.height
         }) {
-            return Err(CodecError::Invalid(format!(
-                "event {i} at ({}, {}) outside the {}x{} geometry",
-                e.x, e.y, self.geometry.width, self.geometry.height
-            )));
+            return Err(InvalidArgument::OutsideGeometry {
+                index: i,
+                x: e.x,
+                y: e.y,
+                width: self.geometry.width,
+                height: self.geometry.height,
+            }
+            .into());
         }
         if self.pending_header.is_some() {
             if events.is_empty() {

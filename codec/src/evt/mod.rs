@@ -54,6 +54,7 @@ pub use stream::{OutOfSpace, StreamDecoder, WordFormat};
 
 use panoptes_proto::{Event, Trigger};
 
+use crate::error::InvalidArgument;
 use crate::{CodecError, Geometry};
 #[cfg(doc)]
 use crate::{EventReader, EventWriter};
@@ -62,16 +63,20 @@ use crate::{EventReader, EventWriter};
 fn validate(events: &[Event], mut last_t: i64) -> Result<(), CodecError> {
     for (i, e) in events.iter().enumerate() {
         if e.t < last_t || e.t < 0 {
-            return Err(CodecError::Invalid(format!(
-                "event {i}: timestamp {} after {last_t} (must be >= 0 and non-decreasing)",
-                e.t
-            )));
+            return Err(InvalidArgument::Timestamp {
+                index: i,
+                t: e.t,
+                last_t,
+            }
+            .into());
         }
         if e.x >= 2048 || e.y >= 2048 {
-            return Err(CodecError::Invalid(format!(
-                "event {i}: address ({}, {}) beyond 11 bits",
-                e.x, e.y
-            )));
+            return Err(InvalidArgument::Address {
+                index: i,
+                x: e.x,
+                y: e.y,
+            }
+            .into());
         }
         last_t = e.t;
     }

@@ -3,6 +3,7 @@
 
 use panoptes_proto::{Event, Trigger};
 
+use crate::error::InvalidArgument;
 use crate::{CodecError, Geometry};
 
 /// The output slice was too short; the caller's state is restored.
@@ -139,11 +140,11 @@ impl<F: WordFormat> StreamDecoder<F> {
                 self.core = saved_core;
                 (self.carry, self.carry_len) = saved_carry;
                 self.triggers.truncate(saved_triggers);
-                Err(CodecError::Invalid(format!(
-                    "output slice of {} events is too short for {} events",
-                    out.len(),
-                    self.count(bytes)
-                )))
+                Err(InvalidArgument::OutputTooShort {
+                    len: out.len(),
+                    need: self.count(bytes),
+                }
+                .into())
             }
         }
     }
