@@ -18,8 +18,8 @@ use panoptes_optics::nalgebra::{
     Vector6,
 };
 
-use crate::BevError;
 use crate::rig::Pose;
+use crate::{BevError, RigReason};
 
 /// One correspondence: pixel `(u, v)` of ground point `(x, y)`.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -44,8 +44,11 @@ pub fn parse_csv(text: &str, origin: &str) -> Result<Vec<(String, Correspondence
         }
         let f: Vec<&str> = line.split(',').map(str::trim).collect();
         let bad = || BevError::Rig {
-            path: format!("{origin}:{}", i + 1),
-            message: format!("expected camera,u_px,v_px,x_m,y_m, got {line:?}"),
+            path: origin.into(),
+            line: Some(i + 1),
+            reason: RigReason::Correspondence {
+                text: line.to_owned(),
+            },
         };
         if f.len() != 5 {
             return Err(bad());
@@ -322,10 +325,7 @@ pub fn estimate_pose(
     prior: Option<&Pose>,
 ) -> Result<Estimate, BevError> {
     if pts.len() < 4 {
-        return Err(BevError::Argument(format!(
-            "{} correspondences: at least 4 are needed",
-            pts.len()
-        )));
+        return Err(BevError::TooFewCorrespondences { count: pts.len() });
     }
     let mut starts = Vec::new();
     if let Some(h) = homography_init(model, pts, ground_z_m) {
@@ -344,16 +344,14 @@ pub fn estimate_pose(
             best = Some((p, c));
         }
     }
-    let (p, _) = best.ok_or_else(|| BevError::Argument("no initial pose".into()))?;
+    let (p, _) = best.ok_or(BevError::NoInitialPose)?;
     let mut r = vec![0.0; 2 * pts.len()];
     residuals(model, pts, ground_z_m, &p, &mut r);
     let errs: Vec<f64> = r.chunks(2).map(|e| e[0].hypot(e[1])).collect();
     let rms = (errs.iter().map(|e| e * e).sum::<f64>() / errs.len() as f64).sqrt();
     let max = errs.iter().copied().fold(0.0, f64::max);
     if max >= INVALID_PX {
-        return Err(BevError::Argument(
-            "no pose sees every correspondence (check camera names and units)".into(),
-        ));
+        return Err(BevError::NoPoseFits);
     }
     Ok(Estimate {
         pose: p.pose(),
@@ -473,6 +471,13 @@ mod tests {
         assert_eq!(pts[0].0, "front");
         assert_eq!(pts[0].1.y_m, -4.0);
         let e = parse_csv("front,1,2\n", "p.csv").unwrap_err();
-        assert!(e.to_string().starts_with("p.csv:1: "), "{e}");
+        assert!(
+            matches!(&e, BevError::Rig { line: Some(1), reason: RigReason::Correspondence { text }, .. } if text == "front,1,2"),
+            "{e:?}"
+        );
+        assert_eq!(
+            e.to_string(),
+            "p.csv:1: expected camera,u_px,v_px,x_m,y_m, got \"front,1,2\""
+        );
     }
 }

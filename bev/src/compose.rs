@@ -33,8 +33,7 @@ impl Compositor {
         let remapper = Remapper::new(RemapOptions {
             threads: threads.max(1),
             ..RemapOptions::default()
-        })
-        .map_err(|e| BevError::Argument(e.to_string()))?;
+        })?;
         Ok(Compositor {
             tables,
             remapper,
@@ -97,11 +96,10 @@ impl Compositor {
         out: &mut [u8],
     ) -> Result<(), BevError> {
         if out.len() != self.frame_len() {
-            return Err(BevError::Argument(format!(
-                "output buffer {} bytes, need {}",
-                out.len(),
-                self.frame_len()
-            )));
+            return Err(BevError::OutputSize {
+                got: out.len(),
+                need: self.frame_len(),
+            });
         }
         let t = &mut self.tables;
         for (i, cam) in t.cams.iter_mut().enumerate() {

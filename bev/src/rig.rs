@@ -59,7 +59,7 @@ use panoptes_optics::nalgebra::{
 use panoptes_optics::{Calibration, Camera, CameraModel, Format, Projection};
 use serde::{Deserialize, Serialize};
 
-use crate::BevError;
+use crate::{BevError, RigReason};
 
 /// The BEV output grid.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -334,10 +334,11 @@ struct RigFile {
     camera: Vec<CameraFile>,
 }
 
-fn err(path: &Path, msg: impl Into<String>) -> BevError {
+fn err(path: &Path, reason: RigReason) -> BevError {
     BevError::Rig {
-        path: path.display().to_string(),
-        message: msg.into(),
+        path: path.to_path_buf(),
+        line: None,
+        reason,
     }
 }
 
@@ -350,14 +351,26 @@ fn inline_model(path: &Path, name: &str, table: &toml::Table) -> Result<CameraMo
         "camera".into(),
         toml::Value::Array(vec![toml::Value::Table(cam)]),
     );
-    let text = toml::to_string(&root).map_err(|e| err(path, e.to_string()))?;
-    let cal = panoptes_optics::parse(&text, Format::Toml, path)
-        .map_err(|e| err(path, format!("camera {name}: intrinsics: {e}")))?;
+    let text = toml::to_string(&root).map_err(BevError::TomlWrite)?;
+    let cal = panoptes_optics::parse(&text, Format::Toml, path).map_err(|source| {
+        BevError::RigIntrinsics {
+            path: path.to_path_buf(),
+            camera: name.to_owned(),
+            source: Box::new(source),
+        }
+    })?;
     cal.cameras
         .into_iter()
         .next()
         .map(|c| c.model)
-        .ok_or_else(|| err(path, format!("camera {name}: no intrinsics")))
+        .ok_or_else(|| {
+            err(
+                path,
+                RigReason::NoIntrinsics {
+                    camera: name.to_owned(),
+                },
+            )
+        })
 }
 
 /// The project's calibration TOML keys of `model` (for `[camera.intrinsics]`).
@@ -370,16 +383,14 @@ fn model_table(model: &CameraModel) -> Result<toml::Table, BevError> {
             t_cam_ref: Isometry3::identity(),
         }],
     });
-    let root: toml::Table = text
-        .parse()
-        .map_err(|e: toml::de::Error| BevError::Argument(e.to_string()))?;
+    let root: toml::Table = text.parse().map_err(BevError::CalibrationToml)?;
     let mut cam = root
         .get("camera")
         .and_then(|c| c.as_array())
         .and_then(|a| a.first())
         .and_then(|c| c.as_table())
         .cloned()
-        .ok_or_else(|| BevError::Argument("calibration writer gave no camera".into()))?;
+        .ok_or(BevError::CalibrationNoCamera)?;
     cam.remove("name");
     cam.remove("t_cam_ref");
     Ok(cam)
@@ -389,26 +400,32 @@ impl Rig {
     /// Reads a rig file (relative calibration paths are taken from its directory).
     pub fn load(path: impl AsRef<Path>) -> Result<Rig, BevError> {
         let path = path.as_ref();
-        let text = std::fs::read_to_string(path).map_err(|e| err(path, e.to_string()))?;
+        let text = std::fs::read_to_string(path).map_err(|source| BevError::RigRead {
+            path: path.to_path_buf(),
+            source,
+        })?;
         Rig::parse(&text, path)
     }
 
     /// Parses rig TOML `text` (`path` names it in errors and anchors relative paths).
     pub fn parse(text: &str, path: &Path) -> Result<Rig, BevError> {
-        let file: RigFile = toml::from_str(text).map_err(|e| err(path, e.to_string()))?;
+        let file: RigFile = toml::from_str(text).map_err(|source| BevError::RigToml {
+            path: path.to_path_buf(),
+            source,
+        })?;
         let base: PathBuf = path.parent().map(Path::to_path_buf).unwrap_or_default();
         let g = file.bev;
         if !(g.m_per_px > 0.0 && g.x_max_m > g.x_min_m && g.y_max_m > g.y_min_m) {
-            return Err(err(
-                path,
-                "bev: needs x_min_m < x_max_m, y_min_m < y_max_m and m_per_px > 0",
-            ));
+            return Err(err(path, RigReason::GridBounds));
         }
         let (w, h) = (g.width(), g.height());
         if !(2..=8192).contains(&w) || !(2..=8192).contains(&h) {
             return Err(err(
                 path,
-                format!("bev: {w}x{h} pixels, each side must be in 2..=8192"),
+                RigReason::GridSize {
+                    width: w,
+                    height: h,
+                },
             ));
         }
         let b = file.blend;
@@ -421,19 +438,14 @@ impl Rig {
             && (0.0..1.0).contains(&b.gain_smoothing)
             && b.gain_max >= 1.0)
         {
-            return Err(err(
-                path,
-                "blend: range_power >= 0, angle_scale_deg > 0, feather_deg > 0, feather_px > 0, 0 < blend_band <= 1, 0 <= gain_smoothing < 1, gain_max >= 1",
-            ));
+            return Err(err(path, RigReason::Blend));
         }
         if file.camera.is_empty() || file.camera.len() > crate::MAX_CAMERAS {
             return Err(err(
                 path,
-                format!(
-                    "{} cameras: a rig has 1..={} cameras",
-                    file.camera.len(),
-                    crate::MAX_CAMERAS
-                ),
+                RigReason::CameraCount {
+                    count: file.camera.len(),
+                },
             ));
         }
         let reference = file
@@ -443,25 +455,41 @@ impl Rig {
         let mut cameras = Vec::new();
         for c in &file.camera {
             if cameras.iter().any(|k: &RigCamera| k.name == c.name) {
-                return Err(err(path, format!("camera {}: duplicate name", c.name)));
+                return Err(err(
+                    path,
+                    RigReason::DuplicateCamera {
+                        camera: c.name.clone(),
+                    },
+                ));
             }
             let (model, t_cam_ref) = match (&c.intrinsics, &c.calib) {
                 (Some(t), None) => (inline_model(path, &c.name, t)?, None),
                 (None, Some(file)) => {
                     let p = base.join(file);
-                    let cal = panoptes_optics::load(&p)
-                        .map_err(|e| err(path, format!("camera {}: {e}", c.name)))?;
+                    let cal =
+                        panoptes_optics::load(&p).map_err(|source| BevError::RigCalibration {
+                            path: path.to_path_buf(),
+                            camera: c.name.clone(),
+                            source: Box::new(source),
+                        })?;
                     let cam = match &c.calib_camera {
                         Some(n) => cal.camera(n).cloned().ok_or_else(|| {
                             err(
                                 path,
-                                format!("camera {}: {} has no camera {n}", c.name, p.display()),
+                                RigReason::NoCalibCamera {
+                                    camera: c.name.clone(),
+                                    calib: p.clone(),
+                                    wanted: n.clone(),
+                                },
                             )
                         })?,
                         None => cal.cameras.first().cloned().ok_or_else(|| {
                             err(
                                 path,
-                                format!("camera {}: {} has no cameras", c.name, p.display()),
+                                RigReason::EmptyCalibration {
+                                    camera: c.name.clone(),
+                                    calib: p.clone(),
+                                },
                             )
                         })?,
                     };
@@ -470,10 +498,9 @@ impl Rig {
                 _ => {
                     return Err(err(
                         path,
-                        format!(
-                            "camera {}: give exactly one of `calib` and `[camera.intrinsics]`",
-                            c.name
-                        ),
+                        RigReason::IntrinsicsSource {
+                            camera: c.name.clone(),
+                        },
                     ));
                 }
             };
@@ -491,10 +518,9 @@ impl Rig {
                 _ => {
                     return Err(err(
                         path,
-                        format!(
-                            "camera {}: no pose (give translation_m and yaw/pitch/roll, or a [reference] pose and a calibration file with extrinsics)",
-                            c.name
-                        ),
+                        RigReason::NoPose {
+                            camera: c.name.clone(),
+                        },
                     ));
                 }
             };
@@ -544,7 +570,7 @@ impl Rig {
             reference: None,
             camera,
         };
-        toml::to_string(&file).map_err(|e| BevError::Argument(e.to_string()))
+        toml::to_string(&file).map_err(BevError::TomlWrite)
     }
 
     /// The camera called `name`.
@@ -584,20 +610,20 @@ pub fn scale_model(model: &CameraModel, w: u32, h: u32) -> Result<CameraModel, B
         | Projection::Eucm { k, .. }
         | Projection::Ucm { k, .. } => k,
         Projection::Ocam(_) => {
-            return Err(BevError::Argument(
-                "an OCamCalib model cannot be rescaled to a new frame size".into(),
-            ));
+            return Err(BevError::OcamRescale);
         }
     };
     k.fx *= sx;
     k.fy *= sy;
     k.cx = (k.cx + 0.5) * sx - 0.5;
     k.cy = (k.cy + 0.5) * sy - 0.5;
-    let scaled = CameraModel::new(w, h, p).map_err(|e| BevError::Argument(e.to_string()))?;
+    let rescaled = |source: panoptes_optics::ModelError| BevError::Model {
+        context: "rescaled camera",
+        source,
+    };
+    let scaled = CameraModel::new(w, h, p).map_err(rescaled)?;
     match model.lens_fov_deg() {
-        Some(fov) => scaled
-            .with_fov_deg(fov)
-            .map_err(|e| BevError::Argument(e.to_string())),
+        Some(fov) => scaled.with_fov_deg(fov).map_err(rescaled),
         None => Ok(scaled),
     }
 }
@@ -643,10 +669,45 @@ mod tests {
     #[test]
     fn errors_name_the_problem() {
         let e = Rig::parse("[bev]\nx_min_m = 1\n", Path::new("r.toml")).unwrap_err();
-        assert!(e.to_string().starts_with("r.toml: "), "{e}");
+        assert!(matches!(&e, BevError::RigToml { path, .. } if path == Path::new("r.toml")));
+        assert_eq!(e.to_string(), "r.toml");
+        let toml = std::error::Error::source(&e).expect("the TOML error is the source");
+        assert!(toml.to_string().contains("x_max_m"), "{toml}");
         let text = "[bev]\nx_min_m=-1\nx_max_m=1\ny_min_m=-1\ny_max_m=1\nm_per_px=0.1\n[[camera]]\nname=\"a\"\n";
         let e = Rig::parse(text, Path::new("r.toml")).unwrap_err();
-        assert!(e.to_string().contains("camera a: give exactly one"), "{e}");
+        assert!(
+            matches!(&e, BevError::Rig { line: None, reason: RigReason::IntrinsicsSource { camera }, .. } if camera == "a"),
+            "{e:?}"
+        );
+        assert_eq!(
+            e.to_string(),
+            "r.toml: camera a: give exactly one of `calib` and `[camera.intrinsics]`"
+        );
+    }
+
+    #[test]
+    fn a_missing_calibration_file_is_the_source() {
+        let text = "[bev]\nx_min_m=-1\nx_max_m=1\ny_min_m=-1\ny_max_m=1\nm_per_px=0.1\n[[camera]]\nname=\"a\"\ncalib=\"no-such-calibration.yaml\"\n";
+        let e = Rig::parse(text, Path::new("/nonexistent-dir/r.toml")).unwrap_err();
+        let BevError::RigCalibration { path, camera, .. } = &e else {
+            panic!("{e:?}");
+        };
+        assert_eq!(
+            (path.as_path(), camera.as_str()),
+            (Path::new("/nonexistent-dir/r.toml"), "a")
+        );
+        assert_eq!(e.to_string(), "/nonexistent-dir/r.toml: camera a");
+        let source = std::error::Error::source(&e).expect("the optics error is the source");
+        assert!(
+            source
+                .downcast_ref::<Box<panoptes_optics::CalibError>>()
+                .is_some(),
+            "{source:?}"
+        );
+        assert!(
+            source.to_string().contains("no-such-calibration.yaml"),
+            "{source}"
+        );
     }
 
     #[test]

@@ -138,7 +138,10 @@ pub fn sim_model(width: u32, height: u32) -> Result<CameraModel, BevError> {
         },
     )
     .and_then(|m| m.with_fov_deg(190.0))
-    .map_err(|e| BevError::Argument(e.to_string()))
+    .map_err(|source| BevError::Model {
+        context: "the simulator's camera",
+        source,
+    })
 }
 
 /// The `rig` setting (of the daemon's `bev` plugin and `sim-surround` source) that names the
@@ -277,11 +280,10 @@ impl SurroundRenderer {
     pub fn render(&self, t_us: i64, gain: f32, out: &mut [u8]) -> Result<(), BevError> {
         let n = self.width as usize * self.height as usize;
         if out.len() < n * 3 {
-            return Err(BevError::Argument(format!(
-                "render buffer {} bytes, need {}",
-                out.len(),
-                n * 3
-            )));
+            return Err(BevError::RenderSize {
+                got: out.len(),
+                need: n * 3,
+            });
         }
         let pose = vehicle_pose(t_us);
         let q = |v: f32| (v * gain + 0.5).clamp(0.0, 255.0) as u8;

@@ -61,10 +61,9 @@ impl BevMaps {
         let n = w * h;
         let nc = rig.cameras.len();
         if let Some(c) = rig.cameras.iter().find(|c| !c.pose_given) {
-            return Err(BevError::Argument(format!(
-                "camera {} has no pose (panoptes bev calibrate estimates it)",
-                c.name
-            )));
+            return Err(BevError::NoPose {
+                camera: c.name.clone(),
+            });
         }
         let mut maps = vec![vec![[f32::NAN; 2]; n]; nc];
         let mut raw = vec![vec![0f32; n]; nc];
@@ -129,12 +128,11 @@ impl BevMaps {
                         std::thread::Builder::new()
                             .name(format!("bev-map-{band}"))
                             .spawn_scoped(s, move || work(band * rows_per, map, raw, fp))
-                            .map_err(|e| BevError::Argument(format!("cannot spawn: {e}")))?,
+                            .map_err(BevError::Spawn)?,
                     );
                 }
                 for hd in handles {
-                    hd.join()
-                        .map_err(|_| BevError::Argument("a map thread panicked".into()))?;
+                    hd.join().map_err(|_| BevError::MapThreadPanicked)?;
                 }
                 Ok(())
             })?;
@@ -165,8 +163,7 @@ impl BevMaps {
             let raw_refs: Vec<&[f32]> = raw.iter().map(Vec::as_slice).collect();
             let mut out_refs: Vec<&mut [u16]> =
                 weights_q.iter_mut().map(Vec::as_mut_slice).collect();
-            normalize_weights(&raw_refs, &mut out_refs)
-                .map_err(|e| BevError::Argument(e.to_string()))?;
+            normalize_weights(&raw_refs, &mut out_refs)?;
         }
         let mut weights = vec![vec![0f32; n]; nc];
         for c in 0..nc {
@@ -388,8 +385,11 @@ impl Tables {
             let (sw, sh) = (m.width() as usize, m.height() as usize);
             let rows = e.len().div_ceil(PACK_COLS).max(1);
             e.resize(rows * PACK_COLS, [f32::NAN; 2]);
-            let lut = Lut::from_map(&e, PACK_COLS, rows, sw, sh).map_err(|err| {
-                BevError::Argument(format!("camera {}: {err}", rig.cameras[c].name))
+            let lut = Lut::from_map(&e, PACK_COLS, rows, sw, sh).map_err(|source| {
+                BevError::CameraTable {
+                    camera: rig.cameras[c].name.clone(),
+                    source,
+                }
             })?;
             cams.push(CamTable {
                 lut,

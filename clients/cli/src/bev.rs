@@ -26,7 +26,7 @@ use crate::{BevArgs, BevCommand};
 use panoptes_codec::npy::NpyData;
 
 fn load_rig(path: &Path) -> anyhow::Result<Rig> {
-    Rig::load(path).map_err(|e| anyhow::anyhow!("{e}"))
+    Ok(Rig::load(path)?)
 }
 
 fn threads() -> usize {
@@ -72,7 +72,7 @@ pub fn run(args: &BevArgs, json: bool, out: &mut impl Write) -> anyhow::Result<i
 
 fn map_out(rig: &Rig, dir: &Path, json: bool, out: &mut impl Write) -> anyhow::Result<i32> {
     let t0 = Instant::now();
-    let maps = BevMaps::build(rig, threads()).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let maps = BevMaps::build(rig, threads())?;
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     let (w, h) = (maps.width, maps.height);
     for (i, cam) in rig.cameras.iter().enumerate() {
@@ -145,15 +145,15 @@ fn compose(
         images.push(rgb);
         sizes.push((w, h));
     }
-    let mut rig = rig.with_sizes(&sizes).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let mut rig = rig.with_sizes(&sizes)?;
     if no_gain {
         rig.blend.gain = false;
     }
     let t0 = Instant::now();
-    let tables = Tables::build(&rig, threads()).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let tables = Tables::build(&rig, threads())?;
     let table_s = t0.elapsed().as_secs_f64();
     let (bw, bh) = (tables.width(), tables.height());
-    let mut bev = Compositor::new(tables, rig.blend, 1).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let mut bev = Compositor::new(tables, rig.blend, 1)?;
     let mut pixels = vec![0u8; bev.frame_len()];
     let t1 = Instant::now();
     bev.compose(
@@ -168,8 +168,7 @@ fn compose(
             )?)
         },
         &mut pixels,
-    )
-    .map_err(|e| anyhow::anyhow!("{e}"))?;
+    )?;
     let compose_s = t1.elapsed().as_secs_f64();
     write_png(
         path,
@@ -203,8 +202,7 @@ fn calibrate_cmd(
     let mut rig = load_rig(rig_path)?;
     let text =
         std::fs::read_to_string(points).with_context(|| format!("reading {}", points.display()))?;
-    let pts = calibrate::parse_csv(&text, &points.display().to_string())
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let pts = calibrate::parse_csv(&text, &points.display().to_string())?;
     for (name, _) in &pts {
         if rig.camera(name).is_none() {
             bail!("{}: camera {name:?} is not in the rig", points.display());
@@ -224,7 +222,7 @@ fn calibrate_cmd(
         }
         let prior_pose = (prior && cam.pose_given).then_some(cam.pose);
         let est = calibrate::estimate_pose(&cam.model, &mine, rig.ground_z_m, prior_pose.as_ref())
-            .map_err(|e| anyhow::anyhow!("camera {}: {e}", cam.name))?;
+            .with_context(|| format!("camera {}", cam.name))?;
         cam.pose = est.pose;
         cam.pose_given = true;
         let (t, yaw, pitch, roll) = est.pose.to_ypr();
@@ -242,7 +240,7 @@ fn calibrate_cmd(
             )?;
         }
     }
-    let text = rig.to_toml().map_err(|e| anyhow::anyhow!("{e}"))?;
+    let text = rig.to_toml()?;
     std::fs::write(path, format!("# written by panoptes bev calibrate\n{text}"))
         .with_context(|| format!("writing {}", path.display()))?;
     Ok(0)
@@ -263,8 +261,7 @@ fn simulate(
         let r = sim::SurroundRenderer::new(cam, rig.ground_z_m);
         let (w, h) = (r.width(), r.height());
         let mut data = vec![0u8; w as usize * h as usize * 3];
-        r.render(t_us, gains.get(i).copied().unwrap_or(1.0), &mut data)
-            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        r.render(t_us, gains.get(i).copied().unwrap_or(1.0), &mut data)?;
         let p = dir.join(format!("{}.png", cam.name));
         write_png(
             &p,

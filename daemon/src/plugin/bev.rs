@@ -295,7 +295,7 @@ fn table_thread(
                     ),
                     Ok(r) => rig = r,
                     Err(e) => {
-                        warn!(plugin, error = %e, "bev: rig file unreadable, keeping the old tables")
+                        warn!(plugin, error = %crate::runtime::error_chain(&e), "bev: rig file unreadable, keeping the old tables")
                     }
                 }
             }
@@ -316,7 +316,7 @@ fn table_thread(
                 built = want;
             }
             Err(e) => {
-                warn!(plugin, error = %e, "bev: cannot rebuild the tables");
+                warn!(plugin, error = %crate::runtime::error_chain(&e), "bev: cannot rebuild the tables");
                 built = want;
             }
         }
