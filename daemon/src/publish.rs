@@ -172,18 +172,25 @@ pub struct StreamStats {
 #[derive(Debug, thiserror::Error)]
 pub enum CreateError {
     /// The service name is not a valid iceoryx2 service name.
-    #[error("invalid service name {0:?}")]
-    Name(String),
+    #[error("invalid service name {name:?}")]
+    Name {
+        /// The name.
+        name: String,
+        /// iceoryx2's reason.
+        #[source]
+        source: iceoryx2::service::service_name::ServiceNameError,
+    },
     /// The pub/sub or event service could not be created or opened.
     #[error(
-        "cannot create or open service {service}: {reason} (another panoptesd in this domain, or \
+        "cannot create or open service {service} (another panoptesd in this domain, or \
          subscribers still holding a service created with other settings?)"
     )]
     Service {
         /// Service name.
         service: String,
         /// iceoryx2's error.
-        reason: String,
+        #[source]
+        source: ServiceOpenError,
     },
     /// The stream's shared memory would not fit in what `/dev/shm` has free: creating it
     /// would succeed (tmpfs files are sparse) and the process would die of SIGBUS later, when
@@ -217,14 +224,39 @@ pub enum CreateError {
     },
     /// A publisher or notifier could not be created.
     #[error(
-        "cannot create a publisher on {service}: {reason} (is another panoptesd running in this domain?)"
+        "cannot create a publisher on {service} (is another panoptesd running in this domain?)"
     )]
     Port {
         /// Service name.
         service: String,
         /// iceoryx2's error.
-        reason: String,
+        #[source]
+        source: PortCreateError,
     },
+}
+
+/// iceoryx2's reason for not creating or opening one of a stream's two services.
+#[derive(Debug, thiserror::Error)]
+pub enum ServiceOpenError {
+    /// The publish-subscribe service.
+    #[error("publish-subscribe service: {0:?}")]
+    PublishSubscribe(
+        #[from] iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenOrCreateError,
+    ),
+    /// The event service of the same name.
+    #[error("event service: {0:?}")]
+    Event(#[from] iceoryx2::service::builder::event::EventOpenOrCreateError),
+}
+
+/// iceoryx2's reason for not creating one of a stream's two ports.
+#[derive(Debug, thiserror::Error)]
+pub enum PortCreateError {
+    /// The publisher.
+    #[error("publisher: {0:?}")]
+    Publisher(#[from] iceoryx2::port::publisher::PublisherCreateError),
+    /// The notifier.
+    #[error("notifier: {0:?}")]
+    Notifier(#[from] iceoryx2::port::notifier::NotifierCreateError),
 }
 
 /// `n` bytes as B, KiB, MiB, GiB, TiB or PiB.
@@ -433,16 +465,17 @@ impl<T: Pod, H: WireHeader> StreamPublisher<T, H> {
         qos: &Qos,
         max_len: u64,
     ) -> Result<Self, CreateError> {
-        let service_name: ServiceName = name
-            .try_into()
-            .map_err(|_| CreateError::Name(name.to_owned()))?;
-        let svc_err = |e: &dyn core::fmt::Debug| CreateError::Service {
+        let service_name: ServiceName = name.try_into().map_err(|source| CreateError::Name {
+            name: name.to_owned(),
+            source,
+        })?;
+        let svc_err = |e: ServiceOpenError| CreateError::Service {
             service: name.to_owned(),
-            reason: format!("{e:?}"),
+            source: e,
         };
-        let port_err = |e: &dyn core::fmt::Debug| CreateError::Port {
+        let port_err = |e: PortCreateError| CreateError::Port {
             service: name.to_owned(),
-            reason: format!("{e:?}"),
+            source: e,
         };
         let factory = node
             .service_builder(&service_name)
@@ -457,7 +490,7 @@ impl<T: Pod, H: WireHeader> StreamPublisher<T, H> {
             .history_size(qos.history)
             .enable_safe_overflow(qos.overflow == Overflow::DropOldest)
             .open_or_create()
-            .map_err(|e| svc_err(&e))?;
+            .map_err(|e| svc_err(e.into()))?;
         check_shared_memory::<T, H>(name, qos, max_len)?;
         let stats = Arc::new(StreamStats {
             drops_counted: qos.overflow == Overflow::DropNewest,
@@ -481,18 +514,18 @@ impl<T: Pod, H: WireHeader> StreamPublisher<T, H> {
                     BackpressureAction::DiscardData
                 });
         }
-        let publisher = builder.create().map_err(|e| port_err(&e))?;
+        let publisher = builder.create().map_err(|e| port_err(e.into()))?;
         let event = node
             .service_builder(&service_name)
             .event()
             .max_listeners(qos.max_subscribers + 2)
             .max_nodes(qos.max_subscribers + 4)
             .open_or_create()
-            .map_err(|e| svc_err(&e))?;
+            .map_err(|e| svc_err(e.into()))?;
         let notifier = event
             .notifier_builder()
             .create()
-            .map_err(|e| port_err(&e))?;
+            .map_err(|e| port_err(e.into()))?;
         Ok(StreamPublisher {
             held: Held {
                 slots: Vec::new(),

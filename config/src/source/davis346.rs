@@ -93,23 +93,49 @@ const VDAC: [u32; 2] = [63, 7];
 const CF: [u32; 2] = [7, 255];
 const SS: [u32; 2] = [63, 63];
 
-/// Checks one bias override: a known name and both numbers in range; the reason when not.
+/// Why a DAVIS346 bias override is refused.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[non_exhaustive]
+pub enum Davis346BiasError {
+    /// The name is not one of [`DAVIS346_BIASES`].
+    #[error("unknown bias `{name}` (known: {})", known_bias_names())]
+    Unknown {
+        /// The name given.
+        name: String,
+    },
+    /// A number above the bias's field width.
+    #[error("`{name}` takes [0..={}, 0..={}] (got [{}, {}])", max[0], max[1], value[0], value[1])]
+    Range {
+        /// The bias.
+        name: String,
+        /// The largest coarse/fine (or VDAC voltage/current) values it takes.
+        max: [u32; 2],
+        /// The pair given.
+        value: [u32; 2],
+    },
+}
+
+fn known_bias_names() -> String {
+    let names: Vec<&str> = DAVIS346_BIASES.iter().map(|(n, _)| *n).collect();
+    names.join(", ")
+}
+
+/// Checks one bias override: a known name and both numbers in range.
 ///
 /// # Errors
-/// The reason, naming the bias.
-pub fn check_davis346_bias(name: &str, value: [u32; 2]) -> Result<(), String> {
+/// [`Davis346BiasError`], naming the bias.
+pub fn check_davis346_bias(name: &str, value: [u32; 2]) -> Result<(), Davis346BiasError> {
     let Some((_, max)) = DAVIS346_BIASES.iter().find(|(n, _)| *n == name) else {
-        let names: Vec<&str> = DAVIS346_BIASES.iter().map(|(n, _)| *n).collect();
-        return Err(format!(
-            "unknown bias `{name}` (known: {})",
-            names.join(", ")
-        ));
+        return Err(Davis346BiasError::Unknown {
+            name: name.to_owned(),
+        });
     };
     if value[0] > max[0] || value[1] > max[1] {
-        return Err(format!(
-            "`{name}` takes [0..={}, 0..={}] (got [{}, {}])",
-            max[0], max[1], value[0], value[1]
-        ));
+        return Err(Davis346BiasError::Range {
+            name: name.to_owned(),
+            max: *max,
+            value,
+        });
     }
     Ok(())
 }
@@ -170,7 +196,7 @@ impl KindParams for Davis346Config {
         }
         for (name, value) in &self.biases {
             if let Err(reason) = check_davis346_bias(name, *value) {
-                check.fail("biases", reason);
+                check.fail("biases", reason.to_string());
             }
         }
         check.range("packet_us", self.packet_us, 100..=1_000_000);

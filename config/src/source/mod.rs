@@ -20,7 +20,7 @@ mod v4l2;
 use panoptes_proto::Stream;
 use serde::Deserialize;
 
-pub use davis346::{DAVIS346_BIASES, check_davis346_bias};
+pub use davis346::{DAVIS346_BIASES, Davis346BiasError, check_davis346_bias};
 pub use evk4::{BIAS_OFFSET_RANGES, EVK4_EMULATED_BOARDS};
 pub use evk4_features::{Evk4Etf, Evk4RoiMode, Evk4Sync};
 pub use sim_panoramic::SimLens;

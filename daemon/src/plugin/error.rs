@@ -118,7 +118,7 @@ pub enum InputError {
         /// The configured maximum.
         max: u64,
     },
-    /// A frame smaller than a downscale factor.
+    /// A frame smaller than the reduction factor of a box filter.
     #[error("a {width}x{height} frame is smaller than the factor {factor}")]
     SmallerThanFactor {
         /// Frame width.

@@ -114,12 +114,8 @@ pub struct Davis346Source {
     /// The emulated cable (`emulate = true`), unplugged on `emulate_unplug_every_ms`.
     #[cfg(feature = "emulators")]
     cable: Option<Arc<Cable>>,
-    /// Recoveries from unplugs so far.
-    reconnects: u64,
-    /// Hotplug watch of a USB camera: reopen on arrival, stop on departure.
-    watcher: Option<panoptes_usb::DeviceWatcher>,
-    /// The watcher's departures when the stream started.
-    departures_seen: u64,
+    /// Hotplug watch, departures and reopening (shared with the other USB camera sources).
+    link: super::Reconnect,
 }
 
 /// Decoder and staging: everything between a bulk buffer and the loans.
@@ -177,9 +173,7 @@ impl Davis346Source {
             device: None,
             #[cfg(feature = "emulators")]
             cable,
-            reconnects: 0,
-            watcher: None,
-            departures_seen: 0,
+            link: super::Reconnect::new("davis346"),
             packer: Packer {
                 decoder: None,
                 packet_us: i64::from(params.packet_us.max(1)),
@@ -219,41 +213,36 @@ impl Davis346Source {
     /// Recoveries from unplugs so far.
     #[must_use]
     pub fn reconnects(&self) -> u64 {
-        self.reconnects
+        self.link.reconnects()
     }
 
-    /// Starts the hotplug watch of a USB camera ([`super::watch_usb`]).
+    /// Starts the hotplug watch of a USB camera ([`super::Reconnect::watch`]).
     fn watch(&mut self) {
         let serial = (!self.params.serial.is_empty()).then_some(self.params.serial.as_str());
-        self.watcher = super::watch_usb("davis346", &device_filter(serial));
+        self.link.watch(&device_filter(serial));
     }
 
-    /// Reopens an unplugged camera without a node restart (see [`super::reopen_watched`]: on a
+    /// Reopens an unplugged camera without a node restart ([`super::Reconnect::reopen`]: on a
     /// hotplug arrival, or by polling without a watch); then the runtime is told.
     fn reconnect(&mut self, ctx: &SourceContext) -> Result<(), SourceError> {
         self.device = None;
         let emulated = self.params.emulate;
-        let watcher = self.watcher.take();
-        let reopened = super::reopen_watched(ctx, emulated, watcher.as_ref(), || {
-            let r = self.open();
-            if r.is_err() {
-                self.device = None;
-            }
-            r
-        });
-        self.watcher = watcher;
-        match reopened {
-            Ok(()) => {
-                self.reconnects += 1;
-                tracing::info!(reconnects = self.reconnects, "davis346 reconnected");
-                Ok(())
-            }
-            Err(last) => Err(SourceError::NotBack {
-                camera: "davis346".to_owned(),
-                window: super::REOPEN_WINDOW,
-                last: last.map(Box::new),
-            }),
-        }
+        // Lent to the reopen loop, so that `open` can borrow the source.
+        let mut link = std::mem::take(&mut self.link);
+        let reopened = link.reopen(
+            ctx,
+            emulated,
+            || "davis346".to_owned(),
+            || {
+                let r = self.open();
+                if r.is_err() {
+                    self.device = None;
+                }
+                r
+            },
+        );
+        self.link = link;
+        reopened
     }
 
     /// The device emulator of `emulate = true`, on the source's cable.
@@ -343,7 +332,7 @@ impl Davis346Source {
             "davis346 streaming"
         );
         self.packer.reset(decoder, stream.stats());
-        self.departures_seen = self.watcher.as_ref().map_or(0, |w| w.departures());
+        self.link.started();
         self.device = Some(Device {
             camera,
             stream: Some(stream),
@@ -659,11 +648,7 @@ impl Source for Davis346Source {
         let mut data = false;
         let mut gone = false;
         while !ctx.stopping() {
-            if self
-                .watcher
-                .as_ref()
-                .is_some_and(|w| w.departures() > self.departures_seen)
-            {
+            if self.link.departed() {
                 // The camera left (hotplug): reopen now, not on its transfer errors.
                 gone = true;
                 break;
@@ -775,7 +760,8 @@ impl Davis346Source {
             .or_else(|| key.strip_prefix("biases."));
         if let Some(name) = bias {
             let pair = parse_pair(key, value)?;
-            panoptes_config::check_davis346_bias(name, pair).map_err(|e| SetError::bad(key, e))?;
+            panoptes_config::check_davis346_bias(name, pair)
+                .map_err(|e| SetError::bad(key, e.to_string()))?;
             next.biases.insert(name.to_owned(), pair);
         } else {
             match key {

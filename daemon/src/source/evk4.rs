@@ -121,7 +121,6 @@ pub struct Evk4Source {
     /// Bytes of EVT 3.0 words per events packet at most (`max_packet_events / 12` words).
     slice_bytes: usize,
     overflow_bytes_seen: u64,
-    reconnects: u64,
     /// Whether the camera streamed once (later failures to open are unplugs to recover from).
     ever_streamed: bool,
     /// Whether the last open or start failed because the device went away.
@@ -134,10 +133,8 @@ pub struct Evk4Source {
     lend_target: usize,
     /// A slot could not be lent again (no free sample): retried at the next step.
     lend_short: bool,
-    /// Hotplug watch of a USB camera: reopen on arrival, stop on departure.
-    watcher: Option<panoptes_usb::DeviceWatcher>,
-    /// The watcher's departures when the stream started.
-    departures_seen: u64,
+    /// Hotplug watch, departures and reopening (shared with the other USB camera sources).
+    link: super::Reconnect,
     /// The first publish error of this step (the rest of the buffer is still published).
     error: Option<PublishError>,
     /// Sensor time to host time, from (last event time of a buffer, its arrival).
@@ -230,15 +227,13 @@ impl Evk4Source {
             scratch: vec![Event::default(); words * MAX_EVENTS_PER_WORD],
             slice_bytes: 2 * words,
             overflow_bytes_seen: 0,
-            reconnects: 0,
             ever_streamed: false,
             lost: false,
             lend_pending: false,
             lent: None,
             lend_target: 0,
             lend_short: false,
-            watcher: None,
-            departures_seen: 0,
+            link: super::Reconnect::new("evk4"),
             error: None,
             clock: ClockFit::default(),
             arrival_ns: 0,
@@ -261,7 +256,7 @@ impl Evk4Source {
     /// Recoveries from unplugs so far.
     #[must_use]
     pub fn reconnects(&self) -> u64 {
-        self.reconnects
+        self.link.reconnects()
     }
 
     /// The USB stream's counters (`None` while not streaming): `lent_buffers` of `buffers`
@@ -408,7 +403,7 @@ impl Evk4Source {
         self.reset_decoder();
         self.ever_streamed = true;
         self.lend_pending = true;
-        self.departures_seen = self.watcher.as_ref().map_or(0, |w| w.departures());
+        self.link.started();
         // The sensor's time base restarted with the stream.
         self.clock.reset();
         Ok(())
@@ -438,9 +433,9 @@ impl Evk4Source {
         self.start()
     }
 
-    /// Starts the hotplug watch of a USB camera ([`super::watch_usb`]).
+    /// Starts the hotplug watch of a USB camera ([`super::Reconnect::watch`]).
     fn watch(&mut self) {
-        self.watcher = super::watch_usb("evk4", &evk4::device_filter());
+        self.link.watch(&evk4::device_filter());
     }
 
     /// Lends `raw` samples to a freshly started stream: up to the raw publisher's
@@ -493,29 +488,23 @@ impl Evk4Source {
             }
         }
         let emulated = self.recording_path.is_some();
-        let watcher = self.watcher.take();
-        let reopened = super::reopen_watched(ctx, emulated, watcher.as_ref(), || {
-            let r = self.open().and_then(|()| self.start());
-            if r.is_err() {
-                self.device = None;
-            }
-            r
-        });
-        // The watch was lent to the loop (so `start` could not read it): count from now.
-        self.departures_seen = watcher.as_ref().map_or(0, |w| w.departures());
-        self.watcher = watcher;
-        match reopened {
-            Ok(()) => {
-                self.reconnects += 1;
-                tracing::info!(reconnects = self.reconnects, "evk4 reconnected");
-                Ok(())
-            }
-            Err(last) => Err(SourceError::NotBack {
-                camera: describe(&self.params.serial),
-                window: super::REOPEN_WINDOW,
-                last: last.map(Box::new),
-            }),
-        }
+        // Lent to the reopen loop, so that `open` and `start` can borrow the source.
+        let mut link = std::mem::take(&mut self.link);
+        let serial = self.params.serial.clone();
+        let reopened = link.reopen(
+            ctx,
+            emulated,
+            || describe(&serial),
+            || {
+                let r = self.open().and_then(|()| self.start());
+                if r.is_err() {
+                    self.device = None;
+                }
+                r
+            },
+        );
+        self.link = link;
+        reopened
     }
 
     fn keep(&mut self, r: Result<(), PublishError>) {
@@ -762,11 +751,7 @@ impl Source for Evk4Source {
         let mut data = false;
         let mut gone = false;
         while !ctx.stopping() {
-            if self
-                .watcher
-                .as_ref()
-                .is_some_and(|w| w.departures() > self.departures_seen)
-            {
+            if self.link.departed() {
                 // The camera left (hotplug): stop the stream now, not on its transfer errors.
                 gone = true;
                 break;

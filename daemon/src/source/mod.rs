@@ -14,6 +14,7 @@ mod error;
 pub mod evk4;
 mod evk4_features;
 pub mod pace;
+pub mod reconnect;
 pub mod replay;
 pub mod sim_events;
 pub mod sim_panoramic;
@@ -25,6 +26,10 @@ pub mod video;
 
 pub use error::{DeviceFault, DriverError, ParamsError, SourceError};
 pub use pace::Pacer;
+pub use reconnect::{
+    REOPEN_AFTER_ARRIVAL, REOPEN_POLL_ARRIVED, REOPEN_POLL_EMULATED, REOPEN_POLL_USB,
+    REOPEN_WATCH_WAIT, REOPEN_WINDOW, Reconnect, reopen, reopen_watched, watch_usb,
+};
 
 use std::path::Path;
 use std::sync::Arc;
@@ -153,117 +158,6 @@ impl SourceContext {
     pub fn last_beat_ns(&self) -> u64 {
         self.heartbeat_ns.load(Ordering::Relaxed)
     }
-}
-
-/// How long a USB camera source waits for an unplugged camera inside its step before the
-/// runtime is told (which then restarts the node with back-off).
-pub const REOPEN_WINDOW: Duration = Duration::from_secs(3);
-/// Reopen attempts of an unplugged emulated camera.
-pub const REOPEN_POLL_EMULATED: Duration = Duration::from_millis(2);
-/// Reopen attempts of an unplugged USB camera.
-pub const REOPEN_POLL_USB: Duration = Duration::from_millis(200);
-
-/// Calls `open` every [`REOPEN_POLL_EMULATED`] (`emulated`) or [`REOPEN_POLL_USB`] until it
-/// succeeds, for up to [`REOPEN_WINDOW`] and while the node is not stopping. The error is
-/// the last attempt's (`None`: stopping before any attempt failed).
-pub fn reopen(
-    ctx: &SourceContext,
-    emulated: bool,
-    mut open: impl FnMut() -> Result<(), SourceError>,
-) -> Result<(), Option<SourceError>> {
-    let poll = if emulated {
-        REOPEN_POLL_EMULATED
-    } else {
-        REOPEN_POLL_USB
-    };
-    let deadline = Instant::now() + REOPEN_WINDOW;
-    let mut last = None;
-    while !ctx.stopping() && Instant::now() < deadline {
-        match open() {
-            Ok(()) => return Ok(()),
-            Err(e) => last = Some(e),
-        }
-        std::thread::sleep(poll);
-    }
-    Err(last)
-}
-
-/// The hotplug watch of a USB camera matching `filter` (`camera` names it in the logs); `None`
-/// without USB (the open says so, and the runtime retries with back-off) or without hotplug
-/// and device listing (an unplugged camera is then looked for by [`reopen`]'s polls).
-pub fn watch_usb(
-    camera: &str,
-    filter: &panoptes_usb::DeviceFilter,
-) -> Option<panoptes_usb::DeviceWatcher> {
-    match panoptes_usb::DeviceWatcher::new(filter) {
-        Ok(w) => {
-            tracing::info!(mode = ?w.mode(), "{camera}: watching USB for the camera");
-            Some(w)
-        }
-        Err(e @ panoptes_usb::OpenError::NoUsb(_)) => {
-            tracing::debug!(error = %e, "{camera}: no USB hotplug watch");
-            None
-        }
-        Err(e) => {
-            tracing::warn!(
-                error = %e,
-                "{camera}: no USB hotplug watch; an unplugged camera is looked for by polling"
-            );
-            None
-        }
-    }
-}
-
-/// Longest wait for a hotplug arrival between two attempts of [`reopen_watched`] (a safety
-/// net should an event be missed).
-pub const REOPEN_WATCH_WAIT: Duration = Duration::from_secs(1);
-/// After an arrival, attempts follow each other this quickly for [`REOPEN_AFTER_ARRIVAL`] (a
-/// device that just appeared may need a moment before it can be opened: udev permissions).
-pub const REOPEN_POLL_ARRIVED: Duration = Duration::from_millis(20);
-/// See [`REOPEN_POLL_ARRIVED`].
-pub const REOPEN_AFTER_ARRIVAL: Duration = Duration::from_millis(500);
-
-/// [`reopen`] driven by a hotplug `watcher` (USB cameras): after a failed attempt it waits for
-/// the camera's arrival and tries again at once, instead of polling (one attempt per
-/// [`REOPEN_WATCH_WAIT`] at most without an arrival). Without a watcher, [`reopen`].
-pub fn reopen_watched(
-    ctx: &SourceContext,
-    emulated: bool,
-    watcher: Option<&panoptes_usb::DeviceWatcher>,
-    mut open: impl FnMut() -> Result<(), SourceError>,
-) -> Result<(), Option<SourceError>> {
-    let Some(w) = watcher else {
-        return reopen(ctx, emulated, open);
-    };
-    let deadline = Instant::now() + REOPEN_WINDOW;
-    let mut last = None;
-    let mut seen = w.arrivals();
-    let mut quick_until = None::<Instant>;
-    while !ctx.stopping() && Instant::now() < deadline {
-        match open() {
-            Ok(()) => return Ok(()),
-            Err(e) => last = Some(e),
-        }
-        if quick_until.is_some_and(|t| Instant::now() < t) {
-            std::thread::sleep(REOPEN_POLL_ARRIVED);
-            continue;
-        }
-        // Wait for an arrival in short slices, so a stop is honoured.
-        let until = (Instant::now() + REOPEN_WATCH_WAIT).min(deadline);
-        while !ctx.stopping() {
-            let now = Instant::now();
-            if now >= until {
-                break;
-            }
-            let n = w.wait_arrival(seen, (until - now).min(REOPEN_POLL_EMULATED * 25));
-            if n > seen {
-                seen = n;
-                quick_until = Some(Instant::now() + REOPEN_AFTER_ARRIVAL);
-                break;
-            }
-        }
-    }
-    Err(last)
 }
 
 #[cfg(test)]

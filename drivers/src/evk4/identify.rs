@@ -59,17 +59,41 @@ impl Default for Endpoints {
 
 /// One interface setting of a configuration descriptor.
 #[derive(Debug, Clone, Default, PartialEq, Eq)]
-struct Setting {
-    number: u8,
-    class: u8,
-    subclass: u8,
-    protocol: u8,
+pub struct Setting {
+    /// bInterfaceNumber.
+    pub number: u8,
+    /// bInterfaceClass.
+    pub class: u8,
+    /// bInterfaceSubClass.
+    pub subclass: u8,
+    /// bInterfaceProtocol.
+    pub protocol: u8,
     /// (bEndpointAddress, bmAttributes) in descriptor order.
-    endpoints: Vec<(u8, u8)>,
+    pub endpoints: Vec<(u8, u8)>,
+}
+
+/// Why [`treuzell_interface`] found no Treuzell interface.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[non_exhaustive]
+pub enum InterfaceSearchError {
+    /// A descriptor's length runs past the end, or is below 2.
+    #[error("a damaged configuration descriptor (at byte {at})")]
+    Damaged {
+        /// Byte offset of the bad descriptor.
+        at: usize,
+    },
+    /// The configuration lists no interface.
+    #[error("no interface at all")]
+    NoInterface,
+    /// Interfaces, none of them Treuzell's.
+    #[error("{}", .0.iter().map(Setting::describe).collect::<Vec<_>>().join("; "))]
+    Others(Vec<Setting>),
 }
 
 impl Setting {
-    fn describe(&self) -> String {
+    /// `interface N class .. subclass .. protocol .. with K endpoint(s) [..]`.
+    #[must_use]
+    pub fn describe(&self) -> String {
         let eps: Vec<String> = self
             .endpoints
             .iter()
@@ -118,18 +142,18 @@ impl Setting {
 }
 
 /// Finds the Treuzell interface in a configuration descriptor (with its interface and endpoint
-/// descriptors), as OpenEB's `TzLibUSBBoardCommand` does. `Err` describes the interfaces found
-/// instead (or why the descriptor could not be read).
+/// descriptors), as OpenEB's `TzLibUSBBoardCommand` does.
 ///
 /// # Errors
-/// The description of what the descriptor holds.
-pub fn treuzell_interface(config: &[u8]) -> Result<Endpoints, String> {
+/// [`InterfaceSearchError`]: the interfaces found instead, or why the descriptor could not be
+/// read.
+pub fn treuzell_interface(config: &[u8]) -> Result<Endpoints, InterfaceSearchError> {
     let mut settings: Vec<Setting> = Vec::new();
     let mut at = 0;
     while at + 2 <= config.len() {
         let len = usize::from(config[at]);
         if len < 2 || at + len > config.len() {
-            return Err(format!("a damaged configuration descriptor (at byte {at})"));
+            return Err(InterfaceSearchError::Damaged { at });
         }
         let d = &config[at..at + len];
         match d[1] {
@@ -153,13 +177,9 @@ pub fn treuzell_interface(config: &[u8]) -> Result<Endpoints, String> {
         return Ok(e);
     }
     if settings.is_empty() {
-        return Err("no interface at all".to_owned());
+        return Err(InterfaceSearchError::NoInterface);
     }
-    Err(settings
-        .iter()
-        .map(Setting::describe)
-        .collect::<Vec<_>>()
-        .join("; "))
+    Err(InterfaceSearchError::Others(settings))
 }
 
 /// A release version (`major << 16 | minor << 8 | patch`) as `major.minor.patch`.
@@ -209,11 +229,19 @@ mod tests {
         );
         // Without it: what was found.
         let e = treuzell_interface(&d[..25]).unwrap_err();
+        assert!(matches!(&e, InterfaceSearchError::Others(s) if s.len() == 1));
         assert_eq!(
-            e,
+            e.to_string(),
             "interface 0 class 0xff subclass 0x00 protocol 0x00 with 1 endpoint(s) [0x81 bulk IN]"
         );
-        assert!(treuzell_interface(&[9, 2, 40]).is_err());
+        assert_eq!(
+            treuzell_interface(&[9, 2, 40]),
+            Err(InterfaceSearchError::Damaged { at: 0 })
+        );
+        assert_eq!(
+            treuzell_interface(&[9, 2, 9, 0, 0, 1, 0, 0x80, 0x32]),
+            Err(InterfaceSearchError::NoInterface)
+        );
     }
 
     #[test]

@@ -133,8 +133,8 @@ pub enum Evk4Error {
         vendor_id: u16,
         /// idProduct.
         product_id: u16,
-        /// The interfaces the descriptor lists.
-        found: String,
+        /// The interfaces the descriptor lists (or why it could not be read).
+        found: identify::InterfaceSearchError,
     },
     /// The board's firmware is older than OpenEB accepts.
     #[error(

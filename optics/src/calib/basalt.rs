@@ -83,7 +83,7 @@ pub(super) fn parse(src: &Src<'_>) -> Result<Calibration> {
                     .get(k)
                     .ok_or_else(|| src.key(tl, key.clone(), "missing"))?,
             )
-            .map_err(|e| src.key(line, key, e))
+            .map_err(|e| src.value(line, key, e))
         };
         let k = Intrinsics::new(p("fx")?, p("fy")?, p("cx")?, p("cy")?);
         let projection = match camera_type {
@@ -128,8 +128,8 @@ pub(super) fn parse(src: &Src<'_>) -> Result<Calibration> {
             .as_array()
             .filter(|a| a.len() == 2)
             .ok_or_else(|| src.key(res_line, res_key.clone(), "expected [width, height]"))?;
-        let width = as_size(&wh[0]).map_err(|e| src.key(res_line, res_key.clone(), e))?;
-        let height = as_size(&wh[1]).map_err(|e| src.key(res_line, res_key.clone(), e))?;
+        let width = as_size(&wh[0]).map_err(|e| src.value(res_line, res_key.clone(), e))?;
+        let height = as_size(&wh[1]).map_err(|e| src.value(res_line, res_key.clone(), e))?;
         let model = CameraModel::new(width, height, projection).map_err(|e| {
             let key = if matches!(e.param, "width" | "height") {
                 res_key.clone()
@@ -145,7 +145,7 @@ pub(super) fn parse(src: &Src<'_>) -> Result<Calibration> {
             let v = pose
                 .get(k)
                 .ok_or_else(|| src.key(pose_line, format!("{pose_key}.{k}"), "missing"))?;
-            as_num(v).map_err(|e| src.key(pose_line, format!("{pose_key}.{k}"), e))
+            as_num(v).map_err(|e| src.value(pose_line, format!("{pose_key}.{k}"), e))
         };
         let quat = Quaternion::new(q("qw")?, q("qx")?, q("qy")?, q("qz")?);
         if (quat.norm() - 1.0).abs() > 1e-3 {
@@ -162,7 +162,7 @@ pub(super) fn parse(src: &Src<'_>) -> Result<Calibration> {
             *rot.to_rotation_matrix().matrix(),
             t_imu_cam.translation.vector,
         )
-        .map_err(|e| src.key(pose_line, format!("value0.T_imu_cam[{i}]"), e))?;
+        .map_err(|e| src.value(pose_line, format!("value0.T_imu_cam[{i}]"), e))?;
         cameras.push(Camera {
             name: format!("cam{i}"),
             model,

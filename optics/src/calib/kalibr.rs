@@ -53,7 +53,7 @@ pub(super) fn parse(src: &Src<'_>) -> Result<Calibration> {
         let get = |k: &str| cam.get(k).filter(|v| !v.is_null());
         let require = |k: &str| get(k).ok_or_else(|| src.key(Some(from), key(k), "missing"));
         let nums = |k: &str| -> Result<Vec<f64>> {
-            as_nums(require(k)?).map_err(|e| src.key(line(k), key(k), e))
+            as_nums(require(k)?).map_err(|e| src.value(line(k), key(k), e))
         };
         let string = |k: &str| -> Result<Option<String>> {
             match get(k) {
@@ -70,7 +70,7 @@ pub(super) fn parse(src: &Src<'_>) -> Result<Calibration> {
         let coeffs = match get("distortion_coeffs") {
             None => Vec::new(),
             Some(v) => as_nums(v)
-                .map_err(|e| src.key(line("distortion_coeffs"), key("distortion_coeffs"), e))?,
+                .map_err(|e| src.value(line("distortion_coeffs"), key("distortion_coeffs"), e))?,
         };
         let res = nums("resolution")?;
         if res.len() != 2 {
@@ -81,7 +81,8 @@ pub(super) fn parse(src: &Src<'_>) -> Result<Calibration> {
             ));
         }
         let size = |v: f64| {
-            as_size(&Value::from(v)).map_err(|e| src.key(line("resolution"), key("resolution"), e))
+            as_size(&Value::from(v))
+                .map_err(|e| src.value(line("resolution"), key("resolution"), e))
         };
         let (width, height) = (size(res[0])?, size(res[1])?);
 
@@ -200,10 +201,10 @@ pub(super) fn parse(src: &Src<'_>) -> Result<Calibration> {
             match get(k) {
                 None => Ok(None),
                 Some(v) => {
-                    let flat = flatten_nums(v).map_err(|e| src.key(line(k), key(k), e))?;
+                    let flat = flatten_nums(v).map_err(|e| src.value(line(k), key(k), e))?;
                     isometry_from_rows(&flat)
                         .map(Some)
-                        .map_err(|e| src.key(line(k), key(k), e))
+                        .map_err(|e| src.value(line(k), key(k), e))
                 }
             }
         };

@@ -170,6 +170,18 @@ pub enum CalibError {
         /// What is wrong with it.
         message: String,
     },
+    /// A key's value has the wrong type or shape (the leaf keeps what exactly).
+    #[error("{}{}: {key}: {source}", path.display(), at(*line))]
+    Value {
+        /// The file.
+        path: PathBuf,
+        /// 1-based line of the key, when found.
+        line: Option<usize>,
+        /// Dotted path of the key.
+        key: String,
+        /// What is wrong with its value.
+        source: Box<ValueError>,
+    },
     /// [`Format::detect`] recognises neither the extension nor the content.
     #[error("{}: cannot tell the calibration format (expected .toml, Kalibr or OpenCV .yaml, Basalt or OpenCV .json, OCamCalib .txt)", path.display())]
     UnknownFormat {
@@ -186,7 +198,7 @@ impl CalibError {
     /// The key an error is about, if any.
     pub fn key(&self) -> Option<&str> {
         match self {
-            CalibError::Key { key, .. } => Some(key),
+            CalibError::Key { key, .. } | CalibError::Value { key, .. } => Some(key),
             _ => None,
         }
     }
@@ -194,7 +206,9 @@ impl CalibError {
     /// The 1-based line an error is about, if known.
     pub fn line(&self) -> Option<usize> {
         match self {
-            CalibError::Syntax { line, .. } | CalibError::Key { line, .. } => *line,
+            CalibError::Syntax { line, .. }
+            | CalibError::Key { line, .. }
+            | CalibError::Value { line, .. } => *line,
             _ => None,
         }
     }
@@ -242,6 +256,20 @@ impl Src<'_> {
             path: self.path.to_path_buf(),
             line,
             message: message.into(),
+        }
+    }
+
+    pub fn value(
+        &self,
+        line: Option<usize>,
+        key: impl Into<String>,
+        source: ValueError,
+    ) -> CalibError {
+        CalibError::Value {
+            path: self.path.to_path_buf(),
+            line,
+            key: key.into(),
+            source: Box::new(source),
         }
     }
 
@@ -356,53 +384,146 @@ pub(crate) fn type_name(v: &Value) -> &'static str {
     }
 }
 
-pub(crate) fn as_num(v: &Value) -> std::result::Result<f64, String> {
-    match v {
-        Value::Number(n) => n.as_f64().ok_or_else(|| "not a number".to_string()),
-        other => Err(format!("expected a number, found {}", type_name(other))),
+/// What is wrong with one value of a calibration file (the leaf of [`CalibError::Value`]).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
+pub enum ValueError {
+    /// The value has the wrong type.
+    #[error("expected {expected}, found {found}")]
+    Type {
+        /// What the key takes.
+        expected: &'static str,
+        /// What the file has (`a string`, `a list`, ...).
+        found: &'static str,
+    },
+    /// A number the parser cannot hold as a 64-bit float.
+    #[error("not a number")]
+    NotANumber,
+    /// A size that is not a positive integer.
+    #[error("expected a positive integer, found {0}")]
+    NotASize(f64),
+    /// One element of a list is wrong.
+    #[error("[{index}]: {source}")]
+    Element {
+        /// 0-based position in the list.
+        index: usize,
+        /// What is wrong with it.
+        source: Box<ValueError>,
+    },
+    /// One row of a list of rows is wrong.
+    #[error("row {row}: {source}")]
+    Row {
+        /// 0-based row.
+        row: usize,
+        /// What is wrong with it.
+        source: Box<ValueError>,
+    },
+    /// One field of a mapping is wrong (`data` of an OpenCV matrix).
+    #[error("{field}: {source}")]
+    Field {
+        /// The field's name.
+        field: &'static str,
+        /// What is wrong with it.
+        source: Box<ValueError>,
+    },
+    /// A mapping lacks a field it needs.
+    #[error("{what} without `{field}`")]
+    MissingField {
+        /// The kind of mapping (`matrix`).
+        what: &'static str,
+        /// The missing field.
+        field: &'static str,
+    },
+    /// A matrix whose declared shape does not fit its numbers, or whose rows differ in length.
+    #[error("{rows}x{cols} matrix with {len} numbers")]
+    Shape {
+        /// Declared (or counted) rows.
+        rows: usize,
+        /// Declared (or derived) columns.
+        cols: usize,
+        /// Numbers in the data.
+        len: usize,
+    },
+    /// A list of rows whose rows differ in length.
+    #[error("rows of different lengths")]
+    RaggedRows,
+    /// A 4x4 transform with the wrong number of numbers.
+    #[error("expected a 4x4 matrix, found {0} numbers")]
+    NotFourByFour(usize),
+    /// A homogeneous transform whose last row is not `[0, 0, 0, 1]`.
+    #[error("last row must be [0, 0, 0, 1], found {0:?}")]
+    LastRow([f64; 4]),
+    /// A transform with a NaN or infinite entry.
+    #[error("must be finite")]
+    NotFinite,
+    /// A rotation block that is not orthonormal with determinant +1.
+    #[error("rotation part is not a rotation (|R^T R - I| = {error:.2e}, det = {det:.4})")]
+    NotARotation {
+        /// Largest entry of `|R^T R - I|`.
+        error: f64,
+        /// The block's determinant.
+        det: f64,
+    },
+}
+
+impl ValueError {
+    fn boxed(self) -> Box<ValueError> {
+        Box::new(self)
     }
 }
 
-pub(crate) fn as_nums(v: &Value) -> std::result::Result<Vec<f64>, String> {
+pub(crate) fn as_num(v: &Value) -> std::result::Result<f64, ValueError> {
+    match v {
+        Value::Number(n) => n.as_f64().ok_or(ValueError::NotANumber),
+        other => Err(ValueError::Type {
+            expected: "a number",
+            found: type_name(other),
+        }),
+    }
+}
+
+pub(crate) fn as_nums(v: &Value) -> std::result::Result<Vec<f64>, ValueError> {
     match v {
         Value::Array(a) => a
             .iter()
             .enumerate()
-            .map(|(i, x)| as_num(x).map_err(|e| format!("[{i}]: {e}")))
+            .map(|(index, x)| {
+                as_num(x).map_err(|e| ValueError::Element {
+                    index,
+                    source: e.boxed(),
+                })
+            })
             .collect(),
-        other => Err(format!(
-            "expected a list of numbers, found {}",
-            type_name(other)
-        )),
+        other => Err(ValueError::Type {
+            expected: "a list of numbers",
+            found: type_name(other),
+        }),
     }
 }
 
-pub(crate) fn as_size(v: &Value) -> std::result::Result<u32, String> {
+pub(crate) fn as_size(v: &Value) -> std::result::Result<u32, ValueError> {
     let x = as_num(v)?;
     if x >= 1.0 && x <= u32::MAX as f64 && x.fract() == 0.0 {
         Ok(x as u32)
     } else {
-        Err(format!("expected a positive integer, found {x}"))
+        Err(ValueError::NotASize(x))
     }
 }
 
 /// A 4x4 row-major homogeneous transform to an isometry (the rotation must be orthonormal).
-pub(crate) fn isometry_from_rows(rows: &[f64]) -> std::result::Result<Isometry3<f64>, String> {
+pub(crate) fn isometry_from_rows(rows: &[f64]) -> std::result::Result<Isometry3<f64>, ValueError> {
     if rows.len() != 16 {
-        return Err(format!(
-            "expected a 4x4 matrix, found {} numbers",
-            rows.len()
-        ));
+        return Err(ValueError::NotFourByFour(rows.len()));
     }
     let r = Matrix3::from_fn(|i, j| rows[4 * i + j]);
     let t = Vector3::new(rows[3], rows[7], rows[11]);
-    let last = &rows[12..16];
+    let last = [rows[12], rows[13], rows[14], rows[15]];
     if last
         .iter()
         .zip([0.0, 0.0, 0.0, 1.0])
         .any(|(a, b)| (a - b).abs() > 1e-9)
     {
-        return Err(format!("last row must be [0, 0, 0, 1], found {last:?}"));
+        return Err(ValueError::LastRow(last));
     }
     isometry_from(r, t)
 }
@@ -410,16 +531,16 @@ pub(crate) fn isometry_from_rows(rows: &[f64]) -> std::result::Result<Isometry3<
 pub(crate) fn isometry_from(
     r: Matrix3<f64>,
     t: Vector3<f64>,
-) -> std::result::Result<Isometry3<f64>, String> {
+) -> std::result::Result<Isometry3<f64>, ValueError> {
     if !(r.iter().all(|x| x.is_finite()) && t.iter().all(|x| x.is_finite())) {
-        return Err("must be finite".into());
+        return Err(ValueError::NotFinite);
     }
-    let err = (r.transpose() * r - Matrix3::identity()).abs().max();
-    if err > 1e-4 || r.determinant() <= 0.0 {
-        return Err(format!(
-            "rotation part is not a rotation (|R^T R - I| = {err:.2e}, det = {:.4})",
-            r.determinant()
-        ));
+    let error = (r.transpose() * r - Matrix3::identity()).abs().max();
+    if error > 1e-4 || r.determinant() <= 0.0 {
+        return Err(ValueError::NotARotation {
+            error,
+            det: r.determinant(),
+        });
     }
     let rot = Rotation3::from_matrix_eps(&r, 1e-15, 100, Rotation3::identity());
     Ok(Isometry3::from_parts(
@@ -429,12 +550,15 @@ pub(crate) fn isometry_from(
 }
 
 /// Reads a number-list value (any nesting of lists) flat.
-pub(crate) fn flatten_nums(v: &Value) -> std::result::Result<Vec<f64>, String> {
+pub(crate) fn flatten_nums(v: &Value) -> std::result::Result<Vec<f64>, ValueError> {
     match v {
         Value::Array(a) if a.iter().all(|x| x.is_array()) => {
             let mut out = Vec::new();
-            for (i, row) in a.iter().enumerate() {
-                out.extend(as_nums(row).map_err(|e| format!("row {i}: {e}"))?);
+            for (row, x) in a.iter().enumerate() {
+                out.extend(as_nums(x).map_err(|e| ValueError::Row {
+                    row,
+                    source: e.boxed(),
+                })?);
             }
             Ok(out)
         }
@@ -516,14 +640,16 @@ pub(crate) mod tests {
         assert_eq!(iso.translation.vector, Vector3::new(0.5, 0.0, -1.0));
         let mut bad = id;
         bad[0] = 2.0;
-        assert!(
-            isometry_from_rows(&bad)
-                .unwrap_err()
-                .contains("not a rotation")
-        );
+        assert!(matches!(
+            isometry_from_rows(&bad).unwrap_err(),
+            ValueError::NotARotation { .. }
+        ));
         let mut bad = id;
         bad[15] = 2.0;
-        assert!(isometry_from_rows(&bad).unwrap_err().contains("last row"));
+        assert_eq!(
+            isometry_from_rows(&bad).unwrap_err(),
+            ValueError::LastRow([0.0, 0.0, 0.0, 2.0])
+        );
         assert!(isometry_from_rows(&id[..12]).is_err());
     }
 }

@@ -14,7 +14,9 @@
 //!
 //! Surround-view extras (`project_matrix`, `scale_xy`, `shift_xy`) and anything else are ignored.
 
-use super::{Calibration, Camera, Result, Src, as_num, as_size, type_name, yaml_to_json};
+use super::{
+    Calibration, Camera, Result, Src, ValueError, as_num, as_size, type_name, yaml_to_json,
+};
 use crate::model::{CameraModel, Intrinsics, Projection, RadTan};
 use nalgebra::Isometry3;
 use serde_json::Value;
@@ -42,11 +44,17 @@ pub(super) fn parse_json(src: &Src<'_>) -> Result<Calibration> {
 }
 
 /// A matrix: `!!opencv-matrix` / `opencv-matrix` mapping, a flat list, or a list of rows.
-fn matrix(v: &Value) -> std::result::Result<(usize, usize, Vec<f64>), String> {
+fn matrix(v: &Value) -> std::result::Result<(usize, usize, Vec<f64>), ValueError> {
     match v {
         Value::Object(m) => {
-            let data = m.get("data").ok_or("matrix without `data`")?;
-            let data = super::flatten_nums(data).map_err(|e| format!("data: {e}"))?;
+            let data = m.get("data").ok_or(ValueError::MissingField {
+                what: "matrix",
+                field: "data",
+            })?;
+            let data = super::flatten_nums(data).map_err(|e| ValueError::Field {
+                field: "data",
+                source: Box::new(e),
+            })?;
             let rows = m.get("rows").map(as_num).transpose()?.map(|x| x as usize);
             let cols = m.get("cols").map(as_num).transpose()?.map(|x| x as usize);
             let (rows, cols) = match (rows, cols) {
@@ -54,7 +62,11 @@ fn matrix(v: &Value) -> std::result::Result<(usize, usize, Vec<f64>), String> {
                 _ => (1, data.len()),
             };
             if rows * cols != data.len() {
-                return Err(format!("{rows}x{cols} matrix with {} numbers", data.len()));
+                return Err(ValueError::Shape {
+                    rows,
+                    cols,
+                    len: data.len(),
+                });
             }
             Ok((rows, cols, data))
         }
@@ -63,7 +75,7 @@ fn matrix(v: &Value) -> std::result::Result<(usize, usize, Vec<f64>), String> {
             let data = super::flatten_nums(v)?;
             let cols = data.len().checked_div(rows).unwrap_or(0);
             if rows * cols != data.len() {
-                return Err("rows of different lengths".into());
+                return Err(ValueError::RaggedRows);
             }
             Ok((rows, cols, data))
         }
@@ -72,7 +84,10 @@ fn matrix(v: &Value) -> std::result::Result<(usize, usize, Vec<f64>), String> {
             Ok((1, data.len(), data))
         }
         Value::Number(_) => Ok((1, 1, vec![as_num(v)?])),
-        other => Err(format!("expected a matrix, found {}", type_name(other))),
+        other => Err(ValueError::Type {
+            expected: "a matrix",
+            found: type_name(other),
+        }),
     }
 }
 
@@ -118,7 +133,7 @@ fn interpret(src: &Src<'_>, root: &Value) -> Result<Calibration> {
             "missing (also tried K, cameraMatrix)",
         )
     })?;
-    let (rows, cols, k) = matrix(k_val).map_err(|e| src.key(line(k_key), k_key, e))?;
+    let (rows, cols, k) = matrix(k_val).map_err(|e| src.value(line(k_key), k_key, e))?;
     if (rows, cols) != (3, 3) {
         return Err(src.key(
             line(k_key),
@@ -138,12 +153,12 @@ fn interpret(src: &Src<'_>, root: &Value) -> Result<Calibration> {
 
     let (d_key, d) = match find(D_KEYS) {
         None => ("dist_coeffs", Vec::new()),
-        Some((key, v)) => (key, matrix(v).map_err(|e| src.key(line(key), key, e))?.2),
+        Some((key, v)) => (key, matrix(v).map_err(|e| src.value(line(key), key, e))?.2),
     };
 
     let size = |k: &str| -> Result<Option<u32>> {
         obj.get(k)
-            .map(|v| as_size(v).map_err(|e| src.key(line(k), k, e)))
+            .map(|v| as_size(v).map_err(|e| src.value(line(k), k, e)))
             .transpose()
     };
     let (width, height) = if let (Some(w), Some(h)) = (size("image_width")?, size("image_height")?)
@@ -152,7 +167,7 @@ fn interpret(src: &Src<'_>, root: &Value) -> Result<Calibration> {
     } else if let (Some(w), Some(h)) = (size("width")?, size("height")?) {
         (w, h)
     } else if let Some((key, v)) = find(&["resolution", "image_size", "imageSize", "img_size"]) {
-        let (_, _, wh) = matrix(v).map_err(|e| src.key(line(key), key, e))?;
+        let (_, _, wh) = matrix(v).map_err(|e| src.value(line(key), key, e))?;
         if wh.len() != 2 {
             return Err(src.key(
                 line(key),
@@ -160,8 +175,8 @@ fn interpret(src: &Src<'_>, root: &Value) -> Result<Calibration> {
                 format!("expected [width, height], found {} numbers", wh.len()),
             ));
         }
-        let w = as_size(&Value::from(wh[0])).map_err(|e| src.key(line(key), key, e))?;
-        let h = as_size(&Value::from(wh[1])).map_err(|e| src.key(line(key), key, e))?;
+        let w = as_size(&Value::from(wh[0])).map_err(|e| src.value(line(key), key, e))?;
+        let h = as_size(&Value::from(wh[1])).map_err(|e| src.value(line(key), key, e))?;
         (w, h)
     } else {
         return Err(src.key(
@@ -174,7 +189,7 @@ fn interpret(src: &Src<'_>, root: &Value) -> Result<Calibration> {
     let xi = match obj.get("xi") {
         None => None,
         Some(v) => {
-            let (_, _, x) = matrix(v).map_err(|e| src.key(line("xi"), "xi", e))?;
+            let (_, _, x) = matrix(v).map_err(|e| src.value(line("xi"), "xi", e))?;
             if x.len() != 1 {
                 return Err(src.key(
                     line("xi"),

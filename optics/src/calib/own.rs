@@ -342,7 +342,8 @@ fn camera(src: &Src<'_>, t: &Table, prefix: &str, from: usize, index: usize) -> 
             if rows.len() != 4 {
                 return Err(bad(format!("expected 4 rows, found {}", rows.len())));
             }
-            isometry_from_rows(&flat).map_err(bad)?
+            isometry_from_rows(&flat)
+                .map_err(|e| src.value(line("t_cam_ref"), key_name("t_cam_ref"), e))?
         }
     };
     Ok(Camera {
