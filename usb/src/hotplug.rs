@@ -20,7 +20,7 @@ use std::time::{Duration, Instant};
 
 use rusb::UsbContext;
 
-use crate::{DeviceFilter, OpenError};
+use crate::{DeviceFilter, OpenError, UsbStackError};
 
 /// Period of the device-list poll when libusb has no hotplug support.
 pub const POLL_INTERVAL: Duration = Duration::from_millis(250);
@@ -160,7 +160,8 @@ impl DeviceWatcher {
     /// [`OpenError::NoUsb`] on a machine without a usable USB stack (libusb cannot initialise
     /// or list devices), with libusb's reason.
     pub fn new(filter: &DeviceFilter) -> Result<Self, OpenError> {
-        let context = rusb::Context::new().map_err(|e| OpenError::NoUsb(e.to_string()))?;
+        let context =
+            rusb::Context::new().map_err(|e| OpenError::NoUsb(UsbStackError::Libusb(e)))?;
         let shared = Arc::new(Shared {
             presence: Mutex::new(Presence::with_capacity()),
             changed: Condvar::new(),
@@ -170,7 +171,7 @@ impl DeviceWatcher {
             std::thread::Builder::new()
                 .name("usb-watch".into())
                 .spawn(body)
-                .map_err(|e| OpenError::NoUsb(format!("the watcher thread: {e}")))
+                .map_err(|e| OpenError::NoUsb(UsbStackError::Thread(e)))
         };
         let (mode, thread) = if rusb::has_hotplug() {
             let mut builder = rusb::HotplugBuilder::new();
@@ -186,7 +187,7 @@ impl DeviceWatcher {
                         shared: Arc::clone(&shared),
                     }),
                 )
-                .map_err(|e| OpenError::NoUsb(format!("hotplug registration: {e}")))?;
+                .map_err(|e| OpenError::NoUsb(UsbStackError::Hotplug(e)))?;
             let (ctx, sh) = (context.clone(), Arc::clone(&shared));
             let thread = spawn(Box::new(move || {
                 let _registration = registration;
@@ -201,7 +202,7 @@ impl DeviceWatcher {
             // Fail now, with the reason, if the device list cannot be read at all.
             context
                 .devices()
-                .map_err(|e| OpenError::NoUsb(e.to_string()))?;
+                .map_err(|e| OpenError::NoUsb(UsbStackError::Libusb(e)))?;
             let (ctx, sh, filter) = (context.clone(), Arc::clone(&shared), filter.clone());
             let thread = spawn(Box::new(move || {
                 let mut now = Vec::with_capacity(MAX_TRACKED);

@@ -200,7 +200,7 @@ pub enum OpenError {
     },
     /// The host has no usable USB stack (no bus, libusb could not initialise).
     #[error("USB is not available on this machine: {0}")]
-    NoUsb(String),
+    NoUsb(UsbStackError),
     /// The device matched but could not be opened or claimed (permissions, in use).
     #[error("USB device {bus:03}:{address:03} could not be opened: {reason}")]
     Access {
@@ -209,8 +209,22 @@ pub enum OpenError {
         /// Address.
         address: u8,
         /// libusb's reason.
-        reason: String,
+        reason: rusb::Error,
     },
+}
+
+/// What failed of the host's USB stack ([`OpenError::NoUsb`]).
+#[derive(Debug, thiserror::Error)]
+pub enum UsbStackError {
+    /// libusb could not initialise or list the devices.
+    #[error("{0}")]
+    Libusb(rusb::Error),
+    /// libusb could not register the hotplug callback.
+    #[error("hotplug registration: {0}")]
+    Hotplug(rusb::Error),
+    /// The hotplug watch's thread could not be started.
+    #[error("the watcher thread: {0}")]
+    Thread(std::io::Error),
 }
 
 /// What every driver talks to: one opened USB device (interface 0 claimed).

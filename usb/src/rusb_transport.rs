@@ -12,6 +12,7 @@ use rusb::UsbContext;
 use crate::stream::BulkStream;
 use crate::{
     DeviceFilter, DeviceInfo, OpenError, StreamConfig, StreamError, TransferError, Transport,
+    UsbStackError,
 };
 
 /// String descriptors are read with this timeout.
@@ -38,7 +39,7 @@ fn raw_bcd(v: rusb::Version) -> u16 {
 }
 
 fn context() -> Result<rusb::Context, OpenError> {
-    rusb::Context::new().map_err(|e| OpenError::NoUsb(e.to_string()))
+    rusb::Context::new().map_err(|e| OpenError::NoUsb(UsbStackError::Libusb(e)))
 }
 
 fn describe(
@@ -150,7 +151,9 @@ pub fn list_devices() -> Vec<DeviceInfo> {
 /// [`OpenError::Access`] when the match cannot be opened or claimed.
 pub fn find(filter: &DeviceFilter) -> Result<RusbTransport, OpenError> {
     let ctx = context()?;
-    let devices = ctx.devices().map_err(|e| OpenError::NoUsb(e.to_string()))?;
+    let devices = ctx
+        .devices()
+        .map_err(|e| OpenError::NoUsb(UsbStackError::Libusb(e)))?;
     let mut last_access = None;
     for device in devices.iter() {
         let Ok(desc) = device.device_descriptor() else {
@@ -163,7 +166,7 @@ pub fn find(filter: &DeviceFilter) -> Result<RusbTransport, OpenError> {
         let access = |reason: rusb::Error| OpenError::Access {
             bus: device.bus_number(),
             address: device.address(),
-            reason: reason.to_string(),
+            reason,
         };
         let handle = match device.open() {
             Ok(h) => h,
@@ -218,7 +221,7 @@ impl RusbTransport {
             .and_then(|c| {
                 c.devices()
                     .map(|_| ())
-                    .map_err(|e| OpenError::NoUsb(e.to_string()))
+                    .map_err(|e| OpenError::NoUsb(UsbStackError::Libusb(e)))
             })
             .is_ok()
     }
