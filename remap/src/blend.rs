@@ -1,6 +1,6 @@
 //! Weighted accumulation of several remapped sources into one output (stitching, BEV).
 
-use crate::RemapError;
+use crate::{ArgumentError, RemapError};
 
 /// Fixed-point weight of 1.0 in the per-pixel weight layers (`u16`, 15 fractional bits).
 pub const WEIGHT_ONE: u16 = 1 << 15;
@@ -22,9 +22,7 @@ impl BlendAccumulator {
     /// An accumulator for a `width x height` output with `channels` (1, 3 or 4) channels.
     pub fn new(width: usize, height: usize, channels: usize) -> Result<Self, RemapError> {
         if !matches!(channels, 1 | 3 | 4) {
-            return Err(RemapError::Argument(format!(
-                "{channels} channels: must be 1, 3 or 4"
-            )));
+            return Err(RemapError::Argument(ArgumentError::Channels(channels)));
         }
         Ok(BlendAccumulator {
             width,
@@ -77,19 +75,16 @@ impl BlendAccumulator {
 /// as 0.
 pub fn normalize_weights(raw: &[&[f32]], out: &mut [&mut [u16]]) -> Result<(), RemapError> {
     if raw.len() != out.len() {
-        return Err(RemapError::Argument(format!(
-            "{} raw weight layers but {} output layers",
-            raw.len(),
-            out.len()
-        )));
+        return Err(RemapError::Argument(ArgumentError::WeightLayers {
+            raw: raw.len(),
+            out: out.len(),
+        }));
     }
     let Some(n) = raw.first().map(|r| r.len()) else {
         return Ok(());
     };
     if raw.iter().any(|r| r.len() != n) || out.iter().any(|o| o.len() != n) {
-        return Err(RemapError::Argument(
-            "weight layers differ in length".into(),
-        ));
+        return Err(RemapError::Argument(ArgumentError::WeightLengths));
     }
     let clean = |w: f32| if w > 0.0 { f64::from(w) } else { 0.0 };
     for p in 0..n {

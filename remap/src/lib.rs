@@ -98,7 +98,7 @@ pub fn simd_kernels() -> panoptes_simd::KernelLevels {
 }
 
 /// Errors of LUT construction and remapping.
-#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum RemapError {
     /// The float map does not hold `out_width * out_height` entries.
     #[error("map has {got} entries, expected {expected} ({width}x{height})")]
@@ -128,19 +128,116 @@ pub enum RemapError {
         lut_h: usize,
     },
     /// A buffer (source plane, output, weights, accumulator) is too small or a stride too short.
-    #[error("{what}: {detail}")]
+    #[error("{what}: {problem}")]
     Buffer {
         /// Which buffer.
         what: &'static str,
         /// What is wrong.
-        detail: String,
+        problem: BufferProblem,
     },
     /// Invalid argument (gain count, thread count, format combination).
     #[error("invalid argument: {0}")]
-    Argument(String),
+    Argument(ArgumentError),
     /// A worker thread could not be spawned.
     #[error("cannot spawn remap worker thread: {0}")]
-    Spawn(String),
+    Spawn(std::io::ErrorKind),
+}
+
+/// What is wrong with a buffer ([`RemapError::Buffer`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+#[non_exhaustive]
+pub enum BufferProblem {
+    /// The stride is shorter than one row.
+    #[error("stride {stride} is shorter than a row ({row_bytes} bytes)")]
+    StrideShort {
+        /// The stride given, bytes.
+        stride: usize,
+        /// Bytes of one row.
+        row_bytes: usize,
+    },
+    /// Fewer bytes than the rows need.
+    #[error("{len} bytes, need at least {need}")]
+    TooShort {
+        /// Bytes given.
+        len: usize,
+        /// Bytes needed.
+        need: usize,
+    },
+    /// A weight per output pixel is needed.
+    #[error("{len} weights, need {need}")]
+    Weights {
+        /// Weights given.
+        len: usize,
+        /// Output pixels.
+        need: usize,
+    },
+}
+
+/// An invalid argument ([`RemapError::Argument`]).
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+#[non_exhaustive]
+pub enum ArgumentError {
+    /// A gain outside `0.0..16.0`.
+    #[error("gain {0} outside 0.0..16.0")]
+    Gain(f32),
+    /// The two sources of a seam differ in pixel format.
+    #[error("the two sources differ in pixel format")]
+    SourceFormats,
+    /// A seam without its second source.
+    #[error("missing source")]
+    MissingSource,
+    /// NV12 given to the one-plane constructor.
+    #[error("NV12 has two planes: use SrcImage::nv12")]
+    Nv12Planes,
+    /// A thread count outside `1..=MAX_THREADS`.
+    #[error("threads = {threads}: must be in 1..={max}")]
+    Threads {
+        /// Threads asked for.
+        threads: usize,
+        /// [`crate::MAX_THREADS`].
+        max: usize,
+    },
+    /// An accumulator of another shape than the LUT's output.
+    #[error(
+        "accumulator is {width}x{height}x{channels}, the LUT output is {out_width}x{out_height} \
+         with {out_channels} channels"
+    )]
+    AccumulatorShape {
+        /// Accumulator width.
+        width: usize,
+        /// Accumulator height.
+        height: usize,
+        /// Accumulator channels.
+        channels: usize,
+        /// LUT output width.
+        out_width: usize,
+        /// LUT output height.
+        out_height: usize,
+        /// Output channels of the source format.
+        out_channels: usize,
+    },
+    /// Not one gain per channel.
+    #[error("{gains} gains for {channels} channels")]
+    GainCount {
+        /// Gains given.
+        gains: usize,
+        /// Channels of the output.
+        channels: usize,
+    },
+    /// A channel count other than 1, 3 or 4.
+    #[error("{0} channels: must be 1, 3 or 4")]
+    Channels(usize),
+    /// Raw and output weight layers differ in number.
+    #[error("{raw} raw weight layers but {out} output layers")]
+    WeightLayers {
+        /// Raw layers.
+        raw: usize,
+        /// Output layers.
+        out: usize,
+    },
+    /// Weight layers of different lengths.
+    #[error("weight layers differ in length")]
+    WeightLengths,
 }
 
 /// Which dimension is out of the supported range ([`RemapError::Dimensions`]).
@@ -247,9 +344,7 @@ impl<'a> SrcImage<'a> {
             PixelFormat::Rgba8 => 4,
             PixelFormat::Yuyv => 2,
             PixelFormat::Nv12 => {
-                return Err(RemapError::Argument(
-                    "NV12 has two planes: use SrcImage::nv12".into(),
-                ));
+                return Err(RemapError::Argument(ArgumentError::Nv12Planes));
             }
         };
         if format == PixelFormat::Yuyv && !width.is_multiple_of(2) {
@@ -337,14 +432,17 @@ pub(crate) fn check_plane(
     if stride < row_bytes {
         return Err(RemapError::Buffer {
             what,
-            detail: format!("stride {stride} is shorter than a row ({row_bytes} bytes)"),
+            problem: BufferProblem::StrideShort { stride, row_bytes },
         });
     }
     let need = (rows - 1) * stride + row_bytes;
     if data.len() < need {
         return Err(RemapError::Buffer {
             what,
-            detail: format!("{} bytes, need at least {need}", data.len()),
+            problem: BufferProblem::TooShort {
+                len: data.len(),
+                need,
+            },
         });
     }
     Ok(())

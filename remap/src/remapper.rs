@@ -8,7 +8,9 @@ use crate::kernels::{self, Src};
 use crate::lut::{BORDER, Lut};
 use crate::pool::Pool;
 use crate::yuv::{Coeffs, YuvMatrix};
-use crate::{DimensionError, PixelFormat, RemapError, SrcImage, check_plane};
+use crate::{
+    ArgumentError, BufferProblem, DimensionError, PixelFormat, RemapError, SrcImage, check_plane,
+};
 
 /// Output tile height (rows) and width (pixels) of the remap traversal.
 const TILE_ROWS: usize = 16;
@@ -143,13 +145,13 @@ impl Remapper {
     /// A remapper with the given options; `threads` must be in `1..=MAX_THREADS`.
     pub fn new(opts: RemapOptions) -> Result<Self, RemapError> {
         if !(1..=MAX_THREADS).contains(&opts.threads) {
-            return Err(RemapError::Argument(format!(
-                "threads = {}: must be in 1..={MAX_THREADS}",
-                opts.threads
-            )));
+            return Err(RemapError::Argument(ArgumentError::Threads {
+                threads: opts.threads,
+                max: MAX_THREADS,
+            }));
         }
         let pool = if opts.threads > 1 {
-            Some(Pool::new(opts.threads).map_err(|e| RemapError::Spawn(e.to_string()))?)
+            Some(Pool::new(opts.threads).map_err(|e| RemapError::Spawn(e.kind()))?)
         } else {
             None
         };
@@ -288,27 +290,34 @@ impl Remapper {
         let (ow, oh) = (lut.out_width, lut.out_height);
         let ch = src.format.output_channels();
         if acc.width != ow || acc.height != oh || acc.channels != ch {
-            return Err(RemapError::Argument(format!(
-                "accumulator is {}x{}x{}, the LUT output is {ow}x{oh} with {ch} channels",
-                acc.width, acc.height, acc.channels
-            )));
+            return Err(RemapError::Argument(ArgumentError::AccumulatorShape {
+                width: acc.width,
+                height: acc.height,
+                channels: acc.channels,
+                out_width: ow,
+                out_height: oh,
+                out_channels: ch,
+            }));
         }
         if weights.len() != ow * oh {
             return Err(RemapError::Buffer {
                 what: "weights",
-                detail: format!("{} weights, need {}", weights.len(), ow * oh),
+                problem: BufferProblem::Weights {
+                    len: weights.len(),
+                    need: ow * oh,
+                },
             });
         }
         if gain.len() != ch {
-            return Err(RemapError::Argument(format!(
-                "{} gains for {ch} channels",
-                gain.len()
-            )));
+            return Err(RemapError::Argument(ArgumentError::GainCount {
+                gains: gain.len(),
+                channels: ch,
+            }));
         }
         let mut g = [0u32; 4];
         for (q, &f) in g.iter_mut().zip(gain) {
             if !(0.0..16.0).contains(&f) {
-                return Err(RemapError::Argument(format!("gain {f} outside 0.0..16.0")));
+                return Err(RemapError::Argument(ArgumentError::Gain(f)));
             }
             *q = (f64::from(f) * 4096.0).round() as u32;
         }

@@ -11,7 +11,9 @@ use crate::kernels::Src;
 use crate::lut::{BORDER, Entry, encode};
 use crate::remapper::{Simd, row_dispatch, run_bands, validate_src};
 use crate::seam_px::{GAIN_BITS, SeamStats, blend, scale};
-use crate::{DimensionError, RemapError, Remapper, SrcImage, WEIGHT_ONE, check_plane};
+use crate::{
+    ArgumentError, DimensionError, RemapError, Remapper, SrcImage, WEIGHT_ONE, check_plane,
+};
 
 /// What a run of output pixels is made of.
 const KIND_BORDER: u8 = 0;
@@ -210,7 +212,7 @@ fn quantise_gains(g: &[[f32; 4]; 2], ch: usize) -> Result<[[u32; 4]; 2], RemapEr
     for (qs, gs) in q.iter_mut().zip(g) {
         for (q, &f) in qs.iter_mut().zip(gs).take(ch) {
             if !(0.0..16.0).contains(&f) {
-                return Err(RemapError::Argument(format!("gain {f} outside 0.0..16.0")));
+                return Err(RemapError::Argument(ArgumentError::Gain(f)));
             }
             *q = (f64::from(f) * f64::from(1u32 << GAIN_BITS)).round() as u32;
         }
@@ -235,9 +237,7 @@ impl Remapper {
         out_stride: usize,
     ) -> Result<SeamStats, RemapError> {
         if srcs[0].format() != srcs[1].format() {
-            return Err(RemapError::Argument(
-                "the two sources differ in pixel format".into(),
-            ));
+            return Err(RemapError::Argument(ArgumentError::SourceFormats));
         }
         let mut ks = [None, None];
         for (k, s) in ks.iter_mut().zip(srcs) {
@@ -252,7 +252,7 @@ impl Remapper {
             *k = Some(validate_src(table.src_width, table.src_height, s)?);
         }
         let [Some(k0), Some(k1)] = ks else {
-            return Err(RemapError::Argument("missing source".into()));
+            return Err(RemapError::Argument(ArgumentError::MissingSource));
         };
         let (ow, oh) = (table.out_width, table.out_height);
         let ch = srcs[0].format().output_bytes_per_pixel();
