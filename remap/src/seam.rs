@@ -11,7 +11,9 @@ use crate::kernels::Src;
 use crate::lut::{BORDER, Entry, encode};
 use crate::remapper::{Simd, row_dispatch, run_bands, validate_src};
 use crate::seam_px::{GAIN_BITS, SeamStats, blend, scale};
-use crate::{RemapError, Remapper, SrcImage, WEIGHT_ONE, check_plane};
+use crate::{
+    ArgumentError, DimensionError, RemapError, Remapper, SrcImage, WEIGHT_ONE, check_plane,
+};
 
 /// What a run of output pixels is made of.
 const KIND_BORDER: u8 = 0;
@@ -69,7 +71,7 @@ impl SeamTable {
     ) -> Result<SeamTable, RemapError> {
         let expected = out_width
             .checked_mul(out_height)
-            .ok_or_else(|| RemapError::Dimensions("output size overflows".into()))?;
+            .ok_or(RemapError::Dimensions(DimensionError::OutputOverflow))?;
         for m in maps {
             if m.len() != expected {
                 return Err(RemapError::MapSize {
@@ -81,12 +83,13 @@ impl SeamTable {
             }
         }
         if !(2..=65535).contains(&src_width) || !(2..=65535).contains(&src_height) {
-            return Err(RemapError::Dimensions(format!(
-                "source {src_width}x{src_height}: each side must be in 2..=65535"
-            )));
+            return Err(RemapError::Dimensions(DimensionError::SourceSize {
+                width: src_width,
+                height: src_height,
+            }));
         }
         if expected >= u32::MAX as usize {
-            return Err(RemapError::Dimensions("output too large".into()));
+            return Err(RemapError::Dimensions(DimensionError::OutputTooLarge));
         }
         let mut primary = Vec::with_capacity(expected);
         let (mut second, mut w0s) = (Vec::new(), Vec::new());
@@ -209,7 +212,7 @@ fn quantise_gains(g: &[[f32; 4]; 2], ch: usize) -> Result<[[u32; 4]; 2], RemapEr
     for (qs, gs) in q.iter_mut().zip(g) {
         for (q, &f) in qs.iter_mut().zip(gs).take(ch) {
             if !(0.0..16.0).contains(&f) {
-                return Err(RemapError::Argument(format!("gain {f} outside 0.0..16.0")));
+                return Err(RemapError::Argument(ArgumentError::Gain(f)));
             }
             *q = (f64::from(f) * f64::from(1u32 << GAIN_BITS)).round() as u32;
         }
@@ -234,9 +237,7 @@ impl Remapper {
         out_stride: usize,
     ) -> Result<SeamStats, RemapError> {
         if srcs[0].format() != srcs[1].format() {
-            return Err(RemapError::Argument(
-                "the two sources differ in pixel format".into(),
-            ));
+            return Err(RemapError::Argument(ArgumentError::SourceFormats));
         }
         let mut ks = [None, None];
         for (k, s) in ks.iter_mut().zip(srcs) {
@@ -251,7 +252,7 @@ impl Remapper {
             *k = Some(validate_src(table.src_width, table.src_height, s)?);
         }
         let [Some(k0), Some(k1)] = ks else {
-            return Err(RemapError::Argument("missing source".into()));
+            return Err(RemapError::Argument(ArgumentError::MissingSource));
         };
         let (ow, oh) = (table.out_width, table.out_height);
         let ch = srcs[0].format().output_bytes_per_pixel();
