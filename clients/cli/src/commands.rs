@@ -89,17 +89,47 @@ pub fn run(cli: &Cli) -> anyhow::Result<i32> {
             &node, service, path, *window_us, cli.json, timeout, &mut out,
         ),
         Command::Record {
-            service,
-            out: path,
+            args,
+            all,
             duration_s,
             format,
+            compression,
+            compression_level,
+            compression_threads,
+            chunk_kib,
             sched,
         } => {
             sched.apply().context("--sched / --cpus")?;
+            let targets = crate::record::Targets::parse(args, *all)?;
+            if crate::record::is_mcap(&targets.out) {
+                let services = crate::record::resolve(&node, &targets, timeout)?;
+                let opts = crate::record::mcap::McapOptions {
+                    compression: *compression,
+                    level: *compression_level,
+                    threads: *compression_threads,
+                    chunk_bytes: chunk_kib.saturating_mul(1024).max(1024),
+                    duration_s: *duration_s,
+                    timeout,
+                    json: cli.json,
+                };
+                return crate::record::mcap::record(
+                    &node,
+                    &services,
+                    &targets.out,
+                    &opts,
+                    &mut out,
+                );
+            }
+            let [service] = targets.services.as_slice() else {
+                bail!(
+                    "record: {} takes one events service; record several services (or --all) into a .mcap file",
+                    targets.out.display()
+                );
+            };
             crate::events::record(
                 &node,
                 service,
-                path,
+                &targets.out,
                 *duration_s,
                 *format,
                 cli.json,

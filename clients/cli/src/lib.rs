@@ -15,6 +15,7 @@ pub mod devices;
 pub mod events;
 pub mod image;
 pub mod optics;
+pub mod record;
 pub mod simd;
 
 use std::path::PathBuf;
@@ -111,19 +112,34 @@ pub enum Command {
         #[arg(long, default_value_t = 33_333)]
         window_us: u64,
     },
-    /// Record an events stream to a file (`.aedat4`, `.raw` EVT 3.0 by default, `.dat`, `.csv`,
-    /// `.npy`) until Ctrl-C or `--duration-s`.
+    /// Record streams to a file until Ctrl-C / SIGTERM or `--duration-s`. `.mcap`: any number
+    /// of services of any stream (or `--all`) as ROS 2 messages; `.aedat4`, `.raw` (EVT 3.0 by
+    /// default), `.dat`, `.csv`, `.npy`: one events stream.
     Record {
-        /// Service name (an events stream).
-        service: String,
-        /// Output file; the format follows the extension.
-        out: PathBuf,
+        /// The services (`node/stream` or full names), then the output file, always last.
+        #[arg(required = true, num_args = 1.., value_name = "SERVICE... OUT")]
+        args: Vec<String>,
+        /// Record every data service of the domain (give only the output).
+        #[arg(long)]
+        all: bool,
         /// Stop after this many seconds (default: until Ctrl-C / SIGTERM).
         #[arg(long)]
         duration_s: Option<f64>,
         /// Word format of a `.raw` output.
         #[arg(long, value_enum, default_value_t = RawFormat::Evt3)]
         format: RawFormat,
+        /// Chunk compression of a `.mcap` output.
+        #[arg(long, value_enum, default_value_t = record::mcap::McapCompression::Zstd)]
+        compression: record::mcap::McapCompression,
+        /// Compression level of a `.mcap` output (0: the library's default, zstd 3).
+        #[arg(long, default_value_t = 0)]
+        compression_level: u32,
+        /// zstd worker threads of a `.mcap` output (0: compress on the writer thread).
+        #[arg(long, default_value_t = 2)]
+        compression_threads: u32,
+        /// Target chunk size of a `.mcap` output, KiB (a larger message is a chunk of its own).
+        #[arg(long, default_value_t = 1024)]
+        chunk_kib: u64,
         /// Scheduling and CPUs of the receiving thread (`--sched`, `--cpus`).
         #[command(flatten)]
         sched: SchedArgs,

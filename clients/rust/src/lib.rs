@@ -46,10 +46,11 @@ pub use status::{
     fetch_status,
 };
 pub use subscriber::{
-    EventSubscriber, Events, EventsRef, FrameRef, FrameSubscriber, Frames, Imu, ImuRef,
+    CameraInfo, EventSubscriber, Events, EventsRef, FrameRef, FrameSubscriber, Frames, Imu, ImuRef,
     ImuSubscriber, Mux, MuxSource, Raw, RawRef, RawSubscriber, Ready, Received, SeqStats, Status,
     StreamKind, SubscribeOptions, Subscriber, TriggerSubscriber, Triggers, TriggersRef,
-    resolve_service_name, subscribe, subscribe_events, subscribe_frames, subscribe_raw,
+    resolve_service_name, subscribe, subscribe_camera_info, subscribe_events, subscribe_frames,
+    subscribe_raw,
 };
 pub use time::monotonic_ns;
 

@@ -44,8 +44,8 @@ use iceoryx2::service::port_factory::event::PortFactory as EventFactory;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
 use iceoryx2::waitset::WaitSetRunResult;
 use panoptes_proto::{
-    Event, EventPacketHeader, FrameHeader, ImuSample, RawPacketHeader, StatusHeader, Stream,
-    Trigger,
+    CameraCalibration, CameraInfoHeader, Event, EventPacketHeader, FrameHeader, ImuSample,
+    RawPacketHeader, StatusHeader, Stream, Trigger,
 };
 
 use crate::error::{ClientError, OpenError, RecvError, Result};
@@ -113,6 +113,11 @@ kind!(
 kind!(
     /// The daemon's status service: [`StatusHeader`] + `[u8]` of JSON (`len` bytes).
     Status, StatusHeader, u8, None, len
+);
+kind!(
+    /// A lens plugin's calibration (`panoptes/<node>/camera_info`): [`CameraInfoHeader`] +
+    /// `[CameraCalibration]` (`count` elements).
+    CameraInfo, CameraInfoHeader, CameraCalibration, None, count
 );
 
 /// A subscriber of frames.
@@ -307,6 +312,29 @@ impl Received<Triggers> {
     pub fn triggers(&self) -> &[Trigger] {
         self.payload()
     }
+}
+
+impl Received<CameraInfo> {
+    /// The calibrations (`count` elements).
+    #[must_use]
+    pub fn calibrations(&self) -> &[CameraCalibration] {
+        self.payload()
+    }
+}
+
+/// A subscriber of the calibration a lens plugin `node` publishes
+/// ([`panoptes_proto::camera_info_service_name`]). With `wait_for_service: None` it connects
+/// whenever the plugin publishes one; history 1 hands it the current calibration at once.
+///
+/// # Errors
+/// An invalid node name, the service not appearing within the wait, iceoryx2 failures.
+pub fn subscribe_camera_info(
+    node: &Node<ipc::Service>,
+    lens_node: &str,
+    options: &SubscribeOptions,
+) -> Result<Subscriber<CameraInfo>> {
+    let service = panoptes_proto::camera_info_service_name(lens_node);
+    Subscriber::open_named(node, service, options, true)
 }
 
 impl Received<Status> {
