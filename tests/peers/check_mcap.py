@@ -20,7 +20,7 @@ Usage:
   check_mcap.py stream FILE
       Non-summary streaming read (mcap's StreamReader, as for a file cut short): the messages
       of every complete chunk, then the error that ends the read; prints {"messages",
-      "by_topic", "chunks", "end"}.
+      "by_topic", "end"}.
 """
 
 from __future__ import annotations
@@ -209,18 +209,13 @@ def cmd_h264(path: str, topic: str) -> int:
                     skipped += 1
                     continue
                 started = True
-            frames = []
-            for packet in codec.parse(data):
-                frames.extend(codec.decode(packet))
+            # One message is one access unit: one packet, no parser needed.
+            frames = list(codec.decode(av.Packet(data)))
             for fr in frames:
                 sizes[f"{fr.width}x{fr.height}"] += 1
                 decoded += 1
             if frames:
                 per_message_ok += 1
-    for packet in codec.parse(b""):
-        for fr in codec.decode(packet):
-            sizes[f"{fr.width}x{fr.height}"] += 1
-            decoded += 1
     try:
         for fr in codec.decode(None):
             sizes[f"{fr.width}x{fr.height}"] += 1
@@ -256,10 +251,10 @@ def _nal_types(data: bytes) -> set:
 
 
 def cmd_stream(path: str) -> int:
-    from mcap.records import Channel, Chunk, Message
+    from mcap.records import Channel, Message
     from mcap.stream_reader import StreamReader
 
-    messages = chunks = 0
+    messages = 0
     by_topic: dict = defaultdict(int)
     channels: dict = {}
     end = "complete"
@@ -271,11 +266,9 @@ def cmd_stream(path: str) -> int:
                 elif isinstance(record, Message):
                     messages += 1
                     by_topic[channels.get(record.channel_id, "?")] += 1
-                elif isinstance(record, Chunk):
-                    chunks += 1
         except Exception as e:  # the cut: reported, the test judges it
             end = f"{type(e).__name__}: {e}"
-    print(json.dumps({"messages": messages, "by_topic": dict(by_topic), "chunks": chunks, "end": end}))
+    print(json.dumps({"messages": messages, "by_topic": dict(by_topic), "end": end}))
     return 0
 
 
