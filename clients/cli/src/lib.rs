@@ -131,8 +131,10 @@ pub enum Command {
         /// Chunk compression of a `.mcap` output.
         #[arg(long, value_enum, default_value_t = record::mcap::McapCompression::Zstd)]
         compression: record::mcap::McapCompression,
-        /// Compression level of a `.mcap` output (0: the library's default, zstd 3).
-        #[arg(long, default_value_t = 0)]
+        /// Compression level of a `.mcap` output: 1 (the default) is zstd's fastest positive
+        /// level, about twice zstd 3's speed for 4 % more bytes on 4K frames; 0 is the
+        /// library's default (zstd 3).
+        #[arg(long, default_value_t = 1)]
         compression_level: u32,
         /// zstd worker threads of a `.mcap` output (0: compress on the writer thread).
         #[arg(long, default_value_t = 2)]

@@ -108,3 +108,51 @@ pub fn resolve(node: &Node, targets: &Targets, timeout: Duration) -> anyhow::Res
     }
     Ok(out)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn args(a: &[&str]) -> Vec<String> {
+        a.iter().map(|s| (*s).to_owned()).collect()
+    }
+
+    #[test]
+    fn the_output_is_the_last_argument() {
+        let t = Targets::parse(&args(&["pano/frames", "dvs/events", "out.mcap"]), false)
+            .expect("parses");
+        assert_eq!(t.services, args(&["pano/frames", "dvs/events"]));
+        assert_eq!(t.out, PathBuf::from("out.mcap"));
+        assert!(is_mcap(&t.out) && !is_mcap(Path::new("x.aedat4")));
+        let all = Targets::parse(&args(&["all.MCAP"]), true).expect("parses");
+        assert!(all.services.is_empty() && is_mcap(&all.out));
+        assert!(Targets::parse(&args(&["out.mcap"]), false).is_err());
+        assert!(Targets::parse(&args(&["dvs/events", "out.mcap"]), true).is_err());
+        assert!(Targets::parse(&[], true).is_err());
+    }
+
+    #[test]
+    fn clap_takes_services_then_output_with_options_anywhere() {
+        use clap::Parser;
+        let cli = crate::Cli::try_parse_from([
+            "panoptes",
+            "record",
+            "--compression",
+            "lz4",
+            "pano/frames",
+            "dvs/events",
+            "out.mcap",
+            "--duration-s",
+            "2",
+        ])
+        .expect("parses");
+        let crate::Command::Record {
+            args, compression, ..
+        } = cli.command
+        else {
+            panic!("record");
+        };
+        assert_eq!(args, self::args(&["pano/frames", "dvs/events", "out.mcap"]));
+        assert_eq!(compression, mcap::McapCompression::Lz4);
+    }
+}
