@@ -6,6 +6,7 @@
 //! | [`model`] | projection models on nalgebra (f64), explicit valid regions, closed-form or iterative inverses | [`CameraModel`] (`project`, `unproject`, `fov_deg`, `with_fov_deg`), [`Projection`], [`Intrinsics`], [`RadTan`], [`Ocam`] |
 //! | [`view`] | output views (`pinhole:...`, `equirect:...`), rotation and equirectangular conventions, multi-threaded map building | [`View`], [`build_map`], [`build_map_with`], [`Map`], [`MapOptions`], [`view_rotation`] |
 //! | [`calib`] | calibration import with `FILE:LINE: key: reason` errors | [`load`], [`parse`], [`Format`], [`Calibration`], [`Camera`], [`CalibError`], [`to_toml`] |
+//! | [`export`] | SLAM settings: ORB-SLAM3 (`File.version: "1.0"`), stella_vslam, masks | [`export::orbslam3`], [`export::stella`], [`export::mask`], [`export::ExportOptions`], [`export::ExportError`] |
 //!
 //! | model ([`Projection`]) | formula | valid region | inverse |
 //! |---|---|---|---|
@@ -25,6 +26,7 @@
 pub use nalgebra;
 
 pub mod calib;
+pub mod export;
 pub mod model;
 pub mod view;
 
