@@ -272,6 +272,50 @@ pub enum OpticsCommand {
         #[arg(long)]
         camera: Option<String>,
     },
+    /// Write a SLAM system's camera settings: an ORB-SLAM3 settings file (`File.version:
+    /// "1.0"`, monocular or, with two cameras, stereo) or a stella_vslam configuration, for the
+    /// raw camera or for a view (a dewarp / panorama plugin's output); optionally the mask PNG
+    /// of what the view sees.
+    Export {
+        /// Calibration file (own TOML, Kalibr YAML, Basalt JSON, OpenCV YAML/JSON, OCamCalib txt).
+        #[arg(long)]
+        calib: PathBuf,
+        /// Camera of the calibration (default: the first); give it twice for an ORB-SLAM3
+        /// stereo pair (the first is Camera1) or for the cameras of an equirect panorama.
+        #[arg(long)]
+        camera: Vec<String>,
+        /// The SLAM system.
+        #[arg(long, value_enum)]
+        format: SlamFormat,
+        /// Output settings file (YAML).
+        #[arg(long)]
+        out: PathBuf,
+        /// The view the SLAM system is fed: `pinhole:...` (a dewarp plugin's output: ideal
+        /// pinhole, no distortion) or `equirect:width=..,height=..` (stella_vslam's
+        /// equirectangular model); without it, the raw camera images.
+        #[arg(long)]
+        view: Option<View>,
+        /// Frame rate written to the file, frames per second.
+        #[arg(long, default_value_t = 30)]
+        fps: u32,
+        /// The frames are BGR (default RGB, as panoptes publishes).
+        #[arg(long)]
+        bgr: bool,
+        /// Also write an 8-bit mask PNG (stella_vslam's `--mask`): 255 where the view (or the
+        /// camera) sees through a selected camera, 0 where nothing maps (the camera body, the
+        /// blind region).
+        #[arg(long, value_name = "MASK.png")]
+        mask: Option<PathBuf>,
+    },
+}
+
+/// SLAM systems `panoptes optics export` writes settings for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum SlamFormat {
+    /// ORB-SLAM3 settings (`%YAML:1.0`, `File.version: "1.0"`), read with OpenCV's FileStorage.
+    Orbslam3,
+    /// stella_vslam (OpenVSLAM) configuration YAML.
+    Stella,
 }
 
 /// `panoptes events ...`.

@@ -1,4 +1,5 @@
-//! `panoptes optics map`, `panoptes optics project` and `panoptes dewarp`: camera models offline,
+//! `panoptes optics map`, `panoptes optics project`, `panoptes optics export` and `panoptes
+//! dewarp`: camera models offline,
 //! through panoptes-optics (calibration import, views, float maps) and panoptes-remap (the
 //! fixed-point bilinear engine the daemon uses).
 //!
@@ -12,13 +13,14 @@ use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context as _, bail};
+use panoptes_optics::export::ExportOptions;
 use panoptes_optics::nalgebra::{Rotation3, Vector3};
 use panoptes_optics::{Camera, MapOptions, View};
 use panoptes_remap::{Lut, PixelFormat, RemapOptions, Remapper, SrcImage};
 use serde_json::json;
 
 use crate::image::{Image, encode_png};
-use crate::{Command, OpticsCommand};
+use crate::{Command, OpticsCommand, SlamFormat};
 use panoptes_codec::npy::NpyData;
 
 /// Runs `optics ...` or `dewarp`; the exit code on success.
@@ -46,6 +48,27 @@ pub fn run(command: &Command, json: bool, out: &mut impl Write) -> anyhow::Resul
                     camera,
                 },
         } => project(calib, points, path, camera.as_deref(), json, out),
+        Command::Optics {
+            command:
+                OpticsCommand::Export {
+                    calib,
+                    camera,
+                    format,
+                    out: path,
+                    view,
+                    fps,
+                    bgr,
+                    mask,
+                },
+        } => {
+            let opts = ExportOptions {
+                cameras: camera.clone(),
+                view: *view,
+                fps: *fps,
+                bgr: *bgr,
+            };
+            export(calib, *format, &opts, path, mask.as_deref(), json, out)
+        }
         Command::Dewarp {
             calib,
             view,
@@ -176,6 +199,60 @@ fn build_map(
     let seconds = t0.elapsed().as_secs_f64();
     progress.done();
     Ok((map, seconds))
+}
+
+/// `panoptes optics export`: the settings file and, with `--mask`, the mask PNG.
+fn export(
+    calib_path: &Path,
+    format: SlamFormat,
+    opts: &ExportOptions,
+    path: &Path,
+    mask_path: Option<&Path>,
+    json: bool,
+    out: &mut impl Write,
+) -> anyhow::Result<i32> {
+    let calib = panoptes_optics::load(calib_path)?;
+    let what = || format!("{}", calib_path.display());
+    let text = match format {
+        SlamFormat::Orbslam3 => panoptes_optics::export::orbslam3(&calib, opts),
+        SlamFormat::Stella => panoptes_optics::export::stella(&calib, opts),
+    }
+    .with_context(what)?;
+    if mask_path.is_some() && format == SlamFormat::Orbslam3 {
+        bail!("--mask: ORB-SLAM3 takes no mask image (use --format stella)");
+    }
+    std::fs::write(path, &text).with_context(|| format!("writing {}", path.display()))?;
+    let mut mask_json = serde_json::Value::Null;
+    if let Some(mask_path) = mask_path {
+        let m = panoptes_optics::export::mask(&calib, opts, 0).with_context(what)?;
+        let seen = m.data.iter().filter(|&&d| d != 0).count();
+        let (width, height) = (m.width, m.height);
+        let png = encode_png(&Image::Gray8 {
+            width,
+            height,
+            data: m.data,
+        })?;
+        std::fs::write(mask_path, png)
+            .with_context(|| format!("writing {}", mask_path.display()))?;
+        mask_json = json!({"path": mask_path, "width": width, "height": height, "seen": seen});
+    }
+    let name = match format {
+        SlamFormat::Orbslam3 => "orbslam3",
+        SlamFormat::Stella => "stella",
+    };
+    if json {
+        let v = json!({"calib": calib_path, "format": name, "out": path,
+            "cameras": panoptes_optics::export::select(&calib, &opts.cameras)?
+                .iter().map(|c| c.name.as_str()).collect::<Vec<_>>(),
+            "view": opts.view.map(|v| v.to_string()), "mask": mask_json});
+        writeln!(out, "{v}")?;
+    } else {
+        writeln!(out, "wrote {name} settings to {}", path.display())?;
+        if let Some(mask_path) = mask_path {
+            writeln!(out, "wrote mask to {}", mask_path.display())?;
+        }
+    }
+    Ok(0)
 }
 
 fn map(
