@@ -694,7 +694,8 @@ pub fn stella(calib: &Calibration, opts: &ExportOptions) -> Result<String, Expor
     let _ = writeln!(out, "  color_order: \"{colour}\"");
     out.push_str(
         "\n\
-         # stella_vslam's defaults, written out to be tuned.\n\
+         # Feature.name is required (stella_vslam reads it without a default); the rest are \
+         its defaults.\n\
          Preprocessing:\n  min_size: 800\n\
          \n\
          Feature:\n  name: \"default ORB feature extraction setting\"\n  scale_factor: 1.2\n  \
@@ -831,7 +832,7 @@ Viewer.ViewpointF: 500.0
 "#;
 
     const STELLA_TAIL: &str = r#"
-# stella_vslam's defaults, written out to be tuned.
+# Feature.name is required (stella_vslam reads it without a default); the rest are its defaults.
 Preprocessing:
   min_size: 800
 
