@@ -408,9 +408,9 @@ fn exported_settings_read_back_in_opencv_and_pyyaml() {
     // Camera1 = cam0, Camera2 = cam1: p_c1 = T_c1_c2 p_c2 = (T_cam1_cam0)^-1 p_c2.
     want.insert("Stereo.T_c1_c2".into(), json!({"matrix": inverse(&t)}));
     want.insert("Stereo.ThDepth".into(), json!(40.0));
-    manifest.push(json!({"kind": "orbslam3", "path": s(&orb), "expected": want}));
-    // The overlapping column ranges are INT nodes inside the image.
+    // The overlapping column ranges: inside the image, begin before end, INT nodes for cv2.
     let text = std::fs::read_to_string(&orb).expect("read stereo export");
+    let mut cols = Vec::new();
     for key in [
         "Camera1.overlappingBegin",
         "Camera1.overlappingEnd",
@@ -424,7 +424,11 @@ fn exported_settings_read_back_in_opencv_and_pyyaml() {
             .parse()
             .expect("integer column");
         assert!(v < cam0.width, "{key} = {v}");
+        want.insert(key.into(), json!({"int": v}));
+        cols.push(v);
     }
+    assert!(cols[0] < cols[1] && cols[2] < cols[3], "{cols:?}");
+    manifest.push(json!({"kind": "orbslam3", "path": s(&orb), "expected": want}));
 
     let eq = "equirect:width=512,height=256";
     let st = dir.path("chain_stella.yaml");
