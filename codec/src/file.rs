@@ -29,7 +29,8 @@ pub enum OutputFormat {
 pub struct Opened {
     /// Its events.
     pub reader: Box<dyn EventReader + Send>,
-    /// `"evt3"`, `"evt2"`, `"evt21"`, `"aedat4"`, `"dat"`, `"csv"` or `"npy"`.
+    /// `"evt3"`, `"evt2"`, `"evt21"`, `"aedat4"`, `"dat"`, `"csv"` or `"npy"` (or the name a
+    /// reader of another crate gives, [`Opened::new`]).
     pub format: &'static str,
     /// The file's size in bytes.
     pub file_len: u64,
@@ -46,6 +47,18 @@ impl core::fmt::Debug for Opened {
 }
 
 impl Opened {
+    /// An event file opened by a reader of another crate (`panoptes-ros2`'s MCAP reader);
+    /// [`Opened::bytes_read`] stays 0.
+    #[must_use]
+    pub fn new(reader: Box<dyn EventReader + Send>, format: &'static str, file_len: u64) -> Opened {
+        Opened {
+            reader,
+            format,
+            file_len,
+            bytes_read: Arc::new(AtomicU64::new(0)),
+        }
+    }
+
     /// Bytes read from the file so far (for progress output).
     #[must_use]
     pub fn bytes_read(&self) -> u64 {

@@ -11,6 +11,8 @@
 //! - [`evt`]: Prophesee RAW files (header) and the EVT 2.0 / 2.1 / 3.0 word formats;
 //! - [`aedat`]: iniVation AEDAT 4.0 (events, frames, IMU, triggers; LZ4 and zstd);
 //! - [`dat`]: Prophesee DAT (CD events);
+//! - [`mcap`](mod@mcap): MCAP files: channels and schemas, messages in log-time order (what
+//!   they hold is decoded by `panoptes-ros2`);
 //! - [`text`]: CSV (`t,x,y,p`) and numpy `.npy` structured arrays;
 //! - [`file`](mod@file): [`open`] and [`create`] by file name;
 //! - [`replay`]: a recording read window by window of file time (the daemon's `replay` source);
@@ -23,6 +25,7 @@ pub mod error;
 pub mod evt;
 pub mod file;
 pub mod lz4;
+pub mod mcap;
 pub mod npy;
 mod pairs;
 pub mod replay;

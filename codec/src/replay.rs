@@ -11,6 +11,8 @@
 //!   triggers (EXT_TRIGGER). Times are shifted by the header's `t_offset_us`;
 //! - AEDAT4 (`.aedat4`): frames, IMU samples and triggers for the streams the file declares,
 //!   interleaved in time with the events;
+//! - formats decoded by a crate above this one (MCAP: `panoptes-ros2`), through a
+//!   [`ReplayInput`] ([`ReplayReader::from_input`]); `images` is theirs;
 //! - DAT, CSV, npy: events only, through their [`EventReader`].
 //!
 //! Files are decoded in bounded chunks (files larger than RAM stream through).
@@ -51,6 +53,27 @@ pub struct Window {
     pub imu: Vec<ImuSample>,
     /// Triggers (RAW EXT_TRIGGER events, AEDAT4 triggers).
     pub triggers: Vec<Trigger>,
+    /// MCAP images.
+    pub images: Vec<Image>,
+    /// Images of earlier windows, their buffers kept for reuse.
+    spare_images: Vec<Image>,
+}
+
+/// One image of an MCAP `sensor_msgs/msg/Image` topic, rows without padding.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct Image {
+    /// Replay time (mapped log time), microseconds.
+    pub t_us: i64,
+    /// Width in pixels.
+    pub width: u32,
+    /// Height in pixels.
+    pub height: u32,
+    /// Bytes per row (`pixels.len() / height`).
+    pub stride: u32,
+    /// The [`panoptes_proto::pixel_format`] code.
+    pub pixel_format: u32,
+    /// The pixels, little-endian where wider than a byte.
+    pub pixels: Vec<u8>,
 }
 
 impl Window {
@@ -62,6 +85,15 @@ impl Window {
         self.frames.clear();
         self.imu.clear();
         self.triggers.clear();
+        self.spare_images.append(&mut self.images);
+    }
+
+    /// A new image of the window to fill (reusing the buffer of an earlier window's).
+    pub fn push_image(&mut self) -> &mut Image {
+        let img = self.spare_images.pop().unwrap_or_default();
+        self.images.push(img);
+        let last = self.images.len() - 1;
+        &mut self.images[last]
     }
 
     /// Latest timestamp in the window.
@@ -72,6 +104,7 @@ impl Window {
             self.frames.iter().map(frame_time).max(),
             self.imu.iter().map(|s| s.t_us).max(),
             self.triggers.iter().map(|t| t.t_us).max(),
+            self.images.iter().map(|i| i.t_us).max(),
         ]
         .into_iter()
         .flatten()
@@ -101,6 +134,23 @@ pub struct Contents {
     pub imu: bool,
     /// RAW files, and AEDAT4 files with a triggers stream.
     pub triggers: bool,
+}
+
+/// The pixel format code and bytes per pixel of a `sensor_msgs/msg/Image` encoding.
+#[must_use]
+pub fn image_format(encoding: &str) -> Option<(u32, u32)> {
+    use panoptes_proto::pixel_format as pf;
+    Some(match encoding {
+        "rgb8" => (pf::RGB8, 3),
+        "bgr8" => (pf::BGR8, 3),
+        "rgba8" => (pf::RGBA8, 4),
+        "mono8" | "8UC1" => (pf::GRAY8, 1),
+        "mono16" | "16UC1" => (pf::GRAY16, 2),
+        "32FC1" => (pf::F32, 4),
+        "yuv422_yuy2" => (pf::YUYV, 2),
+        "nv12" => (pf::NV12, 1),
+        _ => return None,
+    })
 }
 
 /// Moves the leading items of `queue` with a time before `until` to `out`.
@@ -412,11 +462,39 @@ impl RawInput {
     }
 }
 
+/// The [`raw_format`] code of a word format.
+#[must_use]
+pub fn raw_code(format: EvtFormat) -> u32 {
+    match format {
+        EvtFormat::Evt3 => raw_format::EVT3,
+        EvtFormat::Evt2 => raw_format::EVT2,
+        EvtFormat::Evt21 => raw_format::EVT21,
+        EvtFormat::Evt21Legacy => raw_format::EVT21_LEGACY,
+    }
+}
+
+/// A recording format read by a crate above this one (MCAP through `panoptes-ros2`): the
+/// two calls [`ReplayReader`] makes.
+pub trait ReplayInput: Send {
+    /// The time of the earliest item not yet given, `None` when none is left.
+    ///
+    /// # Errors
+    /// Reading or decoding the file failed.
+    fn first_time(&mut self) -> Result<Option<i64>, CodecError>;
+
+    /// Appends to `w` everything before `until` (file time). True when the file is exhausted.
+    ///
+    /// # Errors
+    /// Reading or decoding the file failed.
+    fn advance(&mut self, until: i64, w: &mut Window) -> Result<bool, CodecError>;
+}
+
 /// Where the data comes from.
 enum Input {
     Events(EventsInput),
     Aedat(Box<AedatInput>),
     Raw(Box<RawInput>),
+    Other(Box<dyn ReplayInput>),
 }
 
 /// A recording opened for playback, read window by window (see the module documentation).
@@ -432,6 +510,7 @@ impl core::fmt::Debug for ReplayReader {
             Input::Events(_) => "events",
             Input::Aedat(_) => "aedat4",
             Input::Raw(_) => "raw",
+            Input::Other(_) => "other",
         };
         f.debug_struct("ReplayReader")
             .field("input", &kind)
@@ -456,6 +535,24 @@ impl ReplayReader {
     /// The file cannot be opened, its extension is unknown, or its header is invalid (a RAW
     /// header's `t_offset_us` that is not an integer included).
     pub fn open(path: &Path) -> Result<ReplayReader, CodecError> {
+        Self::open_file(path)
+    }
+
+    /// A recording read through an input of another crate (`panoptes-ros2`'s MCAP input).
+    #[must_use]
+    pub fn from_input(
+        input: Box<dyn ReplayInput>,
+        geometry: Option<Geometry>,
+        contents: Contents,
+    ) -> ReplayReader {
+        ReplayReader {
+            input: Input::Other(input),
+            geometry,
+            contents,
+        }
+    }
+
+    fn open_file(path: &Path) -> Result<ReplayReader, CodecError> {
         if is_ext(path, "raw") {
             return Self::open_raw(path);
         }
@@ -483,11 +580,11 @@ impl ReplayReader {
         let format = header.format()?;
         let geometry = header.geometry();
         let t_offset_us = crate::evt::t_offset_of(&header)?;
-        let (code, word) = match format {
-            EvtFormat::Evt3 => (raw_format::EVT3, 2),
-            EvtFormat::Evt2 => (raw_format::EVT2, 4),
-            EvtFormat::Evt21 => (raw_format::EVT21, 8),
-            EvtFormat::Evt21Legacy => (raw_format::EVT21_LEGACY, 8),
+        let code = raw_code(format);
+        let word = match format {
+            EvtFormat::Evt3 => 2,
+            EvtFormat::Evt2 => 4,
+            EvtFormat::Evt21 | EvtFormat::Evt21Legacy => 8,
         };
         let mut buf = vec![0; (2 * RAW_READ).max(leftover.len())].into_boxed_slice();
         buf[..leftover.len()].copy_from_slice(&leftover);
@@ -572,6 +669,7 @@ impl ReplayReader {
             Input::Events(i) => i.first_time(),
             Input::Aedat(i) => i.first_time(),
             Input::Raw(i) => i.first_time(),
+            Input::Other(i) => i.first_time(),
         }
     }
 
@@ -584,6 +682,7 @@ impl ReplayReader {
             Input::Events(i) => i.advance(until, w),
             Input::Aedat(i) => i.advance(until, w),
             Input::Raw(i) => i.advance(until, w),
+            Input::Other(i) => i.advance(until, w),
         }
     }
 }

@@ -61,6 +61,22 @@ const INVALID: &[(&str, &str)] = &[
         "[[source]]\nname = \"r\"\nkind = \"replay\"\npath = \"a.raw\"\nspeed = 5000.0\n",
         "test.toml:5:9: source[0].speed: must be between 0.01 and 1000 (got 5000)",
     ),
+    (
+        "[[source]]\nname = \"r\"\nkind = \"replay\"\npath = \"a.raw\"\ntopics = [\"/a\"]\n",
+        "test.toml:5:10: source[0].topics: only MCAP recordings (path = \"FILE.mcap\") have topics",
+    ),
+    (
+        "[[source]]\nname = \"r\"\nkind = \"replay\"\npath = \"a.mcap\"\ntopics = [\"events\"]\n",
+        "test.toml:5:10: source[0].topics: `events` is not a topic name (topics start with `/`)",
+    ),
+    (
+        "[[source]]\nname = \"r\"\nkind = \"replay\"\npath = \"a.mcap\"\ntopics = [\"/a\", \"/a\"]\n",
+        "test.toml:5:10: source[0].topics: `/a` is named twice (entry 1)",
+    ),
+    (
+        "[[source]]\nname = \"r\"\nkind = \"replay\"\npath = \"a.mcap\"\ntopics = \"/a\"\n",
+        "test.toml:5:10: source[0].topics: invalid type: string \"/a\", expected a sequence",
+    ),
     // test-frames.
     (
         "[[source]]\nname = \"t\"\nkind = \"test-frames\"\nwidth = 16384\nheight = 16384\nformat = \"rgb8\"\n",

@@ -150,6 +150,41 @@ impl StreamKind {
     }
 }
 
+/// One stream a writer declares ([`Aedat4Writer::with_streams`]).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct OutputStream {
+    /// What it carries.
+    pub kind: StreamKind,
+    /// Its output name (`originalOutputName`): `events`, `frames`, `imu`, `triggers` by
+    /// default.
+    pub name: String,
+    /// The camera it comes from (`info/source`), e.g. a panoptes node name.
+    pub source: String,
+    /// The sensor size (`info/sizeX`, `info/sizeY`; written for events and frames).
+    pub geometry: crate::Geometry,
+}
+
+impl OutputStream {
+    /// A stream of `kind` named after it (`events`, `frames`, `imu`, `triggers`) from camera
+    /// `source`.
+    #[must_use]
+    pub fn new(kind: StreamKind, source: &str, geometry: crate::Geometry) -> OutputStream {
+        let name = match &kind {
+            StreamKind::Events => "events",
+            StreamKind::Frames => "frames",
+            StreamKind::Imu => "imu",
+            StreamKind::Triggers => "triggers",
+            StreamKind::Other(_) => "other",
+        };
+        OutputStream {
+            kind,
+            name: name.to_owned(),
+            source: source.to_owned(),
+            geometry,
+        }
+    }
+}
+
 /// One stream of the file's description.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct StreamInfo {

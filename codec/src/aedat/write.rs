@@ -7,7 +7,7 @@ use panoptes_proto::{Event, ImuSample, Trigger};
 
 use super::fb::Builder;
 use super::xml::description_xml;
-use super::{Compression, DataTableEntry, Frame, MAGIC, StreamKind};
+use super::{Compression, DataTableEntry, Frame, MAGIC, OutputStream, StreamKind};
 use crate::{CodecError, EventWriter, Geometry};
 
 /// Events per packet the writer buffers before writing a packet.
@@ -35,9 +35,12 @@ pub struct Aedat4Writer<W: Write + Seek> {
     /// File offset of the IOHeader's `dataTablePosition` field.
     dtp_field: u64,
     compression: Compression,
-    streams: Vec<StreamKind>,
+    streams: Vec<OutputStream>,
     table: Vec<DataTableEntry>,
-    pending: Vec<Event>,
+    /// Buffered events of each stream (empty for the other kinds).
+    pending: Vec<Vec<Event>>,
+    /// Encoded packets, reused.
+    scratch: Vec<Event>,
     finished: bool,
 }
 
@@ -56,9 +59,27 @@ impl<W: Write + Seek> Aedat4Writer<W> {
     /// # Errors
     /// As [`Aedat4Writer::new`].
     pub fn with_compression(
-        mut out: W,
+        out: W,
         geometry: Geometry,
         streams: &[StreamKind],
+        compression: Compression,
+    ) -> Result<Self, CodecError> {
+        let streams: Vec<OutputStream> = streams
+            .iter()
+            .map(|kind| OutputStream::new(kind.clone(), "panoptes", geometry))
+            .collect();
+        Self::with_streams(out, &streams, compression)
+    }
+
+    /// A writer of the streams `streams` (stream id `i` is `streams[i]`, several of one kind
+    /// allowed, e.g. the events of two cameras), each with its own source name and size, as
+    /// dv-processing's camera writers describe them.
+    ///
+    /// # Errors
+    /// As [`Aedat4Writer::new`].
+    pub fn with_streams(
+        mut out: W,
+        streams: &[OutputStream],
         compression: Compression,
     ) -> Result<Self, CodecError> {
         if streams.is_empty() {
@@ -69,7 +90,7 @@ impl<W: Write + Seek> Aedat4Writer<W> {
             c => c,
         };
         let base = out.stream_position()?;
-        let xml = description_xml(geometry, streams, compression);
+        let xml = description_xml(streams, compression);
         // IOHeader table: soffset @0, compression i32 @4, description uoffset @8,
         // dataTablePosition i64 @16.
         let mut b = Builder::new(b"IOHE", xml.len() + 64);
@@ -90,19 +111,43 @@ impl<W: Write + Seek> Aedat4Writer<W> {
             compression,
             streams: streams.to_vec(),
             table: Vec::new(),
-            pending: Vec::new(),
+            pending: vec![Vec::new(); streams.len()],
+            scratch: Vec::new(),
             finished: false,
         })
     }
 
-    fn stream_of(&self, kind: &StreamKind) -> Result<i32, CodecError> {
+    /// The file's streams (id `i` is element `i`).
+    #[must_use]
+    pub fn streams(&self) -> &[OutputStream] {
+        &self.streams
+    }
+
+    /// The first stream of `kind`.
+    fn stream_of(&self, kind: &StreamKind) -> Result<usize, CodecError> {
         self.streams
             .iter()
-            .position(|k| k == kind)
-            .and_then(|i| i32::try_from(i).ok())
+            .position(|s| &s.kind == kind)
             .ok_or_else(|| {
                 CodecError::Invalid(format!("the writer has no {} stream", kind.identifier()))
             })
+    }
+
+    /// Checks that stream `stream` exists and is of `kind`; its id.
+    fn check_stream(&self, stream: usize, kind: &StreamKind) -> Result<i32, CodecError> {
+        match self.streams.get(stream) {
+            Some(s) if &s.kind == kind => i32::try_from(stream)
+                .map_err(|_| CodecError::Invalid("stream id beyond i32".into())),
+            Some(s) => Err(CodecError::Invalid(format!(
+                "stream {stream} is a {} stream, not {}",
+                s.kind.identifier(),
+                kind.identifier()
+            ))),
+            None => Err(CodecError::Invalid(format!(
+                "the writer has no stream {stream} ({} streams)",
+                self.streams.len()
+            ))),
+        }
     }
 
     fn check_open(&self) -> Result<(), CodecError> {
@@ -148,34 +193,55 @@ impl<W: Write + Seek> Aedat4Writer<W> {
         Ok(())
     }
 
-    fn flush_events(&mut self) -> Result<(), CodecError> {
-        if self.pending.is_empty() {
+    /// Writes the buffered events of stream `stream` as one packet.
+    fn flush_stream(&mut self, stream: usize) -> Result<(), CodecError> {
+        if self.pending[stream].is_empty() {
             return Ok(());
         }
-        let stream = self.stream_of(&StreamKind::Events)?;
-        let events = std::mem::take(&mut self.pending);
+        std::mem::swap(&mut self.scratch, &mut self.pending[stream]);
+        let events = std::mem::take(&mut self.scratch);
         let fbuf = encode_events(&events);
         let (t0, t1, n) = (events[0].t, events[events.len() - 1].t, events.len());
-        self.pending = events;
-        self.pending.clear();
-        self.write_packet(stream, &fbuf, n, t0, t1)
+        self.scratch = events;
+        self.scratch.clear();
+        let id = i32::try_from(stream).unwrap_or(i32::MAX);
+        self.write_packet(id, &fbuf, n, t0, t1)
     }
 
-    /// Buffers events (time-ordered) and writes full packets.
+    /// Writes every stream's buffered events (before a packet of another kind, so that the
+    /// file stays roughly in time order).
+    fn flush_events(&mut self) -> Result<(), CodecError> {
+        for i in 0..self.pending.len() {
+            self.flush_stream(i)?;
+        }
+        Ok(())
+    }
+
+    /// Buffers events (time-ordered) for the first events stream and writes full packets.
     ///
     /// # Errors
     /// [`CodecError::Invalid`] without an events stream or after `finish`,
     /// [`CodecError::Io`] when writing fails.
     pub fn write_events(&mut self, events: &[Event]) -> Result<(), CodecError> {
+        let stream = self.stream_of(&StreamKind::Events)?;
+        self.write_events_to(stream, events)
+    }
+
+    /// Buffers events (time-ordered) for stream `stream` and writes full packets.
+    ///
+    /// # Errors
+    /// [`CodecError::Invalid`] when `stream` is not an events stream or after `finish`,
+    /// [`CodecError::Io`] when writing fails.
+    pub fn write_events_to(&mut self, stream: usize, events: &[Event]) -> Result<(), CodecError> {
         self.check_open()?;
-        self.stream_of(&StreamKind::Events)?;
+        self.check_stream(stream, &StreamKind::Events)?;
         let mut rest = events;
         while !rest.is_empty() {
-            let n = (WRITER_PACKET_EVENTS - self.pending.len()).min(rest.len());
-            self.pending.extend_from_slice(&rest[..n]);
+            let n = (WRITER_PACKET_EVENTS - self.pending[stream].len()).min(rest.len());
+            self.pending[stream].extend_from_slice(&rest[..n]);
             rest = &rest[n..];
-            if self.pending.len() >= WRITER_PACKET_EVENTS {
-                self.flush_events()?;
+            if self.pending[stream].len() >= WRITER_PACKET_EVENTS {
+                self.flush_stream(stream)?;
             }
         }
         Ok(())
@@ -187,8 +253,17 @@ impl<W: Write + Seek> Aedat4Writer<W> {
     /// [`CodecError::Invalid`] without a frames stream, after `finish`, or when the pixels do
     /// not match the size and format; [`CodecError::Io`] when writing fails.
     pub fn write_frame(&mut self, frame: &Frame) -> Result<(), CodecError> {
-        self.check_open()?;
         let stream = self.stream_of(&StreamKind::Frames)?;
+        self.write_frame_to(stream, frame)
+    }
+
+    /// Writes one frame packet of stream `stream` (buffered events are written first).
+    ///
+    /// # Errors
+    /// As [`Aedat4Writer::write_frame`]; `stream` is not a frames stream.
+    pub fn write_frame_to(&mut self, stream: usize, frame: &Frame) -> Result<(), CodecError> {
+        self.check_open()?;
+        let stream = self.check_stream(stream, &StreamKind::Frames)?;
         let (Ok(w), Ok(h)) = (i16::try_from(frame.width), i16::try_from(frame.height)) else {
             return Err(CodecError::Invalid("frame larger than 32767 pixels".into()));
         };
@@ -231,8 +306,18 @@ impl<W: Write + Seek> Aedat4Writer<W> {
     /// # Errors
     /// As [`Aedat4Writer::write_frame`].
     pub fn write_imu(&mut self, samples: &[ImuSample]) -> Result<(), CodecError> {
-        self.check_open()?;
         let stream = self.stream_of(&StreamKind::Imu)?;
+        self.write_imu_to(stream, samples)
+    }
+
+    /// Writes one packet of IMU samples of stream `stream` (buffered events are written
+    /// first).
+    ///
+    /// # Errors
+    /// As [`Aedat4Writer::write_frame`]; `stream` is not an IMU stream.
+    pub fn write_imu_to(&mut self, stream: usize, samples: &[ImuSample]) -> Result<(), CodecError> {
+        self.check_open()?;
+        let stream = self.check_stream(stream, &StreamKind::Imu)?;
         let (Some(first), Some(last)) = (samples.first(), samples.last()) else {
             return Ok(());
         };
@@ -267,8 +352,22 @@ impl<W: Write + Seek> Aedat4Writer<W> {
     /// # Errors
     /// As [`Aedat4Writer::write_frame`].
     pub fn write_triggers(&mut self, triggers: &[Trigger]) -> Result<(), CodecError> {
-        self.check_open()?;
         let stream = self.stream_of(&StreamKind::Triggers)?;
+        self.write_triggers_to(stream, triggers)
+    }
+
+    /// Writes one packet of triggers of stream `stream` (buffered events are written first);
+    /// channels as [`Aedat4Writer::write_triggers`].
+    ///
+    /// # Errors
+    /// As [`Aedat4Writer::write_frame`]; `stream` is not a triggers stream.
+    pub fn write_triggers_to(
+        &mut self,
+        stream: usize,
+        triggers: &[Trigger],
+    ) -> Result<(), CodecError> {
+        self.check_open()?;
+        let stream = self.check_stream(stream, &StreamKind::Triggers)?;
         let (Some(first), Some(last)) = (triggers.first(), triggers.last()) else {
             return Ok(());
         };

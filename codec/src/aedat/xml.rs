@@ -16,8 +16,7 @@
 //! </dv>
 //! ```
 
-use super::{Compression, StreamInfo, StreamKind};
-use crate::Geometry;
+use super::{Compression, OutputStream, StreamInfo, StreamKind};
 
 /// A description that is not well-formed XML.
 #[derive(Debug)]
@@ -116,22 +115,20 @@ fn xml_escape(s: &str) -> String {
         .replace('"', "&quot;")
 }
 
-/// The description of a file of `streams` (stream `i` is `streams[i]`), as dv-processing
-/// writes it.
-pub(super) fn description_xml(
-    geometry: Geometry,
-    streams: &[StreamKind],
-    compression: Compression,
-) -> String {
+/// The description of a file of `streams` (stream `i` is `streams[i]`), as dv-processing's
+/// camera writers write it: per stream its output name, type, and in `info` the sensor size
+/// (events and frames) and the camera it comes from (`source`).
+pub(super) fn description_xml(streams: &[OutputStream], compression: Compression) -> String {
     let mut x =
         String::from("<dv version=\"2.0\">\n    <node name=\"outInfo\" path=\"/outInfo/\">\n");
-    for (id, kind) in streams.iter().enumerate() {
-        let (output, description) = match kind {
-            StreamKind::Events => ("events", "Array of events (polarity ON/OFF)."),
-            StreamKind::Frames => ("frames", "Standard frame (8-bit image)."),
-            StreamKind::Imu => ("imu", "Inertial Measurement Unit data samples."),
-            StreamKind::Triggers => ("triggers", "External triggers and special signals."),
-            StreamKind::Other(_) => ("other", "Custom data type output."),
+    for (id, stream) in streams.iter().enumerate() {
+        let kind = &stream.kind;
+        let description = match kind {
+            StreamKind::Events => "Array of events (polarity ON/OFF).",
+            StreamKind::Frames => "Standard frame (8-bit image).",
+            StreamKind::Imu => "Inertial Measurement Unit data samples.",
+            StreamKind::Triggers => "External triggers and special signals.",
+            StreamKind::Other(_) => "Custom data type output.",
         };
         let p = format!("/outInfo/{id}/");
         x += &format!("        <node name=\"{id}\" path=\"{p}\">\n");
@@ -143,21 +140,24 @@ pub(super) fn description_xml(
         };
         x += &attr("compression", compression.name());
         x += &attr("originalModuleName", "panoptes");
-        x += &attr("originalOutputName", output);
+        x += &attr("originalOutputName", &stream.name);
         x += &attr("typeDescription", description);
         x += &attr("typeIdentifier", kind.identifier());
         x += &format!("            <node name=\"info\" path=\"{p}info/\">\n");
         if matches!(kind, StreamKind::Events | StreamKind::Frames) {
             x += &format!(
                 "                <attr key=\"sizeX\" type=\"int\">{}</attr>\n",
-                geometry.width
+                stream.geometry.width
             );
             x += &format!(
                 "                <attr key=\"sizeY\" type=\"int\">{}</attr>\n",
-                geometry.height
+                stream.geometry.height
             );
         }
-        x += "                <attr key=\"source\" type=\"string\">panoptes</attr>\n";
+        x += &format!(
+            "                <attr key=\"source\" type=\"string\">{}</attr>\n",
+            xml_escape(&stream.source)
+        );
         x += "            </node>\n        </node>\n";
     }
     x += "    </node>\n</dv>\n";
@@ -227,11 +227,15 @@ mod tests {
             StreamKind::Triggers,
             StreamKind::Other("A&B<\"x\">".into()),
         ];
-        let g = Geometry {
+        let g = crate::Geometry {
             width: 640,
             height: 480,
         };
-        let xml = description_xml(g, &kinds, Compression::Zstd);
+        let streams: Vec<OutputStream> = kinds
+            .iter()
+            .map(|k| OutputStream::new(k.clone(), "cam", g))
+            .collect();
+        let xml = description_xml(&streams, Compression::Zstd);
         assert_eq!(
             parse_description(&xml).expect("well-formed"),
             [
@@ -241,6 +245,55 @@ mod tests {
                 stream(3, StreamKind::Triggers, 0, 0),
                 stream(4, StreamKind::Other("A&B<\"x\">".into()), 0, 0),
             ]
+        );
+    }
+
+    #[test]
+    fn several_cameras_each_with_its_size_and_source() {
+        let (a, b) = (
+            crate::Geometry {
+                width: 1280,
+                height: 720,
+            },
+            crate::Geometry {
+                width: 346,
+                height: 260,
+            },
+        );
+        let streams = [
+            OutputStream::new(StreamKind::Events, "dvs", a),
+            OutputStream::new(StreamKind::Events, "davis", b),
+            OutputStream::new(StreamKind::Frames, "davis", b),
+            OutputStream::new(StreamKind::Imu, "davis", b),
+        ];
+        let xml = description_xml(&streams, Compression::Lz4);
+        assert_eq!(
+            parse_description(&xml).expect("well-formed"),
+            [
+                stream(0, StreamKind::Events, 1280, 720),
+                stream(1, StreamKind::Events, 346, 260),
+                stream(2, StreamKind::Frames, 346, 260),
+                stream(3, StreamKind::Imu, 0, 0),
+            ]
+        );
+        // As dv-processing's camera writers: the output's name, and the camera in `info`.
+        assert!(xml.contains(
+            "<node name=\"1\" path=\"/outInfo/1/\">\n            <attr key=\"compression\" type=\"string\">LZ4</attr>"
+        ));
+        assert_eq!(
+            xml.matches("<attr key=\"originalOutputName\" type=\"string\">events</attr>")
+                .count(),
+            2
+        );
+        assert_eq!(
+            xml.matches("<attr key=\"source\" type=\"string\">davis</attr>")
+                .count(),
+            3
+        );
+        assert_eq!(
+            xml.matches("<attr key=\"source\" type=\"string\">dvs</attr>")
+                .count(),
+            1
         );
     }
 

@@ -2,7 +2,8 @@
 //!
 //! The streams a replay publishes depend on the file (known only when it is opened), so the
 //! kind declares every stream a file can hold: `events` (always), `raw` and `triggers` (RAW
-//! files), `frames`, `imu` and `triggers` (AEDAT4). QoS may be set for any of them; the daemon
+//! files, MCAP EventPacket topics), `frames` (AEDAT4, MCAP Image topics), `imu` and `triggers`
+//! (AEDAT4). QoS may be set for any of them; the daemon
 //! creates only the services the file has.
 
 use panoptes_proto::Stream;
@@ -15,8 +16,8 @@ use crate::table::Check;
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct ReplayConfig {
-    /// `path`: the recording (`.raw`, `.aedat4`, `.dat`, `.csv`, `.npy`); a relative path is
-    /// taken from the configuration file's directory. Required.
+    /// `path`: the recording (`.raw`, `.aedat4`, `.dat`, `.csv`, `.npy`, `.mcap`); a relative
+    /// path is taken from the configuration file's directory. Required.
     pub path: String,
     /// `speed`: playback speed relative to the recording's timestamps, 0.01..=1000; `0` plays
     /// as fast as possible (subscribers that cannot keep up lose packets, counted). Default 1.
@@ -46,6 +47,12 @@ pub struct ReplayConfig {
     /// `["frames", "imu", "triggers"]`; playback starts once both conditions hold. A stream the
     /// file does not have is an error when the source starts. Default empty.
     pub wait_streams: Vec<String>,
+    /// `topics`: for an MCAP file, the topics to play: at most one
+    /// `event_camera_msgs/msg/EventPacket` topic (events, raw, triggers) and one
+    /// `sensor_msgs/msg/Image` topic (frames), e.g. `["/panoptes/dvs/events"]`. Default empty:
+    /// the file's EventPacket and Image topics (an error names them when it has several of one
+    /// type). Only MCAP files have topics.
+    pub topics: Vec<String>,
 }
 
 impl Default for ReplayConfig {
@@ -61,6 +68,7 @@ impl Default for ReplayConfig {
             height: 0,
             wait_subscribers: 0,
             wait_streams: Vec::new(),
+            topics: Vec::new(),
         }
     }
 }
@@ -100,6 +108,29 @@ impl KindParams for ReplayConfig {
                 "wait_streams",
                 format!("unknown stream `{bad}` (one of: events, raw, frames, imu, triggers)"),
             );
+        }
+        if !self.topics.is_empty() {
+            let is_mcap = std::path::Path::new(&self.path)
+                .extension()
+                .is_some_and(|e| e.eq_ignore_ascii_case("mcap"));
+            if !is_mcap {
+                check.fail(
+                    "topics",
+                    "only MCAP recordings (path = \"FILE.mcap\") have topics",
+                );
+            } else if let Some(bad) = self.topics.iter().find(|t| !t.starts_with('/')) {
+                check.fail(
+                    "topics",
+                    format!("`{bad}` is not a topic name (topics start with `/`)"),
+                );
+            } else if let Some((i, dup)) = self
+                .topics
+                .iter()
+                .enumerate()
+                .find(|(i, t)| self.topics[..*i].contains(t))
+            {
+                check.fail("topics", format!("`{dup}` is named twice (entry {i})"));
+            }
         }
     }
 }
