@@ -438,7 +438,29 @@ fn topic_list(topics: &[&ChannelInfo]) -> String {
         .join(", ")
 }
 
-/// The EventPacket channel to read: `topic` when given, else the file's only one.
+/// Of several EventPacket topics, the one named `.../events` when exactly one is (a panoptes
+/// recording of a camera has `/panoptes/NODE/events`, and also `raw` and `triggers` as
+/// EventPackets); else all of them.
+#[must_use]
+pub fn preferred_event_topics<T: AsRef<str> + Clone>(topics: &[T]) -> Vec<T> {
+    let named: Vec<&T> = topics
+        .iter()
+        .filter(|t| t.as_ref().ends_with("/events"))
+        .collect();
+    match named.as_slice() {
+        [one] if topics.len() > 1 => vec![(*one).clone()],
+        _ => topics.to_vec(),
+    }
+}
+
+impl AsRef<str> for ChannelInfo {
+    fn as_ref(&self) -> &str {
+        &self.topic
+    }
+}
+
+/// The EventPacket channel to read: `topic` when given, else the file's only one (or the only
+/// one named `.../events`, [`preferred_event_topics`]).
 ///
 /// # Errors
 /// [`TopicError`] naming the topics there are (none, several, or not the one asked).
@@ -446,7 +468,7 @@ pub fn pick_event_topic<'f>(
     file: &'f McapFile,
     topic: Option<&str>,
 ) -> Result<&'f ChannelInfo, TopicError> {
-    let topics = event_topics(file);
+    let topics = preferred_event_topics(&event_topics(file));
     match topic {
         Some(t) => {
             let c = file.channel(t).ok_or_else(|| TopicError::NoSuchTopic {

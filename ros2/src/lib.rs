@@ -8,7 +8,9 @@
 //!   `Quaternion`, `Vector3`), `foxglove_msgs/CompressedVideo`, `event_camera_msgs/EventPacket`,
 //!   each a [`msg::Message`] with `encode` into a reused buffer and a borrowing `decode`;
 //! - [`schema`]: each type's name and complete `ros2msg` definition (MCAP schemas, rosbag2);
-//! - [`convert`]: frames, raw packets, events, IMU samples and triggers as messages.
+//! - [`convert`]: frames, raw packets, events, IMU samples and triggers as messages;
+//! - [`read`]: MCAP files of these messages read back: an EventPacket topic's events as an
+//!   event file, EventPacket and Image topics played by the daemon's `replay` source.
 //!
 //! ```
 //! use panoptes_ros2::msg::{Header, Image, Message, Time};
@@ -32,6 +34,7 @@
 pub mod cdr;
 pub mod convert;
 pub mod msg;
+pub mod read;
 pub mod schema;
 
 pub use schema::Schema;
