@@ -17,8 +17,8 @@ use std::path::Path;
 
 use panoptes_codec::evt::{EvtFormat, RawDecoder};
 use panoptes_codec::mcap::{
-    ChannelInfo, EVENT_PACKET, IMAGE, McapFile, Messages, TopicError, all_topics,
-    packet_format, pick_event_topic, preferred_event_topics,
+    ChannelInfo, EVENT_PACKET, IMAGE, McapFile, Messages, TopicError, all_topics, packet_format,
+    pick_event_topic, preferred_event_topics,
 };
 use panoptes_codec::replay::{
     Contents, Image as ReplayImage, ReplayInput, ReplayReader, Window, image_format, raw_code,
@@ -210,7 +210,11 @@ impl EventReader for EventPacketReader {
 /// packet or image does not decode or has an encoding panoptes does not read.
 pub fn open_replay(path: &Path, topics: &[String]) -> Result<ReplayReader, CodecError> {
     let (input, geometry, contents) = McapReplay::open(path, topics)?;
-    Ok(ReplayReader::from_input(Box::new(input), geometry, contents))
+    Ok(ReplayReader::from_input(
+        Box::new(input),
+        geometry,
+        contents,
+    ))
 }
 
 /// The replay input of an MCAP file (see the module documentation).
@@ -345,8 +349,8 @@ impl McapReplay {
         if let Some((id, topic)) = &images {
             let mut probe = file.messages(&[*id])?;
             if let Some(msg) = probe.next_message()? {
-                let img = Image::decode(msg.data)
-                    .map_err(|e| decode_error(topic, msg.log_time_ns, e))?;
+                let img =
+                    Image::decode(msg.data).map_err(|e| decode_error(topic, msg.log_time_ns, e))?;
                 let g = Geometry {
                     width: img.width,
                     height: img.height,
@@ -528,7 +532,11 @@ mod tests {
 
     /// Writes an MCAP file: `channels` are (topic, schema name, message encoding), messages
     /// (channel index, log time ns, bytes); small chunks so that several are read.
-    fn write_mcap(path: &Path, channels: &[(&str, &str, &str)], messages: &[(usize, u64, Vec<u8>)]) {
+    fn write_mcap(
+        path: &Path,
+        channels: &[(&str, &str, &str)],
+        messages: &[(usize, u64, Vec<u8>)],
+    ) {
         let file = std::fs::File::create(path).expect("create");
         let mut w = ::mcap::WriteOptions::new()
             .chunk_size(Some(4096))
@@ -590,7 +598,13 @@ mod tests {
         let cuts = [0, 2, 1000, 1002, 3000, words.len()];
         cuts.windows(2)
             .enumerate()
-            .map(|(i, c)| (topic, 5_000_000 + i as u64 * 1_000_000, packet("evt3", &words[c[0]..c[1]])))
+            .map(|(i, c)| {
+                (
+                    topic,
+                    5_000_000 + i as u64 * 1_000_000,
+                    packet("evt3", &words[c[0]..c[1]]),
+                )
+            })
             .collect()
     }
 
@@ -630,7 +644,10 @@ mod tests {
         msgs.push((1, 6_000_000, packet("evt3", &words[..1000])));
         write_mcap(
             &path,
-            &[("/a/events", EVENT_PACKET, "cdr"), ("/b/events", EVENT_PACKET, "cdr")],
+            &[
+                ("/a/events", EVENT_PACKET, "cdr"),
+                ("/b/events", EVENT_PACKET, "cdr"),
+            ],
             &msgs,
         );
         let err = EventPacketReader::open(&path, None).expect_err("two topics");
@@ -657,7 +674,10 @@ mod tests {
         let path = scratch("mono.mcap");
         write_mcap(
             &path,
-            &[("/ev", EVENT_PACKET, "cdr"), ("/s", "std_msgs/msg/String", "cdr")],
+            &[
+                ("/ev", EVENT_PACKET, "cdr"),
+                ("/s", "std_msgs/msg/String", "cdr"),
+            ],
             &[(0, 1_000, packet("mono", &[0, 0]))],
         );
         let err = EventPacketReader::open(&path, None).expect_err("mono");
@@ -672,7 +692,10 @@ mod tests {
              event_camera_msgs/msg/EventPacket and sensor_msgs/msg/Image (cdr)"
         );
         let err = open_replay(&path, &["/s".to_owned()]).expect_err("replay of a string");
-        assert!(err.to_string().contains("carries `std_msgs/msg/String`"), "{err}");
+        assert!(
+            err.to_string().contains("carries `std_msgs/msg/String`"),
+            "{err}"
+        );
         let only_strings = scratch("strings.mcap");
         write_mcap(&only_strings, &[("/s", "std_msgs/msg/String", "cdr")], &[]);
         let err = open_replay(&only_strings, &[]).expect_err("nothing to play");
@@ -686,7 +709,11 @@ mod tests {
     #[test]
     fn a_message_that_is_not_an_event_packet_names_the_topic_and_time() {
         let path = scratch("garbage.mcap");
-        write_mcap(&path, &[("/ev", EVENT_PACKET, "cdr")], &[(0, 42_000, vec![0, 1, 0, 0, 9])]);
+        write_mcap(
+            &path,
+            &[("/ev", EVENT_PACKET, "cdr")],
+            &[(0, 42_000, vec![0, 1, 0, 0, 9])],
+        );
         let err = EventPacketReader::open(&path, None).expect_err("garbage");
         let text = err.to_string();
         assert!(
@@ -705,7 +732,10 @@ mod tests {
         let cut = scratch("cut.mcap");
         std::fs::write(&cut, &bytes[..bytes.len() / 2]).expect("write");
         let err = EventPacketReader::open(&cut, None).expect_err("cut");
-        assert!(err.to_string().contains("a recording cut before its end"), "{err}");
+        assert!(
+            err.to_string().contains("a recording cut before its end"),
+            "{err}"
+        );
         // Break the zstd frame of a chunk (its magic number): the chunk cannot decompress.
         let zstd = [0x28, 0xB5, 0x2F, 0xFD];
         let at = bytes
@@ -761,12 +791,19 @@ mod tests {
         let mut r = open_replay(&path, &[]).expect("open");
         let contents = r.contents();
         assert_eq!(contents.raw_format, Some(panoptes_proto::raw_format::EVT3));
-        assert_eq!(contents.frames, Some(Geometry { width: 4, height: 2 }));
+        assert_eq!(
+            contents.frames,
+            Some(Geometry {
+                width: 4,
+                height: 2
+            })
+        );
         // The first packet (2 bytes: a TIME_HIGH) has no event; the second's last event maps
         // its log time (6 ms) onto sensor time.
         let mut second = Vec::new();
         let mut d = RawDecoder::new(EvtFormat::Evt3, None);
-        d.decode_to_vec(&words[..1000], &mut second).expect("decode");
+        d.decode_to_vec(&words[..1000], &mut second)
+            .expect("decode");
         let offset = second.last().expect("events").t - 6_000;
         let first = r.first_time().expect("first").expect("a message");
         assert_eq!(first, 5_000 + offset);
@@ -791,7 +828,10 @@ mod tests {
         assert_eq!(all_words, words);
         assert_eq!(images.len(), 1);
         let i = &images[0];
-        assert_eq!((i.width, i.height, i.stride, i.pixel_format), (4, 2, 12, pixel_format::RGB8));
+        assert_eq!(
+            (i.width, i.height, i.stride, i.pixel_format),
+            (4, 2, 12, pixel_format::RGB8)
+        );
         assert_eq!(i.t_us, 6_500 + offset);
         let want: Vec<u8> = (0u8..12).chain(16..28).collect();
         assert_eq!(i.pixels, want);
@@ -831,6 +871,9 @@ mod tests {
             ..img
         };
         let err = copy_image(&yuv, "/t", 7, &mut dst).expect_err("bayer");
-        assert!(err.to_string().contains("image encoding `bayer_rggb8`"), "{err}");
+        assert!(
+            err.to_string().contains("image encoding `bayer_rggb8`"),
+            "{err}"
+        );
     }
 }
