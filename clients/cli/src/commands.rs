@@ -89,13 +89,39 @@ pub fn run(cli: &Cli) -> anyhow::Result<i32> {
             &node, service, path, *window_us, cli.json, timeout, &mut out,
         ),
         Command::Record {
-            service,
+            services,
             out: path,
             duration_s,
             format,
             sched,
         } => {
             sched.apply().context("--sched / --cpus")?;
+            let aedat4 = path
+                .extension()
+                .is_some_and(|e| e.eq_ignore_ascii_case("aedat4"));
+            let one_events = match services.as_slice() {
+                [one] => panoptes_client::resolve_service_name(one)
+                    .is_ok_and(|(_, s)| s == panoptes_proto::Stream::Events),
+                _ => false,
+            };
+            if aedat4 && !one_events {
+                return crate::record::aedat4::record(
+                    &node,
+                    services,
+                    path,
+                    *duration_s,
+                    cli.json,
+                    timeout,
+                    &mut out,
+                );
+            }
+            let [service] = services.as_slice() else {
+                anyhow::bail!(
+                    "{}: only .aedat4 recordings take several services (got {})",
+                    path.display(),
+                    services.join(", ")
+                );
+            };
             crate::events::record(
                 &node,
                 service,

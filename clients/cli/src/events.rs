@@ -125,16 +125,26 @@ const CHUNK: usize = 1 << 20;
 /// Unreadable or corrupt input, unwritable output.
 pub fn run(command: &EventsCommand, json: bool, out: &mut impl Write) -> anyhow::Result<i32> {
     match command {
-        EventsCommand::Info { file } => info(file, json, out),
+        EventsCommand::Info { file, topic } => info(&Input::new(file, topic), json, out),
         EventsCommand::Convert {
             input,
             output,
+            topic,
             format,
             width,
             height,
-        } => convert(input, output, *format, *width, *height, json, out),
+        } => convert(
+            &Input::new(input, topic),
+            output,
+            *format,
+            *width,
+            *height,
+            json,
+            out,
+        ),
         EventsCommand::Render {
             input,
+            topic,
             repr,
             out: path,
             start_us,
@@ -169,16 +179,77 @@ pub fn run(command: &EventsCommand, json: bool, out: &mut impl Write) -> anyhow:
                     ..panoptes_repr::AccumulatorParams::default()
                 },
             };
-            render(input, path, &params, *width, *height, json, out)
+            render(
+                &Input::new(input, topic),
+                path,
+                &params,
+                *width,
+                *height,
+                json,
+                out,
+            )
         }
         EventsCommand::Filter {
             input,
             output,
+            topic,
             baf_us,
             format,
             width,
             height,
-        } => filter(input, output, *baf_us, *format, *width, *height, json, out),
+        } => filter(
+            &Input::new(input, topic),
+            output,
+            *baf_us,
+            *format,
+            *width,
+            *height,
+            json,
+            out,
+        ),
+    }
+}
+
+/// An input event file and, for MCAP, the EventPacket topic to read.
+#[derive(Debug, Clone, Copy)]
+struct Input<'a> {
+    path: &'a Path,
+    topic: Option<&'a str>,
+}
+
+impl<'a> Input<'a> {
+    fn new(path: &'a Path, topic: &'a Option<String>) -> Input<'a> {
+        Input {
+            path,
+            topic: topic.as_deref(),
+        }
+    }
+
+    fn display(&self) -> std::path::Display<'a> {
+        self.path.display()
+    }
+
+    fn is_mcap(&self) -> bool {
+        self.path
+            .extension()
+            .is_some_and(|e| e.eq_ignore_ascii_case("mcap"))
+    }
+
+    /// Opens the file (an MCAP file through `panoptes-ros2`); `--topic` is refused for the
+    /// other formats, which have none.
+    fn open(&self) -> anyhow::Result<panoptes_codec::Opened> {
+        let opened = if self.is_mcap() {
+            panoptes_ros2::read::open_events(self.path, self.topic)
+        } else {
+            if self.topic.is_some() {
+                anyhow::bail!(
+                    "--topic: {} is not an MCAP file (only .mcap files have topics)",
+                    self.display()
+                );
+            }
+            panoptes_codec::open(self.path)
+        };
+        opened.with_context(|| format!("opening {}", self.display()))
     }
 }
 
@@ -202,15 +273,12 @@ fn geometry_of(
 
 /// The sensor of an event file: `--width`/`--height`, else what the file declares.
 fn sensor_of(
-    input: &Path,
+    input: &Input<'_>,
     width: Option<u32>,
     height: Option<u32>,
 ) -> anyhow::Result<(Geometry, panoptes_repr::Sensor)> {
-    let declared = panoptes_codec::open(input)
-        .with_context(|| format!("opening {}", input.display()))?
-        .reader
-        .geometry();
-    let g = geometry_of(input, declared, width, height)?;
+    let declared = input.open()?.reader.geometry();
+    let g = geometry_of(input.path, declared, width, height)?;
     let sensor = panoptes_repr::Sensor::new(g.width, g.height)
         .map_err(|e| anyhow::anyhow!("{}: {e}", input.display()))?;
     Ok((g, sensor))
@@ -221,12 +289,11 @@ fn sensor_of(
 /// without a copy where they can (RAW, AEDAT4), in batches that stay in cache while `f` uses
 /// them. Consumers whose output depends on how the events are split use [`Rechunk`].
 fn for_each_chunk(
-    input: &Path,
+    input: &Input<'_>,
     label: &'static str,
     mut f: impl FnMut(&[Event]) -> anyhow::Result<()>,
 ) -> anyhow::Result<panoptes_codec::Opened> {
-    let mut opened =
-        panoptes_codec::open(input).with_context(|| format!("opening {}", input.display()))?;
+    let mut opened = input.open()?;
     let mut scratch: Vec<Event> = Vec::new();
     let mut count = 0u64;
     let mut progress = Progress::new(label, opened.file_len);
@@ -295,7 +362,7 @@ impl Rechunk {
 
 /// [`for_each_chunk`] with `f` called on chunks of exactly [`CHUNK`] events (see [`Rechunk`]).
 fn for_each_exact_chunk(
-    input: &Path,
+    input: &Input<'_>,
     label: &'static str,
     mut f: impl FnMut(&[Event]) -> anyhow::Result<()>,
 ) -> anyhow::Result<panoptes_codec::Opened> {
@@ -333,14 +400,13 @@ impl<R: std::io::Read> std::io::Read for CountingRead<R> {
 /// copied into one buffer of `CHUNK`), else any split (one packet's events per call, no copy).
 /// Returns the format name and the declared geometry.
 fn for_each_batch(
-    input: &Path,
+    input: &Input<'_>,
     label: &'static str,
     exact_chunks: bool,
     mut f: impl FnMut(&[Event]) -> anyhow::Result<()>,
 ) -> anyhow::Result<(&'static str, Option<Geometry>)> {
     let threads = aedat_threads();
-    let opened =
-        panoptes_codec::open(input).with_context(|| format!("opening {}", input.display()))?;
+    let opened = input.open()?;
     if opened.format != "aedat4" || threads <= 1 {
         drop(opened);
         let opened = if exact_chunks {
@@ -354,7 +420,7 @@ fn for_each_batch(
     drop(opened);
     let bytes_read = std::rc::Rc::new(std::cell::Cell::new(0u64));
     let file =
-        std::fs::File::open(input).with_context(|| format!("opening {}", input.display()))?;
+        std::fs::File::open(input.path).with_context(|| format!("opening {}", input.display()))?;
     let mut reader = panoptes_codec::aedat::Aedat4Reader::new(std::io::BufReader::with_capacity(
         1 << 20,
         CountingRead {
@@ -428,7 +494,7 @@ fn in_window(chunk: &[Event], start: i64, end: i64) -> &[Event] {
 }
 
 fn render(
-    input: &Path,
+    input: &Input<'_>,
     path: &Path,
     p: &RenderParams,
     width: Option<u32>,
@@ -512,7 +578,7 @@ fn render(
     };
     panoptes_codec::npy::write(path, &shape, &array)
         .with_context(|| format!("writing {}", path.display()))?;
-    let v = json!({"input": input, "out": path, "repr": format!("{:?}", p.repr).to_lowercase(),
+    let v = json!({"input": input.path, "out": path, "repr": format!("{:?}", p.repr).to_lowercase(),
         "shape": shape, "events": n_events});
     if json {
         writeln!(out, "{v}")?;
@@ -529,7 +595,7 @@ fn render(
 
 #[allow(clippy::too_many_arguments)]
 fn filter(
-    input: &Path,
+    input: &Input<'_>,
     output: &Path,
     baf_us: i64,
     format: RawFormat,
@@ -576,7 +642,7 @@ fn filter(
     writer
         .finish()
         .with_context(|| format!("finishing {}", output.display()))?;
-    let v = json!({"input": input, "output": output, "events": total, "kept": n_kept,
+    let v = json!({"input": input.path, "output": output, "events": total, "kept": n_kept,
         "removed": total - n_kept, "baf_us": baf_us});
     if json {
         writeln!(out, "{v}")?;
@@ -636,7 +702,7 @@ impl Progress {
     }
 }
 
-fn info(file: &Path, json: bool, out: &mut impl Write) -> anyhow::Result<i32> {
+fn info(file: &Input<'_>, json: bool, out: &mut impl Write) -> anyhow::Result<i32> {
     let mut summary = Summary::default();
     let (format, geometry) = for_each_batch(file, "reading", false, |c| {
         summary.add(c);
@@ -670,7 +736,7 @@ fn info(file: &Path, json: bool, out: &mut impl Write) -> anyhow::Result<i32> {
 }
 
 fn convert(
-    input: &Path,
+    input: &Input<'_>,
     output: &Path,
     format: RawFormat,
     width: Option<u32>,
@@ -678,11 +744,8 @@ fn convert(
     json: bool,
     out: &mut impl Write,
 ) -> anyhow::Result<i32> {
-    let declared = panoptes_codec::open(input)
-        .with_context(|| format!("opening {}", input.display()))?
-        .reader
-        .geometry();
-    let geometry = geometry_of(input, declared, width, height)?;
+    let declared = input.open()?.reader.geometry();
+    let geometry = geometry_of(input.path, declared, width, height)?;
     let mut writer = panoptes_codec::create(output, output_format(format), geometry)
         .with_context(|| format!("creating {}", output.display()))?;
     let mut count = 0u64;
@@ -695,7 +758,7 @@ fn convert(
     writer
         .finish()
         .with_context(|| format!("finishing {}", output.display()))?;
-    let v = json!({"input": input, "output": output, "events": count,
+    let v = json!({"input": input.path, "output": output, "events": count,
         "width": geometry.width, "height": geometry.height});
     if json {
         writeln!(out, "{v}")?;

@@ -15,6 +15,10 @@ pub mod devices;
 pub mod events;
 pub mod image;
 pub mod optics;
+/// `panoptes record` into files of several streams.
+pub mod record {
+    pub mod aedat4;
+}
 pub mod simd;
 
 use std::path::PathBuf;
@@ -112,11 +116,14 @@ pub enum Command {
         window_us: u64,
     },
     /// Record an events stream to a file (`.aedat4`, `.raw` EVT 3.0 by default, `.dat`, `.csv`,
-    /// `.npy`) until Ctrl-C or `--duration-s`.
+    /// `.npy`) until Ctrl-C or `--duration-s`; into `.aedat4`, several services of events,
+    /// frames, IMU and triggers at once (one stream each, as DV writes them).
     Record {
-        /// Service name (an events stream).
-        service: String,
-        /// Output file; the format follows the extension.
+        /// Service names: one events stream, or for `.aedat4` any events, frames, imu and
+        /// triggers services.
+        #[arg(required = true, num_args = 1..)]
+        services: Vec<String>,
+        /// Output file (the last argument); the format follows the extension.
         out: PathBuf,
         /// Stop after this many seconds (default: until Ctrl-C / SIGTERM).
         #[arg(long)]
@@ -279,15 +286,25 @@ pub enum OpticsCommand {
 pub enum EventsCommand {
     /// Summarise an event file: format, geometry, count, first and last timestamps, exact sums.
     Info {
-        /// The file: `.raw` (EVT 2.0/2.1/3.0), `.aedat4`, `.dat`, `.csv`, `.npy`.
+        /// The file: `.raw` (EVT 2.0/2.1/3.0), `.aedat4`, `.dat`, `.csv`, `.npy`, `.mcap` (an
+        /// EventPacket topic's events).
         file: PathBuf,
+        /// MCAP input: the `event_camera_msgs/msg/EventPacket` topic to read (default: the
+        /// file's only one; an error lists them when it has several).
+        #[arg(long)]
+        topic: Option<String>,
     },
     /// Convert an event file; formats follow the extensions.
     Convert {
-        /// Input file.
+        /// Input file (`.mcap`: an EventPacket topic's events).
         input: PathBuf,
         /// Output file (`.raw`, `.aedat4`, `.dat`, `.csv`, `.npy`).
         output: PathBuf,
+        /// MCAP input: the `event_camera_msgs/msg/EventPacket` topic to read (default: the
+        /// file's only one; an error lists them when it has several).
+        #[arg(long)]
+        topic: Option<String>,
+
         /// Word format of a `.raw` output.
         #[arg(long, value_enum, default_value_t = RawFormat::Evt3)]
         format: RawFormat,
@@ -302,8 +319,13 @@ pub enum EventsCommand {
     /// [OFF, ON]; voxel (bins, H, W) f32; timesurface (2, H, W) f32 [OFF, ON]; accumulator
     /// (H, W) f32.
     Render {
-        /// Input file.
+        /// Input file (`.mcap`: an EventPacket topic's events).
         input: PathBuf,
+        /// MCAP input: the `event_camera_msgs/msg/EventPacket` topic to read (default: the
+        /// file's only one; an error lists them when it has several).
+        #[arg(long)]
+        topic: Option<String>,
+
         /// The representation.
         #[arg(long = "repr", value_enum)]
         repr: ReprKind,
@@ -345,8 +367,13 @@ pub enum EventsCommand {
     /// Remove background-activity noise (dv-processing's BackgroundActivityNoiseFilter, event
     /// for event) and write the kept events; formats follow the extensions.
     Filter {
-        /// Input file.
+        /// Input file (`.mcap`: an EventPacket topic's events).
         input: PathBuf,
+        /// MCAP input: the `event_camera_msgs/msg/EventPacket` topic to read (default: the
+        /// file's only one; an error lists them when it has several).
+        #[arg(long)]
+        topic: Option<String>,
+
         /// Output file.
         output: PathBuf,
         /// Support window: an event is kept when a neighbour fired less than this long before.

@@ -13,7 +13,12 @@
 //!   while the headers' `t_first_us`/`t_last_us` keep increasing; with `start_offset_us`, the
 //!   stream starts at the first word of the first played window). Also `triggers` (EXT_TRIGGER);
 //! - AEDAT4 (`.aedat4`): `frames`, `imu` and `triggers` for the streams the file declares,
-//!   interleaved in time with the events and paced the same way.
+//!   interleaved in time with the events and paced the same way;
+//! - MCAP (`.mcap`, through `panoptes-ros2`): an `event_camera_msgs/msg/EventPacket` topic's
+//!   decoded events, its packets' words as `raw` (concatenated they are the recorded words) and
+//!   their `triggers`, and a `sensor_msgs/msg/Image` topic's `frames`: the topics named in
+//!   `topics`, or the file's (one of each at most); paced by log time, mapped onto the events'
+//!   sensor clock by one constant so the events keep their timestamps.
 //!
 //! Sparse streams (`raw`, `imu`, `triggers`) publish a packet only for windows that hold data;
 //! frames publish one sample per frame.
@@ -28,7 +33,7 @@ use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
 use panoptes_codec::aedat::{Frame, FrameFormat};
-use panoptes_codec::replay::{Contents, ReplayReader, Window, frame_time};
+use panoptes_codec::replay::{Contents, Image, ReplayReader, Window, frame_time};
 use panoptes_codec::{CodecError, Geometry};
 use panoptes_config::ReplayConfig;
 use panoptes_proto::{EventPacketHeader, Stream, pixel_format};
@@ -50,14 +55,23 @@ fn device_error(path: &Path, source: CodecError) -> SourceError {
     }
 }
 
-/// Opens the recording at `path` (errors name the file).
-fn open(path: &Path) -> Result<ReplayReader, SourceError> {
-    ReplayReader::open(path).map_err(|e| device_error(path, e))
+/// Opens the recording at `path` (errors name the file); `topics` picks an MCAP file's.
+fn open(path: &Path, topics: &[String]) -> Result<ReplayReader, SourceError> {
+    let is_mcap = path
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("mcap"));
+    if is_mcap {
+        panoptes_ros2::read::open_replay(path, topics)
+    } else {
+        ReplayReader::open(path)
+    }
+    .map_err(|e| device_error(path, e))
 }
 
 /// The replay source.
 pub struct Replay {
     path: PathBuf,
+    topics: Vec<String>,
     repeat: bool,
     start_offset_us: i64,
     packet_us: i64,
@@ -102,7 +116,7 @@ impl Replay {
             Some(dir) if Path::new(&c.path).is_relative() => dir.join(&c.path),
             _ => PathBuf::from(&c.path),
         };
-        let input = open(&path)?;
+        let input = open(&path, &c.topics)?;
         let (file_geometry, contents) = (input.geometry(), input.contents());
         let geometry = match (c.width, c.height, file_geometry) {
             (w, h, _) if w > 0 && h > 0 => Geometry {
@@ -140,6 +154,7 @@ impl Replay {
         }
         Ok(Replay {
             path,
+            topics: c.topics.clone(),
             repeat: c.repeat,
             start_offset_us: c.start_offset_us as i64,
             packet_us: i64::from(c.packet_us),
@@ -226,7 +241,7 @@ impl Replay {
             }
             return Ok(false);
         }
-        self.input = open(&self.path)?;
+        self.input = open(&self.path, &self.topics)?;
         self.ended = false;
         if let Some(t0) = self.t0 {
             // Sensor time keeps increasing across loops: the next loop starts one packet after
@@ -341,6 +356,13 @@ impl Replay {
                 keep(send_frame(publisher, f, shift));
             }
         }
+
+        if !w.images.is_empty() {
+            let publisher = out.frames();
+            for img in &w.images {
+                keep(send_image(publisher, img, shift));
+            }
+        }
         result
     }
 }
@@ -418,6 +440,20 @@ fn send_frame(publisher: &mut FramePublisher, f: &Frame, shift: i64) -> Result<(
     hdr.pixel_format = code;
     hdr.exposure_us = u32::try_from((f.exposure_end - f.exposure_begin).max(0)).unwrap_or(u32::MAX);
     hdr.t_end_us = hdr.t_us + i64::from(hdr.exposure_us);
+    loan.send().map(drop)
+}
+
+/// Sends one MCAP image.
+fn send_image(publisher: &mut FramePublisher, img: &Image, shift: i64) -> Result<(), PublishError> {
+    let mut loan = publisher.loan(img.pixels.len())?;
+    loan.payload_mut().copy_from_slice(&img.pixels);
+    let hdr = loan.header_mut();
+    hdr.t_us = img.t_us + shift;
+    hdr.t_end_us = hdr.t_us;
+    hdr.width = img.width;
+    hdr.height = img.height;
+    hdr.stride = img.stride;
+    hdr.pixel_format = img.pixel_format;
     loan.send().map(drop)
 }
 
