@@ -127,9 +127,34 @@ pub fn run(cli: &Cli) -> anyhow::Result<i32> {
                     &mut out,
                 );
             }
+            let aedat4 = targets
+                .out
+                .extension()
+                .is_some_and(|e| e.eq_ignore_ascii_case("aedat4"));
+            let one_events = match targets.services.as_slice() {
+                [one] => panoptes_client::resolve_service_name(one)
+                    .is_ok_and(|(_, s)| s == panoptes_proto::Stream::Events),
+                _ => false,
+            };
+            if aedat4 && !one_events {
+                if targets.services.is_empty() {
+                    bail!(
+                        "record: --all records into a .mcap file; name the services of an .aedat4 recording"
+                    );
+                }
+                return crate::record::aedat4::record(
+                    &node,
+                    &targets.services,
+                    &targets.out,
+                    *duration_s,
+                    cli.json,
+                    timeout,
+                    &mut out,
+                );
+            }
             let [service] = targets.services.as_slice() else {
                 bail!(
-                    "record: {} takes one events service; record several services (or --all) into a .mcap file",
+                    "record: {} takes one events service; record several services (or --all) into a .mcap file (or several\n                     events, frames, imu and triggers services into an .aedat4 file)",
                     targets.out.display()
                 );
             };

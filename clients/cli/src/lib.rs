@@ -114,8 +114,9 @@ pub enum Command {
         window_us: u64,
     },
     /// Record streams to a file until Ctrl-C / SIGTERM or `--duration-s`. `.mcap`: any number
-    /// of services of any stream (or `--all`) as ROS 2 messages; `.aedat4`, `.raw` (EVT 3.0 by
-    /// default), `.dat`, `.csv`, `.npy`: one events stream.
+    /// of services of any stream (or `--all`) as ROS 2 messages; `.aedat4`: several services of
+    /// events, frames, IMU and triggers (one stream each, as DV writes them) or one events
+    /// stream; `.raw` (EVT 3.0 by default), `.dat`, `.csv`, `.npy`: one events stream.
     Record {
         /// The services (`node/stream` or full names), then the output file, always last.
         #[arg(required = true, num_args = 1.., value_name = "SERVICE... OUT")]
@@ -346,15 +347,25 @@ pub enum SlamFormat {
 pub enum EventsCommand {
     /// Summarise an event file: format, geometry, count, first and last timestamps, exact sums.
     Info {
-        /// The file: `.raw` (EVT 2.0/2.1/3.0), `.aedat4`, `.dat`, `.csv`, `.npy`.
+        /// The file: `.raw` (EVT 2.0/2.1/3.0), `.aedat4`, `.dat`, `.csv`, `.npy`, `.mcap` (an
+        /// EventPacket topic's events).
         file: PathBuf,
+        /// MCAP input: the `event_camera_msgs/msg/EventPacket` topic to read (default: the
+        /// file's only one; an error lists them when it has several).
+        #[arg(long)]
+        topic: Option<String>,
     },
     /// Convert an event file; formats follow the extensions.
     Convert {
-        /// Input file.
+        /// Input file (`.mcap`: an EventPacket topic's events).
         input: PathBuf,
         /// Output file (`.raw`, `.aedat4`, `.dat`, `.csv`, `.npy`).
         output: PathBuf,
+        /// MCAP input: the `event_camera_msgs/msg/EventPacket` topic to read (default: the
+        /// file's only one; an error lists them when it has several).
+        #[arg(long)]
+        topic: Option<String>,
+
         /// Word format of a `.raw` output.
         #[arg(long, value_enum, default_value_t = RawFormat::Evt3)]
         format: RawFormat,
@@ -369,8 +380,13 @@ pub enum EventsCommand {
     /// [OFF, ON]; voxel (bins, H, W) f32; timesurface (2, H, W) f32 [OFF, ON]; accumulator
     /// (H, W) f32.
     Render {
-        /// Input file.
+        /// Input file (`.mcap`: an EventPacket topic's events).
         input: PathBuf,
+        /// MCAP input: the `event_camera_msgs/msg/EventPacket` topic to read (default: the
+        /// file's only one; an error lists them when it has several).
+        #[arg(long)]
+        topic: Option<String>,
+
         /// The representation.
         #[arg(long = "repr", value_enum)]
         repr: ReprKind,
@@ -412,8 +428,13 @@ pub enum EventsCommand {
     /// Remove background-activity noise (dv-processing's BackgroundActivityNoiseFilter, event
     /// for event) and write the kept events; formats follow the extensions.
     Filter {
-        /// Input file.
+        /// Input file (`.mcap`: an EventPacket topic's events).
         input: PathBuf,
+        /// MCAP input: the `event_camera_msgs/msg/EventPacket` topic to read (default: the
+        /// file's only one; an error lists them when it has several).
+        #[arg(long)]
+        topic: Option<String>,
+
         /// Output file.
         output: PathBuf,
         /// Support window: an event is kept when a neighbour fired less than this long before.

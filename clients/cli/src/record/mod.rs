@@ -2,6 +2,7 @@
 //! writer takes it by the output's extension: `.mcap` ([`mcap`]: any streams, several at once,
 //! as ROS 2 messages), the event file formats ([`crate::events::record`]: one events service).
 
+pub mod aedat4;
 pub mod mcap;
 
 use std::path::{Path, PathBuf};
