@@ -208,7 +208,9 @@ fn aedat4_recording_refuses_raw_and_several_services_for_other_formats() {
     assert!(!o.status.success());
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(
-        err.contains("only .aedat4 recordings take several services"),
+        err.contains(
+            "takes one events service; record several services (or --all) into a .mcap file"
+        ),
         "{err}"
     );
     assert!(!out.exists() && !raw.exists());
