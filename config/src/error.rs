@@ -42,8 +42,10 @@ pub struct ConfigError {
 }
 
 impl ConfigError {
-    /// An error at byte `offset` of `text`.
-    pub(crate) fn at(
+    /// An error at byte `offset` of `text` (the line and column are computed from it); other
+    /// crates with configuration files of their own (`panoptes-bridge`) report in this form.
+    #[must_use]
+    pub fn at(
         kind: ErrorKind,
         file: &str,
         text: &str,
