@@ -320,7 +320,6 @@ fn stream_status(daemon: &Daemon, service: &str) -> serde_json::Value {
 }
 
 #[test]
-#[ignore = "not passing yet: the first run lost 3 of 2360 event packets (exporter queue of 4, since raised to 256 for event streams), the second timed out waiting for the probe; see the issue 24 bridge report"]
 fn events_and_frames_cross_namespaces_and_bridges_reconnect() {
     let Some(path) = fixture("events/davis346.aedat4") else {
         return;
